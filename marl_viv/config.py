@@ -1,0 +1,378 @@
+"""Typed configuration: structured dataclasses, merged from YAML files and ``key=value`` overrides.
+
+This is the only module that uses omegaconf. Every field carries a docstring (the string literal that follows
+it), which :func:`field_docs` reads back for ``--help``; numeric fields carry an allowed range and string fields
+their choices in the field metadata, checked by :func:`validate`. Loading never lets an omegaconf traceback
+escape: unknown keys, wrong types and out-of-range values become one-paragraph :class:`ConfigError` messages
+with the closest valid key ("Did you mean ...").
+
+Layout of the root config (``Cfg``)::
+
+    plant.*    the surrogate plant (PlantCfg): physics constants of ../shared/docs/surrogate-model.md §2.8
+    env.*      the task (EnvCfg): actuation, arrangement, episode length, plant reset policy, safety limit
+    obs.*      observation history (ObsCfg)
+    reward.*   reward weights and RMS window (RewardCfg)
+    train.*    the trainer (TrainCfg)
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import difflib
+import inspect
+import textwrap
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from marl_viv.errors import ConfigError
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+def knob(default: Any, lo: float | None = None, hi: float | None = None, choices: Sequence[Any] | None = None,
+         factory: Any = None) -> Any:
+    """A dataclass field with an allowed closed range ``[lo, hi]`` or a set of ``choices`` in its metadata."""
+    meta = {"lo": lo, "hi": hi, "choices": tuple(choices) if choices is not None else None}
+    if factory is not None:
+        return field(default_factory=factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass
+class PlantCfg:
+    """The surrogate plant: every constant of surrogate-model.md §2.8 (symbols in brackets).
+
+    Any numeric field may also be given per env to the plant as a tensor of shape ``(num_envs,)``.
+    """
+
+    u_reduced: float = knob(7.0, 0.5, 30.0)
+    """Reduced velocity U = U_inf / (f_ref D) [-]; the paper's control runs are at 7."""
+    spacing_over_d: float = knob(5.5, 2.0, 12.0)
+    """Centre-to-centre spacing L/D of the two cylinders [-]."""
+    offset_over_d: float = knob(0.0, -2.0, 2.0)
+    """Lateral offset H/D of the downstream cylinder [-]; set from env.arrangement unless it is 'custom'."""
+    fn_up_hz: float = knob(1.35, 0.1, 10.0)
+    """Natural frequency in still water of the upstream cylinder f_n,u [Hz]; also f_ref, the scale of U."""
+    fn_down_hz: float = knob(1.31, 0.1, 10.0)
+    """Natural frequency in still water of the downstream cylinder f_n,d [Hz]."""
+    zeta_up: float = knob(0.001, 0.0, 0.5)
+    """Structural damping ratio of the upstream cylinder zeta_u [-]."""
+    zeta_down: float = knob(0.0025, 0.0, 0.5)
+    """Structural damping ratio of the downstream cylinder zeta_d [-]."""
+    mass_ratio: float = knob(33.04, 1.0, 1000.0)
+    """Mass ratio m* = M / (rho pi D^2 L_imm / 4) [-]."""
+    added_mass_coeff: float = knob(1.0, 0.0, 2.0)
+    """Potential-flow added-mass coefficient C_A [-]; mu = (m* + C_A) pi / 4."""
+    strouhal: float = knob(0.2, 0.05, 0.5)
+    """Strouhal number St [-]; Omega_f = 2 pi St U_inf / D."""
+    vdp_eps: float = knob(0.3, 0.01, 2.0)
+    """Van der Pol parameter epsilon of both wake oscillators [-] (Facchinetti et al. 2004)."""
+    coupling_a: float = knob(80.0, 0.0, 500.0)
+    """Acceleration coupling A of the wake to the body [-] (tuned; Facchinetti: 12)."""
+    lift_cl0: float = knob(0.355, 0.0, 2.0)
+    """Reference lift coefficient C_L0 of a fixed cylinder [-] (tuned; Facchinetti: 0.3)."""
+    lambda_u_peak: float = knob(4.9, 1.0, 20.0)
+    """U_p, centre of the lift-magnitude factor lambda(U) = exp(-[ln(U/U_p)/w]^2) [-]."""
+    lambda_w_lo: float = knob(0.4, 0.01, 5.0)
+    """w_lo, width of lambda(U) below U_p [-]."""
+    lambda_w_hi: float = knob(0.8, 0.01, 5.0)
+    """w_hi, width of lambda(U) above U_p [-]."""
+    stall_gamma_up: float = knob(0.8, 0.0, 5.0)
+    """Stall (fluid) damping gamma_u = C_D / (4 pi St) of the upstream cylinder [-]."""
+    stall_gamma_down: float = knob(0.5, 0.0, 5.0)
+    """Stall damping gamma_d of the downstream cylinder [-] (lower drag inside the wake)."""
+    lift_cl0_down: float = knob(0.45, 0.0, 2.0)
+    """C_L0d, own-shedding lift factor of the downstream cylinder when fully inside the wake [-]."""
+    motor_tau_s: float = knob(0.07, 0.005, 1.0)
+    """First-order motor time constant tau_m [s] (95 % of full speed in 3 tau_m)."""
+    motor_max_rpm_up: float = knob(600.0, 0.0, 5000.0)
+    """Upstream motor speed at |a| = 1, Omega_max,u [rpm]."""
+    motor_max_rpm_down: float = knob(400.0, 0.0, 5000.0)
+    """Downstream motor speed at |a| = 1, Omega_max,d [rpm]."""
+    motor_deadband: float = knob(0.0, 0.0, 0.5)
+    """Coulomb deadband a_db: commands with |a| < a_db give no torque [-]."""
+    circulation_lag_n: float = knob(2.0, 0.01, 50.0)
+    """n_Gamma: circulation build-up lag tau_Gamma = n_Gamma D / U_inf [-]."""
+    magnus_k: float = knob(2.0, 0.0, 10.0)
+    """k_M: quasi-steady Magnus lift slope per unit spin ratio [-]."""
+    magnus_alpha_sat: float = knob(3.0, 0.1, 20.0)
+    """alpha_s: saturation of the Magnus lift, C_M = k_M alpha_s tanh(alpha/alpha_s) [-]."""
+    shedding_alpha_crit: float = knob(2.0, 0.1, 20.0)
+    """alpha_c: spin ratio above which intrinsic shedding is suppressed [-] (Kang 1999: ~1.9)."""
+    shedding_p: float = knob(4.0, 1.0, 20.0)
+    """p: sharpness of shedding suppression s = 1 - |alpha/alpha_c|^p [-]."""
+    rotation_forcing_cr: float = knob(0.3, 0.0, 5.0)
+    """c_r: rotation forces the wake like a transverse velocity c_r Omega D / 2 [-]."""
+    wake_deflection_k: float = knob(0.5, 0.0, 5.0)
+    """k_delta: wake deflection at the downstream station per unit lagged spin ratio [D]."""
+    convection_cv: float = knob(0.78, 0.1, 2.0)
+    """c_v: vortex convection speed / U_inf; the wake delay is tau = L / (c_v U_inf) [-]."""
+    centreline_cy: float = knob(0.7, 0.0, 2.0)
+    """c_y: the upstream-wake centreline follows c_y times the delayed upstream displacement [-]."""
+    wake_halfwidth_bg: float = knob(1.0, 0.05, 10.0)
+    """b_G: wake half-width of the proximity gate G = exp(-(Delta/b_G)^2) [D]."""
+    street_forcing_kappa: float = knob(1.5, 0.0, 20.0)
+    """kappa: forcing of the downstream wake oscillator by the incoming street [-]."""
+    deficit_k: float = knob(0.05, 0.0, 0.9)
+    """k_def: velocity deficit at the downstream station, u_d = 1 - k_def G_m [-]."""
+    wake_stiffness_ck: float = knob(2.5, 0.0, 20.0)
+    """C_K: wake-stiffness lift slope per D of offset (wake-induced vibration) [-]."""
+    stiffness_width_bw: float = knob(1.0, 0.05, 10.0)
+    """b_W: width of the wake-stiffness profile [D]."""
+    stiffness_lag_n: float = knob(1.0, 0.01, 50.0)
+    """n_s: wake-stiffness lag tau_s = n_s D / U_inf [-]."""
+    gate_lag_n: float = knob(10.0, 0.1, 500.0)
+    """n_E: vortex-street gate time constant tau_E = n_E D / U_inf [-]."""
+    cancellation_beta: float = knob(1.0, 0.0, 20.0)
+    """beta_c: weight of downstream-rotation cancellation of the incoming street [-]."""
+    alpha_ref: float = knob(2.0, 0.01, 20.0)
+    """alpha_ref: spin-ratio scale of the cancellation term [-]."""
+    gate_max: float = knob(2.0, 0.0, 20.0)
+    """g_max: cap of the street gate g = min(E, g_max) [-]."""
+    exposure_lag_s: float = knob(3.0, 0.01, 100.0)
+    """T_x: time constant of the slow wake-exposure filter m_w [s]."""
+    q_max: float = knob(20.0, 1.0, 1000.0)
+    """Numerical guard: |q| is clipped to q_max after each substep [-]."""
+    sensor_noise_std: float = knob(0.002, 0.0, 0.5)
+    """Displacement sensor noise sigma_y [D] (35 um on the rig's 17.5 mm cylinders)."""
+    sensor_quant: float = knob(0.0005, 0.0, 0.1)
+    """Displacement sensor quantisation step [D]; 0 disables quantisation."""
+    rpm_quant: float = knob(1.0, 0.0, 100.0)
+    """Encoder speed quantisation step [rpm]; 0 disables quantisation."""
+    flow_on: bool = True
+    """False gives still water (no fluid forces): the free-decay configuration."""
+    dt_s: float = knob(0.005, 1e-4, 0.02)
+    """Integrator substep [s]; the control step is substeps * dt_s (0.1 s on the rig)."""
+    substeps: int = knob(20, 1, 200)
+    """Integrator substeps per control step [-]."""
+    dtype: str = knob("float32", choices=("float32", "float64"))
+    """Floating-point precision of the plant state."""
+    compile: bool = True
+    """Fuse the control step with torch.compile (cached on disk); False runs eager torch (slow, no start-up)."""
+    warmup_s: float = knob(120.0, 0.0, 3600.0)
+    """Uncontrolled warm-up of the reset bank of developed limit-cycle states [s]."""
+    bank_extra_s: float = knob(5.0, 0.0, 60.0)
+    """The reset bank samples the developed state at a random extra 0..bank_extra_s seconds [s]."""
+    bank_snapshots: int = knob(10, 1, 200)
+    """Number of developed-state snapshots per parameter set in the reset bank [-]."""
+
+
+@dataclass
+class EnvCfg:
+    """The control task, shared by every view (PettingZoo, Gymnasium, rsl-rl, SB3)."""
+
+    actuation: str = knob("fully_actuated", choices=("fully_actuated", "underactuated"))
+    """fully_actuated: both motors (two agents); underactuated: upstream motor only, downstream command 0."""
+    arrangement: str = knob("inline", choices=("inline", "staggered", "custom"))
+    """inline: H/D = 0; staggered: H/D = 1; custom: H/D from plant.offset_over_d."""
+    num_envs: int = knob(1, 1, 1_000_000)
+    """Number of batched plants (first tensor dimension everywhere)."""
+    episode_steps: int = knob(256, 1, 1_000_000)
+    """Control steps per episode (0.1 s each); an episode ends by truncation."""
+    reset_plant: str = knob("never", choices=("never", "uncontrolled", "randomised"))
+    """Plant at episode start: never (runs on, as the rig), uncontrolled (developed state) or randomised."""
+    safety_limit: float = knob(2.5, 0.05, 100.0)
+    """|Y/D| above this terminates the episode (safety abort) [D]."""
+    randomised_pool: int = knob(64, 1, 100_000)
+    """Number of pre-warmed randomised parameter sets that reset_plant=randomised draws from."""
+    device: str = "cpu"
+    """Torch device of the plant and core: cpu or cuda."""
+
+
+@dataclass
+class ObsCfg:
+    """Observation: the last T steps of Y_u/D, Y_d/D, a_u, a_d (oldest first)."""
+
+    history: int = knob(15, 1, 1000)
+    """T, the number of past control steps in the observation."""
+    include_neighbour: bool = False
+    """Multi-agent: add the other cylinder's Y/D history to each agent's local observation."""
+
+
+@dataclass
+class RewardCfg:
+    """Reward r = -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D)."""
+
+    w_u: float = knob(0.5, 0.0, 100.0)
+    """Weight of the upstream RMS."""
+    w_d: float = knob(0.5, 0.0, 100.0)
+    """Weight of the downstream RMS."""
+    window: int = knob(5, 1, 1000)
+    """N_w, the sliding RMS window [control steps]."""
+
+
+@dataclass
+class Cfg:
+    """Root configuration."""
+
+    plant: PlantCfg = field(default_factory=PlantCfg)
+    """The surrogate plant."""
+    env: EnvCfg = field(default_factory=EnvCfg)
+    """The task."""
+    obs: ObsCfg = field(default_factory=ObsCfg)
+    """Observations."""
+    reward: RewardCfg = field(default_factory=RewardCfg)
+    """Rewards."""
+    seed: int = knob(0, 0, 2**31 - 1)
+    """Base seed; env k of a batch is seeded seed + k."""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# docs, validation, loading
+# ----------------------------------------------------------------------------------------------------------------
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstrings of a dataclass: ``{field_name: docstring}`` (read from its source, as tyro does)."""
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError):
+        return {}
+    body = tree.body[0].body
+    docs: dict[str, str] = {}
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            if isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str):
+                docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def iter_fields(cls: type, prefix: str = ""):
+    """Yield ``(dotted_key, dataclasses.Field, owner_class)`` for every leaf field of a config dataclass."""
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}{f.name}"
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if dataclasses.is_dataclass(default):
+            yield from iter_fields(type(default), key + ".")
+        else:
+            yield key, f, cls
+
+
+def all_keys(cls: type = Cfg) -> list[str]:
+    """Every valid dotted key of the config class, for "Did you mean" suggestions."""
+    return [k for k, _, _ in iter_fields(cls)]
+
+
+def suggest(key: str, cls: type = Cfg) -> str:
+    """A "Did you mean ..." clause for an unknown dotted key ('' if nothing is close)."""
+    keys = all_keys(cls)
+    leaf = key.rsplit(".", 1)[-1]
+    close = difflib.get_close_matches(key, keys, n=1, cutoff=0.5)
+    if not close:
+        close = [k for k in keys if k.rsplit(".", 1)[-1] == leaf]
+    if not close:
+        by_leaf = {k.rsplit(".", 1)[-1]: k for k in keys}
+        leaves = difflib.get_close_matches(leaf, list(by_leaf), n=1, cutoff=0.6)
+        close = [by_leaf[leaves[0]]] if leaves else []
+    return f" Did you mean '{close[0]}'?" if close else ""
+
+
+def _range_text(meta: dict) -> str:
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    return f"a number in [{meta['lo']}, {meta['hi']}]"
+
+
+def check_value(key: str, value: Any, meta: dict) -> None:
+    """Raise ConfigError if ``value`` is outside the field's range or choices (a tensor is checked elementwise)."""
+    choices, lo, hi = meta.get("choices"), meta.get("lo"), meta.get("hi")
+    if choices is not None and value not in choices:
+        raise ConfigError(f"Config key '{key}' has the value {value!r}, but it must be {_range_text(meta)}. "
+                          f"Fix the YAML file or the '{key}=...' override.")
+    if lo is None and hi is None:
+        return
+    try:
+        vmin, vmax = float(min(value)), float(max(value))  # per-env tensors and sequences
+    except TypeError:
+        vmin = vmax = float(value)
+    if vmin != vmin or vmax != vmax or (lo is not None and vmin < lo) or (hi is not None and vmax > hi):
+        bad = vmin if (vmin != vmin or (lo is not None and vmin < lo)) else vmax
+        raise ConfigError(f"Config key '{key}' has the value {bad!r}, outside the allowed range: it must be "
+                          f"{_range_text(meta)}. Check the units in the field's doc (python -m marl_viv.train "
+                          f"--help) and fix the YAML file or the '{key}=...' override.")
+
+
+def validate(cfg: Any, prefix: str = "") -> None:
+    """Check every range-annotated field of a config dataclass instance, recursively."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        key = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            validate(value, key + ".")
+        elif f.metadata:
+            check_value(key, value, f.metadata)
+
+
+def _friendly(err: Exception, source: str) -> ConfigError:
+    """Turn an omegaconf exception into a one-paragraph ConfigError."""
+    key = getattr(err, "full_key", None) or "?"
+    msg = str(err).splitlines()[0]
+    if "not in" in msg or "Key '" in msg and "not" in msg:
+        return ConfigError(f"Unknown config key '{key}' in {source}.{suggest(key)} "
+                           f"Run 'python -m marl_viv.train --help' for the list of keys.")
+    value = getattr(err, "value", None) if hasattr(err, "value") else None
+    return ConfigError(f"Config key '{key}' in {source} has an invalid value"
+                       f"{'' if value is None else f' {value!r}'}: {msg}. Give a value of the field's type "
+                       f"(see 'python -m marl_viv.train --help').")
+
+
+def load_config(files: Sequence[str | Path] = (), overrides: Sequence[str] = (), base: Any = None) -> Cfg:
+    """Build a validated :class:`Cfg` from YAML files (merged in order) and ``key=value`` overrides.
+
+    Args:
+        files: YAML paths, or names of files in ``configs/`` (``"fully_actuated"`` -> ``configs/fully_actuated.yaml``).
+        overrides: dotted ``key=value`` strings, applied last.
+        base: an optional starting config (a Cfg or a plain nested dict) instead of the defaults.
+
+    Raises:
+        ConfigError: unknown key (with the closest valid key), wrong type, out-of-range value, missing file.
+    """
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    schema = OmegaConf.structured(Cfg)
+    try:
+        if base is not None:
+            schema = OmegaConf.merge(schema, OmegaConf.structured(base) if dataclasses.is_dataclass(base) else base)
+    except OmegaConfBaseException as err:
+        raise _friendly(err, "the base config") from None
+    for f in files:
+        path = resolve_config_path(f)
+        try:
+            schema = OmegaConf.merge(schema, OmegaConf.load(path))
+        except OmegaConfBaseException as err:
+            raise _friendly(err, str(path)) from None
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"The override {item!r} is not of the form key=value (for example plant.u_reduced=7)."
+                              f"{suggest(item)}")
+        key, value = item.split("=", 1)
+        try:
+            schema = OmegaConf.merge(schema, OmegaConf.from_dotlist([f"{key}={value}"]))
+        except OmegaConfBaseException as err:
+            raise _friendly(err, f"the override '{item}'") from None
+    cfg = OmegaConf.to_object(schema)
+    validate(cfg)
+    return cfg
+
+
+def resolve_config_path(name: str | Path) -> Path:
+    """A YAML path from a file path or a bare name of a file in ``configs/``; ConfigError lists the choices."""
+    path = Path(name)
+    if path.suffix in (".yaml", ".yml") and path.exists():
+        return path
+    cand = CONFIG_DIR / f"{name}.yaml"
+    if cand.exists():
+        return cand
+    avail = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+    close = difflib.get_close_matches(str(name), avail, n=1)
+    raise ConfigError(f"No config file {str(name)!r}: it is neither a YAML path nor a name in configs/. "
+                      f"Available: {', '.join(avail) or '(none)'}.{f' Did you mean {close[0]!r}?' if close else ''}")
+
+
+def to_yaml(cfg: Any) -> str:
+    """The resolved config as YAML text (for run directories)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_yaml(OmegaConf.structured(cfg))

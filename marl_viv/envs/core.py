@@ -1,0 +1,307 @@
+"""The batched environment core: the only place that defines the tandem-cylinder control task.
+
+Every view (PettingZoo, Gymnasium, rsl-rl, Stable-Baselines3) is a thin adapter over :class:`TandemCore`. Tensors
+have ``num_envs`` as their first dimension.
+
+Observation (the paper's): the last T control steps (``obs.history``, default 15) of four channels, oldest first,
+as four contiguous blocks of T values each:
+
+=========  ==================  ==============================================  ============
+block      indices             quantity                                        units
+=========  ==================  ==============================================  ============
+0          ``[0, T)``          Y_u/D, measured upstream displacement           D
+1          ``[T, 2T)``         Y_d/D, measured downstream displacement         D
+2          ``[2T, 3T)``        a_u, upstream PWM command (after clipping)      [-1, 1]
+3          ``[3T, 4T)``        a_d, downstream PWM command (0 if underactuated)  [-1, 1]
+=========  ==================  ==============================================  ============
+
+Local observation of agent i (multi-agent): its own Y_i/D and a_i blocks (``2T``), plus the neighbour's Y/D block
+when ``obs.include_neighbour`` (``3T``). The global state for a centralised critic is the joint observation.
+
+Reward: ``r = -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D)``, RMS over the last N_w measured samples (``reward.window``);
+one shared team reward in the multi-agent case.
+
+Episodes: ``env.episode_steps`` steps (256 = 25.6 s), ended by truncation; ``terminated`` only for a safety abort
+(|Y/D| > ``env.safety_limit``). At episode end the plant follows ``env.reset_plant``: ``never`` (runs on, as the
+rig), ``uncontrolled`` (developed uncontrolled state) or ``randomised`` (a pre-warmed randomised parameter set).
+
+Metrics, per finished episode and cylinder: RMS(Y/D), Delta = 1 - RMS / RMS_baseline (the uncontrolled RMS of the
+same parameters, from the plant's reset bank), mean and dominant frequency of each motor's rpm (FFT), phase lag of
+the downstream motor behind the upstream one (Hilbert transform), fraction of saturated commands.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from marl_viv.config import Cfg
+from marl_viv.errors import ActionError
+from marl_viv.plant import SurrogatePlant
+from marl_viv.plant import rng
+
+ARRANGEMENT_OFFSET = {"inline": 0.0, "staggered": 1.0}
+AGENT_NAMES = ("cylinder_0", "cylinder_1")
+Y_BOUND = 10.0              # observation-space bound of Y/D [D]; the safety abort acts well before
+SATURATION = 0.99           # |a| at or above this counts as a saturated command
+_STREAM_POOL = 11
+# Domain-randomisation ranges (surrogate-model.md §6 item 1): (field, kind, low, high); kind "rel" scales the
+# nominal value, "abs" adds to it.
+RANDOMISATION = (
+    ("fn_up_hz", "rel", 0.97, 1.03), ("fn_down_hz", "rel", 0.97, 1.03), ("zeta_up", "rel", 0.5, 2.0),
+    ("zeta_down", "rel", 0.5, 2.0), ("motor_tau_s", "abs_set", 0.05, 0.10), ("motor_max_rpm_up", "rel", 0.9, 1.1),
+    ("motor_max_rpm_down", "rel", 0.9, 1.1), ("motor_deadband", "abs_set", 0.0, 0.1), ("u_reduced", "abs", -0.3, 0.3),
+    ("lift_cl0", "rel", 0.9, 1.1), ("magnus_k", "rel", 0.7, 1.3), ("rotation_forcing_cr", "rel", 0.5, 1.5),
+    ("convection_cv", "rel", 0.85, 1.15), ("cancellation_beta", "rel", 0.5, 1.5), ("sensor_noise_std", "rel", 0.5, 3.0),
+)
+
+
+@dataclass
+class CoreStep:
+    """The result of :meth:`TandemCore.step` (before any auto-reset).
+
+    Attributes:
+        obs: joint observation after the step. Shape (num_envs, 4T).
+        reward: team reward. Shape (num_envs,).
+        terminated: safety abort. Shape (num_envs,), bool.
+        truncated: time limit reached (and not terminated). Shape (num_envs,), bool.
+        episode: metrics of the episodes that ended at this step (``done`` envs only): name -> Shape (M,) or
+            (M, 2), with ``episode["env_ids"]`` their indices; empty if no episode ended.
+    """
+
+    obs: torch.Tensor
+    reward: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+    episode: dict
+
+
+class TandemCore:
+    """Batched tandem-cylinder task over a :class:`SurrogatePlant` (or any plant with its API).
+
+    Args:
+        cfg: the root config (plant, env, obs, reward, seed).
+        plant: an optional plant (for example the rig adapter); default: a SurrogatePlant built from ``cfg``.
+    """
+
+    def __init__(self, cfg: Cfg, plant=None):
+        self.cfg = cfg
+        env = cfg.env
+        self.num_envs = env.num_envs
+        self.device = torch.device(env.device)
+        self.actuated = 2 if env.actuation == "fully_actuated" else 1
+        self.agents = list(AGENT_NAMES[: self.actuated])
+        self.history = cfg.obs.history
+        self.window = cfg.reward.window
+        self.episode_steps = env.episode_steps
+        offset = cfg.plant.offset_over_d if env.arrangement == "custom" else ARRANGEMENT_OFFSET[env.arrangement]
+        self.nominal = {"offset_over_d": offset}
+        self.plant = plant or SurrogatePlant(cfg.plant, num_envs=self.num_envs, device=self.device,
+                                             per_env=self.nominal, seed=cfg.seed)
+        self.dtype = self.plant.dtype
+        n, t = self.num_envs, self.history
+        self.hist = torch.zeros(n, 4, t, dtype=self.dtype, device=self.device)   # channels x time, oldest first
+        self.ywin = torch.zeros(n, self.window, 2, dtype=self.dtype, device=self.device)
+        self.ep_len = torch.zeros(n, dtype=torch.long, device=self.device)
+        self.ep_y = torch.zeros(n, self.episode_steps, 2, dtype=self.dtype, device=self.device)
+        self.ep_rpm = torch.zeros_like(self.ep_y)
+        self.ep_sat = torch.zeros(n, 2, dtype=self.dtype, device=self.device)
+        self.ep_reward = torch.zeros(n, dtype=self.dtype, device=self.device)
+        self.baseline = torch.ones(n, 2, dtype=self.dtype, device=self.device)
+        self._pool = None
+        self.last_action = torch.zeros(n, 2, dtype=self.dtype, device=self.device)
+
+    # ---------------------------------------------------------------------------------------------- dimensions
+    @property
+    def obs_dim(self) -> int:
+        """Joint observation size 4T (also the global state size)."""
+        return 4 * self.history
+
+    @property
+    def local_obs_dim(self) -> int:
+        """Per-agent observation size: 2T, or 3T with the neighbour's displacement."""
+        return (3 if self.cfg.obs.include_neighbour else 2) * self.history
+
+    # ---------------------------------------------------------------------------------------------- observations
+    def observation(self) -> torch.Tensor:
+        """Joint observation (blocks Y_u, Y_d, a_u, a_d; oldest first). Shape (num_envs, 4T)."""
+        return self.hist.reshape(self.num_envs, -1)
+
+    def local_observation(self, agent: int) -> torch.Tensor:
+        """Local observation of agent 0 (upstream) or 1 (downstream). Shape (num_envs, 2T or 3T)."""
+        own = [self.hist[:, agent], self.hist[:, 2 + agent]]
+        if self.cfg.obs.include_neighbour:
+            own.append(self.hist[:, 1 - agent])
+        return torch.cat(own, dim=1)
+
+    def state(self) -> torch.Tensor:
+        """Global state for a centralised critic (the joint observation). Shape (num_envs, 4T)."""
+        return self.observation()
+
+    # ---------------------------------------------------------------------------------------------- reset
+    def reset(self, seed: int | None = None) -> torch.Tensor:
+        """Reset every env: developed uncontrolled plant state, then T uncontrolled steps fill a real history.
+
+        Returns:
+            joint observation. Shape (num_envs, 4T).
+        """
+        ids = torch.arange(self.num_envs, device=self.device)
+        if seed is not None:
+            self.plant.reset(seed=seed, mode="initial")   # reseed every env stream (env k: seed + k)
+        if self.cfg.env.reset_plant == "randomised":
+            self._randomise(ids)
+        self.plant.reset(ids)
+        self._refresh_baseline(ids)
+        zeros = torch.zeros(self.num_envs, 2, dtype=self.dtype, device=self.device)
+        for _ in range(max(self.history, self.window)):
+            out = self.plant.step(zeros)
+            self._push(out.y_over_d, zeros)
+        self._clear_episode(ids)
+        return self.observation()
+
+    def reset_envs(self, done: torch.Tensor) -> None:
+        """Start new episodes for the ``done`` envs (bool mask (num_envs,)), following ``env.reset_plant``."""
+        ids = done.nonzero().flatten()
+        if ids.numel() == 0:
+            return
+        policy = self.cfg.env.reset_plant
+        if policy != "never":
+            if policy == "randomised":
+                self._randomise(ids)
+            out = self.plant.reset(ids)
+            self._refresh_baseline(ids)
+            self.hist[ids, 0:2] = out.y_over_d[ids].to(self.dtype)[:, :, None]      # constant history
+            self.hist[ids, 2:4] = 0.0
+            self.ywin[ids] = out.y_over_d[ids].to(self.dtype)[:, None, :]
+        self._clear_episode(ids)
+
+    def _clear_episode(self, ids: torch.Tensor) -> None:
+        self.ep_len[ids] = 0
+        self.ep_y[ids] = 0.0
+        self.ep_rpm[ids] = 0.0
+        self.ep_sat[ids] = 0.0
+        self.ep_reward[ids] = 0.0
+
+    def _refresh_baseline(self, ids: torch.Tensor) -> None:
+        self.baseline[ids] = self.plant.baseline_rms(ids).to(self.dtype)
+
+    def _randomise(self, ids: torch.Tensor) -> None:
+        """Draw a pre-warmed randomised parameter set per env (seeded by the env stream)."""
+        if self._pool is None:
+            m = self.cfg.env.randomised_pool
+            g = torch.Generator().manual_seed(self.cfg.seed + 7919)
+            base = self.cfg.plant
+            pool = {}
+            for name, kind, lo, hi in RANDOMISATION:
+                u = torch.rand(m, generator=g, dtype=torch.float64) * (hi - lo) + lo
+                nominal = float(getattr(base, name))
+                pool[name] = u * nominal if kind == "rel" else (u + nominal if kind == "abs" else u)
+            self._pool = pool
+        u = rng.uniform(self.plant.seeds[ids], self.plant.reset_count[ids], _STREAM_POOL)
+        pick = torch.clamp((u * self.cfg.env.randomised_pool).long(), max=self.cfg.env.randomised_pool - 1).cpu()
+        self.plant.set_params(ids, **{k: v[pick] for k, v in self._pool.items()})
+
+    # ---------------------------------------------------------------------------------------------- step
+    def joint_action(self, actions: torch.Tensor) -> torch.Tensor:
+        """Map the actuated commands (num_envs, 1 or 2) to the plant's (num_envs, 2) (a_d = 0 if underactuated)."""
+        a = torch.as_tensor(actions, device=self.device)
+        if a.ndim == 1 and self.actuated == 1 and a.shape[0] == self.num_envs:
+            a = a[:, None]
+        if a.shape != (self.num_envs, self.actuated):
+            raise ActionError(f"Action has shape {tuple(a.shape)}, expected ({self.num_envs}, {self.actuated}): "
+                              f"one PWM command in [-1, 1] per actuated motor ({', '.join(self.agents)}) per env "
+                              f"(env.actuation={self.cfg.env.actuation!r}).")
+        a = a.to(self.dtype)
+        if self.actuated == 1:
+            a = torch.cat((a, torch.zeros_like(a)), dim=1)
+        return a
+
+    def _push(self, y: torch.Tensor, a: torch.Tensor) -> None:
+        """Append one sample to the observation history and the RMS window (oldest dropped)."""
+        new = torch.cat((y.to(self.dtype), a), dim=1)                         # (N, 4)
+        self.hist = torch.cat((self.hist[:, :, 1:], new[:, :, None]), dim=2)
+        self.ywin = torch.cat((self.ywin[:, 1:], y.to(self.dtype)[:, None]), dim=1)
+
+    def reward(self) -> torch.Tensor:
+        """Team reward -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D). Shape (num_envs,)."""
+        rms = self.ywin.pow(2).mean(1).sqrt()                                    # (N, 2)
+        return -(self.cfg.reward.w_u * rms[:, 0] + self.cfg.reward.w_d * rms[:, 1])
+
+    def step(self, actions: torch.Tensor) -> CoreStep:
+        """Apply the actuated commands, advance the plant 0.1 s, compute reward, episode flags and metrics.
+
+        Args:
+            actions: PWM commands of the actuated motors. Shape (num_envs, 2) fully actuated, (num_envs, 1)
+                underactuated. Out-of-range values are clipped (and counted by the plant); NaN is an error.
+        """
+        a = self.joint_action(actions)
+        out = self.plant.step(a)
+        a = a.clamp(-1.0, 1.0)
+        self.last_action = a
+        self._push(out.y_over_d, a)
+        r = self.reward()
+        k = self.ep_len.clamp(max=self.episode_steps - 1)
+        rows = torch.arange(self.num_envs, device=self.device)
+        self.ep_y[rows, k] = out.y_over_d.to(self.dtype)
+        self.ep_rpm[rows, k] = out.rpm.to(self.dtype)
+        self.ep_sat += (a.abs() >= SATURATION).to(self.dtype)
+        self.ep_reward += r
+        self.ep_len += 1
+        terminated = (out.y_over_d.abs() > self.cfg.env.safety_limit).any(1)
+        truncated = (self.ep_len >= self.episode_steps) & ~terminated
+        done = terminated | truncated
+        episode = self.episode_metrics(done) if bool(done.any()) else {}
+        return CoreStep(self.observation(), r, terminated, truncated, episode)
+
+    # ---------------------------------------------------------------------------------------------- metrics
+    def episode_metrics(self, done: torch.Tensor) -> dict:
+        """Metrics of the episodes of the ``done`` envs (batched over them), see the module docstring."""
+        ids = done.nonzero().flatten()
+        length = self.ep_len[ids].clamp(min=1)
+        valid = (torch.arange(self.episode_steps, device=self.device)[None] < length[:, None]).to(self.dtype)
+        y, rpm = self.ep_y[ids], self.ep_rpm[ids]
+        rms = ((y.pow(2) * valid[..., None]).sum(1) / length[:, None]).sqrt()
+        mean_rpm = (rpm * valid[..., None]).sum(1) / length[:, None]
+        freq, phase = spectral_diagnostics(rpm, valid, self.plant.control_dt)
+        return {
+            "env_ids": ids, "length": length, "reward": self.ep_reward[ids], "rms": rms,
+            "delta": 1.0 - rms / self.baseline[ids], "mean_rpm": mean_rpm, "dominant_freq_hz": freq,
+            "phase_deg": phase, "saturated": self.ep_sat[ids] / length[:, None],
+        }
+
+
+def spectral_diagnostics(rpm: torch.Tensor, valid: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Dominant actuation frequency (FFT) of each motor and the downstream motor's phase lag (Hilbert transform).
+
+    Args:
+        rpm: motor speeds. Shape (M, L, 2).
+        valid: 1 for samples inside the episode, 0 after. Shape (M, L).
+        dt: sample period [s].
+
+    Returns:
+        (dominant frequency [Hz], Shape (M, 2); phase lag of motor 1 behind motor 0 in [0, 360) degrees, (M,)).
+    """
+    m, length, _ = rpm.shape
+    n_valid = valid.sum(1).clamp(min=1)
+    mean = (rpm * valid[..., None]).sum(1, keepdim=True) / n_valid[:, None, None]
+    x = ((rpm - mean) * valid[..., None]).double()
+    spec = torch.fft.rfft(x, dim=1)                                              # (M, F, 2)
+    power = spec.abs().pow(2)
+    power[:, 0] = 0.0
+    k = power.argmax(1).double()                                                 # (M, 2)
+    freq = k / (length * dt)
+    # analytic signal: zero negative frequencies, double positive ones (Hilbert transform by FFT)
+    full = torch.fft.fft(x, dim=1)
+    h = torch.zeros(length, dtype=torch.float64, device=rpm.device)
+    h[0] = 1.0
+    h[1:(length + 1) // 2] = 2.0
+    if length % 2 == 0:
+        h[length // 2] = 1.0
+    z = torch.fft.ifft(full * h[None, :, None], dim=1)
+    cross = (z[..., 0] * z[..., 1].conj() * valid.double()).sum(1)
+    phase = torch.remainder(torch.rad2deg(torch.angle(cross)), 360.0)
+    return freq.to(rpm.dtype), phase.to(rpm.dtype)
+
+
+__all__ = ["TandemCore", "CoreStep", "spectral_diagnostics", "AGENT_NAMES"]

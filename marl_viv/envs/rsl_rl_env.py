@@ -1,0 +1,73 @@
+"""rsl-rl view: a ``VecEnv`` over the batched :class:`TandemCore`, auto-reset inside ``step``.
+
+Observation groups (a TensorDict of batch size num_envs, float32):
+``policy`` (joint observation, 4T), ``critic`` (global state, 4T), and one group per actuated agent
+(``cylinder_0``, ``cylinder_1``: local observations) for decentralised actors. ``extras["time_outs"]`` marks
+truncations so PPO bootstraps them; ``extras["log"]`` carries episode metrics (means over finished episodes).
+"""
+
+from __future__ import annotations
+
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from marl_viv.config import Cfg
+from marl_viv.envs.core import TandemCore
+
+
+def episode_log(episode: dict, agents) -> dict[str, float]:
+    """Scalar means of finished-episode metrics under stable tag names (``/Episode/...``)."""
+    if not episode:
+        return {}
+    log = {"/Episode/reward": episode["reward"].mean(), "/Episode/phase_deg": episode["phase_deg"].mean()}
+    for j, cyl in enumerate(("upstream", "downstream")):
+        log[f"/Episode/rms_{cyl}"] = episode["rms"][:, j].mean()
+        log[f"/Episode/delta_{cyl}"] = episode["delta"][:, j].mean()
+        log[f"/Episode/mean_rpm_{cyl}"] = episode["mean_rpm"][:, j].mean()
+        log[f"/Episode/freq_hz_{cyl}"] = episode["dominant_freq_hz"][:, j].mean()
+        log[f"/Episode/saturated_{cyl}"] = episode["saturated"][:, j].mean()
+    return {k: float(v) for k, v in log.items()}
+
+
+class TandemRslRlEnv(VecEnv):
+    """rsl-rl VecEnv over a batched core.
+
+    Args:
+        cfg: root config (``env.num_envs`` sets the batch) or an existing core.
+    """
+
+    def __init__(self, cfg: Cfg | TandemCore):
+        self.core = cfg if isinstance(cfg, TandemCore) else TandemCore(cfg)
+        self.num_envs = self.core.num_envs
+        self.num_actions = self.core.actuated
+        self.max_episode_length = self.core.episode_steps
+        self.device = self.core.device
+        self.cfg = {"env": "tandem_viv_v0"}
+        self._obs = self.core.reset(seed=self.core.cfg.seed)
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        """Steps into the current episode. Shape (num_envs,)."""
+        return self.core.ep_len
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        self.core.ep_len[:] = value.to(self.core.ep_len)
+
+    def get_observations(self) -> TensorDict:
+        core = self.core
+        groups = {"policy": core.observation().float(), "critic": core.state().float()}
+        for i, name in enumerate(core.agents):
+            groups[name] = core.local_observation(i).float()
+        return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
+
+    def step(self, actions: torch.Tensor):
+        """Step, auto-reset finished episodes, and return (obs, rewards (N,), dones (N,), extras)."""
+        res = self.core.step(actions)
+        done = res.terminated | res.truncated
+        extras = {"time_outs": res.truncated, "log": episode_log(res.episode, self.core.agents)}
+        if res.episode:
+            extras["episode"] = res.episode
+            self.core.reset_envs(done)
+        return self.get_observations(), res.reward.float(), done.long(), extras
