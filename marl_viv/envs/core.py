@@ -110,6 +110,7 @@ class TandemCore:
         self.ep_reward = torch.zeros(n, dtype=self.dtype, device=self.device)
         self.baseline = torch.ones(n, 2, dtype=self.dtype, device=self.device)
         self._pool = None
+        self._started = False
         self.last_action = torch.zeros(n, 2, dtype=self.dtype, device=self.device)
 
     # ---------------------------------------------------------------------------------------------- dimensions
@@ -141,11 +142,19 @@ class TandemCore:
 
     # ---------------------------------------------------------------------------------------------- reset
     def reset(self, seed: int | None = None) -> torch.Tensor:
-        """Reset every env: developed uncontrolled plant state, then T uncontrolled steps fill a real history.
+        """Start new episodes in every env.
+
+        The first call, and any call with a seed, puts every plant into its developed uncontrolled state and runs
+        max(T, N_w) uncontrolled steps so the history is real. Later calls without a seed follow
+        ``env.reset_plant`` (with ``never`` the plant runs on, as the rig does: only the episode restarts).
 
         Returns:
             joint observation. Shape (num_envs, 4T).
         """
+        if seed is None and self._started:
+            self.reset_envs(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+            return self.observation()
+        self._started = True
         ids = torch.arange(self.num_envs, device=self.device)
         if seed is not None:
             self.plant.reset(seed=seed, mode="initial")   # reseed every env stream (env k: seed + k)

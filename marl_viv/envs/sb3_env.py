@@ -22,6 +22,7 @@ class TandemSB3VecEnv(VecEnv):
 
     def __init__(self, cfg: Cfg | TandemCore):
         self.core = cfg if isinstance(cfg, TandemCore) else TandemCore(cfg)
+        self.render_mode = None
         action_space = spaces.Box(-1.0, 1.0, shape=(self.core.actuated,), dtype=np.float32)
         super().__init__(self.core.num_envs, joint_space(self.core), action_space)
         self._actions = None

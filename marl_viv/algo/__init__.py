@@ -1,0 +1,1 @@
+"""Training glue: only what the libraries (rsl-rl, Stable-Baselines3) do not provide."""
