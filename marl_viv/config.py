@@ -203,6 +203,68 @@ class RewardCfg:
     """N_w, the sliding RMS window [control steps]."""
 
 
+ALGOS = ("sb3_ppo", "ppo", "mappo")
+
+
+@dataclass
+class TrainCfg:
+    """The trainer. Defaults are the paper's PPO settings; each algorithm's preset (ALGO_PRESETS) overrides some."""
+
+    algo: str = knob("ppo", choices=ALGOS)
+    """sb3_ppo: SB3 PPO, the paper's protocol; ppo: rsl-rl PPO on batched envs (joint action); mappo: one actor
+    per cylinder on its local observation, one critic on the global state."""
+    iterations: int = knob(150, 1, 10**7)
+    """Learning iterations (ppo, mappo): each collects num_steps_per_env steps from every env, then updates."""
+    episodes: int = knob(200, 1, 10**7)
+    """sb3_ppo: training budget in episodes of env.episode_steps (one PPO update per episode, as the paper)."""
+    num_steps_per_env: int = knob(64, 1, 10**6)
+    """Rollout length per env and iteration (ppo, mappo)."""
+    learning_rate: float = knob(2e-4, 1e-7, 1.0)
+    """Adam learning rate."""
+    hidden: list = knob(None, factory=lambda: [256, 256])
+    """Hidden layer sizes of actor and critic MLPs."""
+    activation: str = knob("tanh", choices=("tanh", "elu", "relu"))
+    """Activation of the MLPs."""
+    epochs: int = knob(10, 1, 1000)
+    """PPO epochs per update."""
+    mini_batches: int = knob(4, 1, 10**5)
+    """Mini-batches per epoch (ppo, mappo)."""
+    batch_size: int = knob(128, 1, 10**7)
+    """Mini-batch size (sb3_ppo)."""
+    gamma: float = knob(0.99, 0.0, 1.0)
+    """Discount factor."""
+    lam: float = knob(0.95, 0.0, 1.0)
+    """GAE lambda."""
+    clip: float = knob(0.2, 0.0, 10.0)
+    """PPO clip range."""
+    entropy_coef: float = knob(0.01, 0.0, 10.0)
+    """Entropy bonus coefficient."""
+    init_std: float = knob(1.0, 1e-3, 10.0)
+    """Initial standard deviation of the Gaussian policy."""
+    max_grad_norm: float = knob(0.5, 0.0, 1000.0)
+    """Gradient-norm clip."""
+    obs_normalization: bool = False
+    """Empirical observation normalisation in the actor and critic (ppo, mappo)."""
+    device: str = "cpu"
+    """Torch device of the learner (and of the plant): cpu or cuda."""
+    threads: int = knob(1, 1, 256)
+    """torch CPU threads (1 avoids erratic small-MLP timings on few cores)."""
+    save_interval: int = knob(10, 1, 10**7)
+    """Checkpoint every this many iterations (episodes for sb3_ppo)."""
+    eval_steps: int = knob(1000, 10, 10**6)
+    """Deterministic deployment length of evaluate (the paper: 1000 steps = 100 s)."""
+
+
+# Per-algorithm defaults, applied under the YAML files and the CLI overrides.
+ALGO_PRESETS = {
+    "sb3_ppo": {"env": {"num_envs": 1}, "train": {"algo": "sb3_ppo"}},
+    "ppo": {"env": {"num_envs": 256}, "train": {"algo": "ppo", "learning_rate": 1e-3, "epochs": 5, "hidden": [64, 64],
+                                                "entropy_coef": 0.0, "init_std": 0.5, "max_grad_norm": 1.0}},
+    "mappo": {"env": {"num_envs": 256}, "train": {"algo": "mappo", "learning_rate": 1e-3, "epochs": 5, "hidden": [64, 64],
+                                                  "entropy_coef": 0.0, "init_std": 0.5, "max_grad_norm": 1.0}},
+}
+
+
 @dataclass
 class Cfg:
     """Root configuration."""
@@ -215,6 +277,8 @@ class Cfg:
     """Observations."""
     reward: RewardCfg = field(default_factory=RewardCfg)
     """Rewards."""
+    train: TrainCfg = field(default_factory=TrainCfg)
+    """The trainer."""
     seed: int = knob(0, 0, 2**31 - 1)
     """Base seed; env k of a batch is seeded seed + k."""
 
@@ -277,6 +341,8 @@ def _range_text(meta: dict) -> str:
 def check_value(key: str, value: Any, meta: dict) -> None:
     """Raise ConfigError if ``value`` is outside the field's range or choices (a tensor is checked elementwise)."""
     choices, lo, hi = meta.get("choices"), meta.get("lo"), meta.get("hi")
+    if isinstance(value, list) and not value and (lo is not None or hi is not None):
+        raise ConfigError(f"Config key '{key}' is an empty list; give at least one value.")
     if choices is not None and value not in choices:
         raise ConfigError(f"Config key '{key}' has the value {value!r}, but it must be {_range_text(meta)}. "
                           f"Fix the YAML file or the '{key}=...' override.")

@@ -144,7 +144,7 @@ def test_rsl_rl_and_sb3_views_give_the_core_rewards():
         assert torch.equal(d_rsl.bool(), done) and np.array_equal(d_sb3, done.numpy())
         if bool(done.any()):
             saw_timeout = True
-            assert bool(extras["time_outs"].all()) and "/Episode/delta_upstream" in extras["log"]
+            assert bool(extras["time_outs"].all()) and "VIV/delta_upstream" in extras["log"]
             assert all(info["TimeLimit.truncated"] and "terminal_observation" in info for info in infos)
         core.reset_envs(done)
     assert saw_timeout

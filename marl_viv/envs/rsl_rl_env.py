@@ -16,18 +16,26 @@ from marl_viv.config import Cfg
 from marl_viv.envs.core import TandemCore
 
 
-def episode_log(episode: dict, agents) -> dict[str, float]:
-    """Scalar means of finished-episode metrics under stable tag names (``/Episode/...``)."""
+def episode_log(episode: dict, agents=None) -> dict[str, float]:
+    """Scalar means of finished-episode metrics under stable TensorBoard tags ``VIV/<metric>[_<cylinder>]``."""
     if not episode:
         return {}
-    log = {"/Episode/reward": episode["reward"].mean(), "/Episode/phase_deg": episode["phase_deg"].mean()}
+    log = {"VIV/reward": episode["reward"].mean(), "VIV/phase_deg": episode["phase_deg"].mean()}
     for j, cyl in enumerate(("upstream", "downstream")):
-        log[f"/Episode/rms_{cyl}"] = episode["rms"][:, j].mean()
-        log[f"/Episode/delta_{cyl}"] = episode["delta"][:, j].mean()
-        log[f"/Episode/mean_rpm_{cyl}"] = episode["mean_rpm"][:, j].mean()
-        log[f"/Episode/freq_hz_{cyl}"] = episode["dominant_freq_hz"][:, j].mean()
-        log[f"/Episode/saturated_{cyl}"] = episode["saturated"][:, j].mean()
+        log[f"VIV/rms_{cyl}"] = episode["rms"][:, j].mean()
+        log[f"VIV/delta_{cyl}"] = episode["delta"][:, j].mean()
+        log[f"VIV/mean_rpm_{cyl}"] = episode["mean_rpm"][:, j].mean()
+        log[f"VIV/freq_hz_{cyl}"] = episode["dominant_freq_hz"][:, j].mean()
+        log[f"VIV/saturated_{cyl}"] = episode["saturated"][:, j].mean()
     return {k: float(v) for k, v in log.items()}
+
+
+def observation_groups(core: TandemCore) -> TensorDict:
+    """The observation TensorDict of a core: policy, critic, and one group per actuated agent (float32)."""
+    groups = {"policy": core.observation().float(), "critic": core.state().float()}
+    for i, name in enumerate(core.agents):
+        groups[name] = core.local_observation(i).float()
+    return TensorDict(groups, batch_size=[core.num_envs], device=core.device)
 
 
 class TandemRslRlEnv(VecEnv):
@@ -56,18 +64,14 @@ class TandemRslRlEnv(VecEnv):
         self.core.ep_len[:] = value.to(self.core.ep_len)
 
     def get_observations(self) -> TensorDict:
-        core = self.core
-        groups = {"policy": core.observation().float(), "critic": core.state().float()}
-        for i, name in enumerate(core.agents):
-            groups[name] = core.local_observation(i).float()
-        return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
+        return observation_groups(self.core)
 
     def step(self, actions: torch.Tensor):
         """Step, auto-reset finished episodes, and return (obs, rewards (N,), dones (N,), extras)."""
         res = self.core.step(actions)
         done = res.terminated | res.truncated
-        extras = {"time_outs": res.truncated, "log": episode_log(res.episode, self.core.agents)}
+        # only "log": rsl-rl's logger prefers extras["episode"] and would average its per-cylinder tensors together
+        extras = {"time_outs": res.truncated, "log": episode_log(res.episode)}
         if res.episode:
-            extras["episode"] = res.episode
             self.core.reset_envs(done)
         return self.get_observations(), res.reward.float(), done.long(), extras

@@ -61,6 +61,29 @@ def _step_function(compile_: bool, num_envs: int):
     return _COMPILED[key]
 
 
+def sensor_model(x: torch.Tensor, p: torch.Tensor, seeds: torch.Tensor, counter: torch.Tensor):
+    """Measured (Y/D (N, 2), rpm (N, 2)) from the state (15, N): noise from the per-env streams, quantisation."""
+    r = dyn._Rows(p)
+    y = x[[0, 4]].T.to(torch.float64)
+    noise = torch.stack([rng.normal(seeds, counter, c) for c in (0, 1)], dim=1)
+    y = y + noise * r.sensor_noise_std.to(torch.float64)[:, None]
+    q = r.sensor_quant.to(torch.float64)[:, None]
+    y = torch.where(q > 0, torch.round(y / torch.where(q > 0, q, 1.0)) * q, y)
+    rpm = x[[8, 9]].T.to(torch.float64) / dyn.RPM_TO_RAD_S
+    rq = r.rpm_quant.to(torch.float64)[:, None]
+    rpm = torch.where(rq > 0, torch.round(rpm / torch.where(rq > 0, rq, 1.0)) * rq, rpm)
+    return y.to(x.dtype), rpm.to(x.dtype)
+
+
+def _sensor_function(compile_: bool):
+    """The sensor model, fused (it is ~100 tiny integer and float ops: launch-bound at small batches)."""
+    if not compile_:
+        return sensor_model
+    if "sensor" not in _COMPILED:
+        _COMPILED["sensor"] = torch.compile(sensor_model, dynamic=True, fullgraph=True)
+    return _COMPILED["sensor"]
+
+
 def _chunk(substeps: int, most: int = 5) -> int:
     """The largest divisor of ``substeps`` that is at most ``most``."""
     return max(c for c in range(1, most + 1) if substeps % c == 0)
@@ -108,6 +131,7 @@ class SurrogatePlant:
         for i, name in enumerate(dyn.PHYSICAL_FIELDS):
             self.p[i] = float(getattr(cfg, name))
         self._fn = _step_function(cfg.compile, num_envs)
+        self._sensor_fn = _sensor_function(cfg.compile)
         self.x = torch.zeros(dyn.NUM_STATE, num_envs, dtype=self.dtype, device=self.device)
         self.buf = torch.zeros(dyn.NUM_DELAYED, 1, num_envs, dtype=self.dtype, device=self.device)
         self.head = 0
@@ -196,15 +220,8 @@ class SurrogatePlant:
 
     def _measure(self) -> PlantStep:
         """Sensor model (spec §2.7): y_obs = round((y + n)/dq) dq, n ~ N(0, sigma^2); rpm quantised."""
-        y = self.x[[0, 4]].T.to(torch.float64)
-        noise = torch.stack([rng.normal(self.seeds, self.step_count, c) for c in (0, 1)], dim=1)
-        y = y + noise * self.params("sensor_noise_std").to(torch.float64)[:, None]
-        q = self.params("sensor_quant").to(torch.float64)[:, None]
-        y = torch.where(q > 0, torch.round(y / torch.where(q > 0, q, 1.0)) * q, y)
-        rpm = self.x[[8, 9]].T.to(torch.float64) / dyn.RPM_TO_RAD_S
-        rq = self.params("rpm_quant").to(torch.float64)[:, None]
-        rpm = torch.where(rq > 0, torch.round(rpm / torch.where(rq > 0, rq, 1.0)) * rq, rpm)
-        return PlantStep(y.to(self.dtype), rpm.to(self.dtype), self.control_dt)
+        y, rpm = self._sensor_fn(self.x, self.p, self.seeds, self.step_count)
+        return PlantStep(y, rpm, self.control_dt)
 
     def step(self, action: torch.Tensor) -> PlantStep:
         """Apply PWM commands for one control step (0.1 s) and measure.

@@ -1,0 +1,175 @@
+"""``python -m marl_viv.evaluate RUN_DIR``: deploy the frozen policy as the paper did, write eval.json and figures.
+
+Protocol: deterministic mean action for ``train.eval_steps`` (1000) steps, starting from the developed
+uncontrolled state; Delta_i = 1 - RMS_controlled / RMS_uncontrolled with the controlled RMS over the last 40 s and
+the uncontrolled baseline of the same plant (the last 30 s of 120 s without control). Also: dominant frequency of
+each motor's rpm (FFT) and the downstream motor's phase lag (Hilbert transform) over the last 40 s, mean rpm, and
+the fraction of saturated commands. Figures: displacement.png, rpm.png, rpm_psd.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+from pathlib import Path
+
+import torch
+
+from marl_viv.cli import cpu_threads, run_cli
+from marl_viv.config import load_config
+from marl_viv.envs.core import SATURATION, TandemCore, spectral_diagnostics
+from marl_viv.errors import ConfigError
+
+TAIL_S = 40.0
+
+
+def deploy(cfg, act, steps: int, seed: int = 12345) -> dict:
+    """Run ``act`` (core -> actions (num_envs, num_actions)) for ``steps`` steps on a fresh core.
+
+    Returns:
+        metrics (floats, per cylinder lists) and the traces ``t`` (steps,), ``y`` (steps, 2), ``rpm`` (steps, 2),
+        ``a`` (steps, 2) of env 0.
+    """
+    ecfg = copy.deepcopy(cfg)
+    ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.reset_plant = 1, steps + 1, "never"
+    core = TandemCore(ecfg)
+    core.reset(seed=seed)
+    ys, rpms, acts = [], [], []
+    for _ in range(steps):
+        a = act(core)
+        res = core.step(a)
+        ys.append(core.ywin[0, -1].double().clone())
+        rpms.append(core.plant.rpm[0].double().clone())
+        acts.append(core.last_action[0].double().clone())
+        if bool(res.terminated[0]):
+            break
+    y, rpm, a = torch.stack(ys), torch.stack(rpms), torch.stack(acts)
+    tail = min(len(y), int(round(TAIL_S / core.plant.control_dt)))
+    rms = y[-tail:].pow(2).mean(0).sqrt()
+    base = core.plant.baseline_rms()[0].double()
+    freq, phase = spectral_diagnostics(rpm[-tail:][None], torch.ones(1, tail, dtype=torch.float64),
+                                       core.plant.control_dt)
+    return {
+        "delta_u": float(1 - rms[0] / base[0]), "delta_d": float(1 - rms[1] / base[1]),
+        "rms": rms.tolist(), "baseline_rms": base.tolist(), "dominant_freq_hz": freq[0].tolist(),
+        "phase_deg": float(phase[0]), "mean_rpm": rpm[-tail:].mean(0).tolist(),
+        "saturated": (a[-tail:].abs() >= SATURATION).double().mean(0).tolist(), "steps": len(y),
+        "terminated": len(y) < steps, "actuation": cfg.env.actuation, "arrangement": cfg.env.arrangement,
+        "_traces": {"t": (torch.arange(len(y)) * core.plant.control_dt).tolist(), "y": y.tolist(),
+                    "rpm": rpm.tolist(), "a": a.tolist()},
+    }
+
+
+def figures(result: dict, out_dir: Path) -> list[Path]:
+    """The paper's deployment figures: displacement histories, motor rpm, PSD of motor speed (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from scipy.signal import welch
+
+    tr = result["_traces"]
+    t, y, rpm = np.array(tr["t"]), np.array(tr["y"]), np.array(tr["rpm"])
+    names = ("upstream", "downstream")
+    paths = []
+    fig, axes = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True)
+    for j, ax in enumerate(axes):
+        ax.plot(t, y[:, j], lw=0.8, color=("tab:red", "tab:blue")[j])
+        ax.set_ylabel(f"Y/D {names[j]}")
+        ax.grid(alpha=0.3)
+    axes[0].set_title(f"Deployment: Delta_u = {100 * result['delta_u']:.1f} %, Delta_d = {100 * result['delta_d']:.1f} %")
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    paths.append(out_dir / "displacement.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    for j in range(2):
+        ax.plot(t, rpm[:, j], lw=0.8, label=names[j])
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("motor speed [rpm]")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(out_dir / "rpm.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    tail = min(len(t), int(TAIL_S * 10))
+    for j in range(2):
+        f, p = welch(rpm[-tail:, j] - rpm[-tail:, j].mean(), fs=10.0, nperseg=min(256, tail))
+        ax.semilogy(f, p + 1e-12, label=names[j])
+    ax.set_xlabel("f [Hz]")
+    ax.set_ylabel("PSD of motor speed [rpm^2/Hz]")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(out_dir / "rpm_psd.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def load_run(run: Path):
+    """(cfg, trainer with the newest checkpoint loaded) of a run directory."""
+    from marl_viv import run_dir
+
+    if not (run / "config.yaml").exists():
+        raise ConfigError(f"{str(run)!r} is not a run directory (no config.yaml). Pass the directory that "
+                          f"python -m marl_viv.train created (see its --run-dir).")
+    cfg = load_config(files=[run / "config.yaml"])
+    small = copy.deepcopy(cfg)
+    small.env.num_envs = 1
+    if cfg.train.algo == "sb3_ppo":
+        from marl_viv.algo.sb3_trainer import SB3Trainer
+
+        tr = SB3Trainer(small)
+        tr.load(run_dir.latest_checkpoint(run, ".zip"))
+    else:
+        from marl_viv.algo.rsl_trainer import RslTrainer
+
+        tr = RslTrainer(small)
+        tr.load(run_dir.latest_checkpoint(run, ".pt"), parts=("actor",))
+    return cfg, tr
+
+
+def policy_for_core(cfg, trainer):
+    """A ``core -> actions`` function of a trainer's deterministic policy."""
+    pol = trainer.policy()
+    if cfg.train.algo == "sb3_ppo":
+        return lambda core: pol(core.observation())
+    from marl_viv.envs.rsl_rl_env import observation_groups
+
+    return lambda core: pol(observation_groups(core))
+
+
+def evaluate_run(run: Path, steps: int | None = None, seed: int = 12345, plots: bool = True) -> dict:
+    """Deploy a run's newest policy; write eval.json (and the PNGs) into the run directory."""
+    from marl_viv.run_dir import atomic_write_text
+
+    cfg, tr = load_run(run)
+    res = deploy(cfg, policy_for_core(cfg, tr), steps or cfg.train.eval_steps, seed)
+    if plots:
+        figures(res, run)
+    out = {k: v for k, v in res.items() if not k.startswith("_")}
+    atomic_write_text(run / "eval.json", json.dumps(out, indent=2))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m marl_viv.evaluate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("run", help="run directory written by python -m marl_viv.train")
+    ap.add_argument("--steps", type=int, default=None, help="deployment length (default: train.eval_steps)")
+    ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--no-plots", action="store_true")
+    args = ap.parse_args(argv)
+    cpu_threads()
+    out = evaluate_run(Path(args.run), args.steps, args.seed, not args.no_plots)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)

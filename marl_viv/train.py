@@ -1,0 +1,205 @@
+"""``python -m marl_viv.train``: train a controller on the embedded surrogate.
+
+Examples::
+
+    python -m marl_viv.train --config fully_actuated --algo ppo
+    python -m marl_viv.train --config fully_actuated --algo sb3_ppo train.episodes=200
+    python -m marl_viv.train --config underactuated_inline_asym --algo ppo reward.w_u=0.3 train.iterations=300
+    python -m marl_viv.train --resume runs/fully_actuated-ppo-20261213-081500
+
+The run directory holds config.yaml, version.txt, TensorBoard events, checkpoints/ckpt-<n>, summary.json and,
+after training, eval.json and the deployment figures (python -m marl_viv.evaluate). Ctrl-C (or SIGTERM) finishes the
+current iteration, writes a checkpoint and exits 130; --resume continues with the same iteration counter, optimiser
+and normaliser state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+from marl_viv.cli import cpu_threads, run_cli
+from marl_viv.config import ALGO_PRESETS, Cfg, field_docs, iter_fields, load_config
+from marl_viv.errors import ConfigError
+
+
+def config_help() -> str:
+    """Every config key with its default and docstring (for --help)."""
+    lines = ["config keys (override any with KEY=VALUE):"]
+    for key, f, owner in iter_fields(Cfg):
+        doc = field_docs(owner).get(f.name, "")
+        default = f.default_factory() if callable(getattr(f, "default_factory", None)) and \
+            f.default_factory is not __import__("dataclasses").MISSING else f.default
+        lines.append(f"  {key} = {default!r}\n      {doc}")
+    return "\n".join(lines)
+
+
+def parse(argv):
+    ap = argparse.ArgumentParser(prog="python -m marl_viv.train", description=__doc__.split("\n\n")[0],
+                                 epilog=config_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="fully_actuated", help="a file in configs/ (or a YAML path)")
+    ap.add_argument("--algo", choices=sorted(ALGO_PRESETS), default=None, help="trainer (default: train.algo)")
+    ap.add_argument("--rig", default="surrogate", help="plant: 'surrogate' (the embedded model)")
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--run-dir", default=None, help="run directory (default runs/<config>-<algo>-<time>)")
+    ap.add_argument("--resume", default=None, metavar="RUN", help="continue an interrupted run")
+    ap.add_argument("--no-eval", action="store_true", help="skip the deterministic deployment at the end")
+    ap.add_argument("overrides", nargs="*", help="KEY=VALUE config overrides")
+    return ap.parse_args(argv)
+
+
+def resolve(args) -> tuple[Cfg, Path, bool]:
+    """(config, run directory, resuming?) from the arguments; validates everything before any file is written."""
+    if args.rig != "surrogate":
+        raise ConfigError(f"--rig {args.rig!r}: only the embedded surrogate ('surrogate') is available in this "
+                          f"version; the serial rig adapter and its emulator are not built yet.")
+    if args.resume:
+        run = Path(args.resume)
+        if not (run / "config.yaml").exists():
+            raise ConfigError(f"--resume {str(run)!r}: no config.yaml there, so it is not a marl_viv run directory.")
+        cfg = load_config(files=[run / "config.yaml"], overrides=args.overrides)
+        return cfg, run, True
+    algo = args.algo
+    if algo is None:
+        algo = load_config(files=[args.config]).train.algo
+    dotlist = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
+    cfg = load_config(files=[args.config], overrides=dotlist + [f"train.algo={algo}"], base=ALGO_PRESETS[algo])
+    run = Path(args.run_dir) if args.run_dir else None
+    return cfg, run or __import__("marl_viv.run_dir", fromlist=["x"]).default_name(args.config, algo), False
+
+
+def hyperparameter_text(cfg: Cfg) -> str:
+    """A markdown table of every config key, for TensorBoard's text tab (CleanRL style)."""
+    from dataclasses import asdict
+
+    rows = []
+
+    def walk(d, prefix=""):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                walk(v, f"{prefix}{k}.")
+            else:
+                rows.append(f"|{prefix}{k}|{v}|")
+    walk(asdict(cfg))
+    return "|key|value|\n|-|-|\n" + "\n".join(rows)
+
+
+class StopFlag:
+    """SIGINT/SIGTERM set a flag; the trainer stops after the current iteration. A second signal exits at once."""
+
+    def __init__(self):
+        self.signum = None
+        self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handle(self, signum, frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        print("\nstopping after this iteration (signal again to abort without a checkpoint)", file=sys.stderr)
+
+    def restore(self):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def status(it: int, total: int, tr, t0: float, done0: int) -> str:
+    log = tr.last_log
+    elapsed = time.time() - t0
+    eta = elapsed / max(it - done0, 1) * (total - it)
+    return (f"[{it}/{total}] episodes {tr.episodes}  reward {log.get('VIV/reward', float('nan')):8.2f}  "
+            f"Delta_u {100 * log.get('VIV/delta_upstream', float('nan')):6.1f}%  "
+            f"Delta_d {100 * log.get('VIV/delta_downstream', float('nan')):6.1f}%  "
+            f"{log.get('steps_per_s', tr.env_steps / max(elapsed, 1e-9)):8.0f} steps/s  ETA {eta:5.0f}s")
+
+
+def train_rsl(cfg: Cfg, run: Path, resume: bool, stop: StopFlag) -> dict:
+    from marl_viv.algo.rsl_trainer import RslTrainer
+    from marl_viv.run_dir import checkpoints, latest_checkpoint
+
+    tr = RslTrainer(cfg, run)
+    if resume:
+        loaded = tr.load(latest_checkpoint(run, ".pt"))
+        tr.restore_counters(loaded)
+    else:
+        import contextlib
+        import io
+
+        with contextlib.redirect_stdout(io.StringIO()):
+            tr.runner.logger.init_logging_writer()
+        tr.runner.logger.writer.add_text("hyperparameters", hyperparameter_text(cfg))
+    t0, start = time.time(), tr.iteration
+    total = cfg.train.iterations
+    while tr.iteration < total and stop.signum is None:
+        tr.iterate()
+        print(status(tr.iteration, total, tr, t0, start), flush=True)
+        if tr.iteration % cfg.train.save_interval == 0 or tr.iteration == total or stop.signum is not None:
+            tr.save(run / "checkpoints" / f"ckpt-{tr.iteration}.pt")
+    if not checkpoints(run, ".pt"):
+        tr.save(run / "checkpoints" / f"ckpt-{tr.iteration}.pt")
+    tr.close()
+    return {"iterations": tr.iteration, "episodes": tr.episodes, "env_steps": tr.env_steps,
+            "wall_s": round(time.time() - t0, 2), "last_log": tr.last_log}
+
+
+def train_sb3(cfg: Cfg, run: Path, resume: bool, stop: StopFlag) -> dict:
+    from marl_viv.algo.sb3_trainer import SB3Trainer
+    from marl_viv.run_dir import latest_checkpoint
+
+    tr = SB3Trainer(cfg, run)
+    if resume:
+        ckpt = latest_checkpoint(run, ".zip")
+        tr.load(ckpt)
+        tr.episodes = int(ckpt.stem.split("-")[1].split(".")[0])
+    else:
+        from torch.utils.tensorboard import SummaryWriter
+
+        with SummaryWriter(str(run)) as w:
+            w.add_text("hyperparameters", hyperparameter_text(cfg))
+    t0, start = time.time(), tr.episodes
+    total = cfg.train.episodes
+
+    def on_episode(t):
+        print(status(t.episodes, total, t, t0, start), flush=True)
+        if t.episodes % cfg.train.save_interval == 0 or t.episodes >= total or stop.signum is not None:
+            t.stop_requested = t.stop_requested or stop.signum is not None
+            t.save(run / "checkpoints" / f"ckpt-{t.episodes}.zip")
+    tr.on_episode = on_episode
+    if tr.episodes < total:
+        tr.learn(total - tr.episodes)
+    tr.save(run / "checkpoints" / f"ckpt-{tr.episodes}.zip")
+    return {"episodes": tr.episodes, "env_steps": tr.env_steps, "wall_s": round(time.time() - t0, 2),
+            "last_log": tr.last_log}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from marl_viv import run_dir
+
+    args = parse(argv)
+    cfg, run, resume = resolve(args)
+    cpu_threads(cfg.train.device, cfg.train.threads)
+    if not resume:
+        run_dir.create(run, cfg, extra={"argv": sys.argv[1:] if argv is None else argv, "config": args.config})
+    print(f"run directory: {run}", flush=True)
+    stop = StopFlag()
+    try:
+        fn = train_sb3 if cfg.train.algo == "sb3_ppo" else train_rsl
+        summary = fn(cfg, run, resume, stop)
+    finally:
+        stop.restore()
+    summary.update({"algo": cfg.train.algo, "config": str(args.config), "interrupted": stop.signum is not None})
+    if stop.signum is None and not args.no_eval:
+        from marl_viv.evaluate import evaluate_run
+
+        summary["eval"] = evaluate_run(run)
+        print("evaluation: " + json.dumps({k: summary["eval"][k] for k in ("delta_u", "delta_d",
+                                                                        "dominant_freq_hz", "phase_deg")}))
+    run_dir.write_summary(run, summary)
+    return 130 if stop.signum is not None else 0
+
+
+if __name__ == "__main__":
+    run_cli(main)

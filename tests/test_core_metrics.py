@@ -1,0 +1,89 @@
+"""Core metrics against analytic signals, and the plant reset policies."""
+
+import math
+
+import pytest
+import torch
+
+from marl_viv.config import load_config
+from marl_viv.envs import TandemCore
+from marl_viv.envs.core import spectral_diagnostics
+
+
+@pytest.mark.parametrize("lag_deg", [30.0, 90.0, 180.0, 270.0])
+def test_dominant_frequency_and_phase_of_known_sines(lag_deg):
+    dt, n = 0.1, 256
+    t = torch.arange(n, dtype=torch.float64) * dt
+    f = 100.0 / (n * dt) * 0.2 * 2.905            # ~2.27 Hz, not on an FFT bin
+    up = 460 * torch.sin(2 * math.pi * f * t)
+    down = 300 * torch.sin(2 * math.pi * f * t - math.radians(lag_deg)) + 20.0   # a mean offset too
+    rpm = torch.stack((up, down), -1)[None]
+    freq, phase = spectral_diagnostics(rpm, torch.ones(1, n, dtype=torch.float64), dt)
+    assert freq[0].tolist() == pytest.approx([f, f], abs=1.0 / (n * dt))   # within one FFT bin
+    assert float(phase[0]) == pytest.approx(lag_deg, abs=3.0)
+
+
+def test_episode_metrics_of_an_uncontrolled_episode():
+    cfg = load_config(overrides=["env.num_envs=2", "env.episode_steps=256"])
+    core = TandemCore(cfg)
+    core.reset(seed=0)
+    for _ in range(256):
+        res = core.step(torch.zeros(2, 2))
+    ep = res.episode
+    assert ep["env_ids"].tolist() == [0, 1] and ep["length"].tolist() == [256, 256]
+    assert float(ep["delta"][:, 0].abs().max()) < 0.05      # uncontrolled upstream: Delta ~ 0
+    assert float(ep["saturated"].abs().max()) == 0.0 and float(ep["mean_rpm"].abs().max()) == 0.0
+    assert bool(res.truncated.all()) and not bool(res.terminated.any())
+
+
+def test_full_command_counts_as_saturated_and_spins_the_motors():
+    cfg = load_config(overrides=["env.num_envs=1", "env.episode_steps=50"])
+    core = TandemCore(cfg)
+    core.reset(seed=0)
+    for _ in range(50):
+        res = core.step(torch.tensor([[1.0, -1.0]]))
+    assert res.episode["saturated"][0].tolist() == [1.0, 1.0]
+    assert res.episode["mean_rpm"][0, 0] > 500 and res.episode["mean_rpm"][0, 1] < -300
+
+
+def test_safety_abort_terminates():
+    cfg = load_config(overrides=["env.num_envs=1", "env.safety_limit=0.3"])
+    core = TandemCore(cfg)
+    core.reset(seed=0)
+    term = False
+    for _ in range(30):
+        res = core.step(torch.zeros(1, 2))
+        if bool(res.terminated[0]):
+            term = True
+            assert not bool(res.truncated[0]) and res.episode["length"][0] < 256
+            break
+    assert term
+
+
+def _episode_start(policy, steps=30):
+    cfg = load_config(overrides=["env.num_envs=2", f"env.episode_steps={steps}", f"env.reset_plant={policy}",
+                                 "env.randomised_pool=8"])
+    core = TandemCore(cfg)
+    core.reset(seed=3)
+    for _ in range(steps):
+        res = core.step(torch.ones(2, 2))        # spin the motors up: a state no uncontrolled reset can give
+    core.reset_envs(res.truncated)
+    return core
+
+
+def test_reset_policy_never_runs_on():
+    core = _episode_start("never")
+    assert float(core.plant.rpm.abs().min()) > 300     # motors still spinning: the plant was not touched
+
+
+def test_reset_policy_uncontrolled_restarts_developed_state():
+    core = _episode_start("uncontrolled")
+    assert float(core.plant.rpm.abs().max()) == 0.0
+    assert float(core.plant.true_y_over_d.abs().max()) > 0.2   # vibrating, not at rest
+
+
+def test_reset_policy_randomised_draws_parameters():
+    core = _episode_start("randomised")
+    fn = core.plant.params("fn_up_hz")
+    assert float((fn - 1.35).abs().max()) > 0 and float((fn / 1.35 - 1).abs().max()) <= 0.03 + 1e-6
+    assert float(core.plant.rpm.abs().max()) == 0.0

@@ -1,0 +1,138 @@
+"""Training through the real CLI: run directories, TensorBoard, checkpoints, resume, Ctrl-C, MAPPO's actor."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from marl_viv.config import ALGO_PRESETS, load_config
+
+TINY = ["env.num_envs=4", "train.num_steps_per_env=16", "train.hidden=[32,32]", "train.eval_steps=60",
+        "env.episode_steps=32"]
+
+
+def _train(tmp_path, name, *extra, algo="ppo", timeout=600):
+    run = tmp_path / name
+    cmd = [sys.executable, "-m", "marl_viv.train", "--config", "fully_actuated", "--algo", algo, "--run-dir",
+           str(run), *TINY, *extra]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=tmp_path)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
+    return run, res
+
+
+def _scalars(run: Path) -> dict:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags = {}
+    for ev in run.rglob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(ev))
+        acc.Reload()
+        for tag in acc.Tags()["scalars"]:
+            tags.setdefault(tag, []).extend(e.step for e in acc.Scalars(tag))
+        for tag in acc.Tags().get("tensors", []):
+            tags.setdefault("text:" + tag, [])
+    return tags
+
+
+@pytest.mark.parametrize("algo, budget", [("ppo", "train.iterations=2"), ("mappo", "train.iterations=2"),
+                                          ("sb3_ppo", "train.episodes=2")])
+def test_two_iterations_through_the_cli(tmp_path, algo, budget):
+    run, res = _train(tmp_path, algo, budget, algo=algo)
+    for f in ("config.yaml", "version.txt", "summary.json", "eval.json", "displacement.png", "rpm.png",
+              "rpm_psd.png"):
+        assert (run / f).exists(), f
+    summary = json.loads((run / "summary.json").read_text())
+    ev = json.loads((run / "eval.json").read_text())
+    assert summary["algo"] == algo and -5 < ev["delta_u"] <= 1 and len(ev["dominant_freq_hz"]) == 2
+    assert list((run / "checkpoints").glob("ckpt-2.*"))
+    tags = _scalars(run)
+    for tag in ("VIV/delta_upstream", "VIV/delta_downstream", "VIV/freq_hz_upstream", "VIV/phase_deg",
+                "VIV/mean_rpm_downstream", "VIV/saturated_upstream", "VIV/rms_downstream", "VIV/reward"):
+        assert tag in tags, (tag, sorted(tags))
+    assert "text:hyperparameters/text_summary" in tags
+    assert any(t.startswith("Loss/") or t.startswith("train/") for t in tags)
+    assert "[2/2]" in res.stdout and "Delta_u" in res.stdout
+
+
+def test_resume_continues_the_iteration_count(tmp_path):
+    run, _ = _train(tmp_path, "r", "train.iterations=2", "--no-eval")
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--resume", str(run), "train.iterations=4",
+                          "--no-eval"], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "[3/4]" in res.stdout and "[1/4]" not in res.stdout
+    assert json.loads((run / "summary.json").read_text())["iterations"] == 4
+    steps = _scalars(run)["Loss/surrogate"] if "Loss/surrogate" in _scalars(run) else None
+    assert steps is None or sorted(steps) == [0, 1, 2, 3]
+
+
+def test_sigint_leaves_a_usable_checkpoint(tmp_path):
+    run = tmp_path / "int"
+    cmd = [sys.executable, "-m", "marl_viv.train", "--config", "fully_actuated", "--algo", "ppo", "--run-dir",
+           str(run), *TINY, "train.iterations=500", "train.save_interval=1000"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    for line in proc.stdout:
+        if line.startswith("[2/500]"):
+            proc.send_signal(signal.SIGINT)
+            break
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-2000:]
+    ckpts = list((run / "checkpoints").glob("ckpt-*.pt"))
+    assert len(ckpts) == 1 and json.loads((run / "summary.json").read_text())["interrupted"] is True
+    it = int(ckpts[0].stem.split("-")[1])
+    assert 2 <= it < 500
+    loaded = torch.load(ckpts[0], weights_only=False)
+    assert loaded["iter"] == it and "optimizer_state_dict" in loaded
+
+
+def _cfg(algo, *extra):
+    return load_config(files=["fully_actuated"], overrides=[f"train.algo={algo}", *TINY, *extra],
+                       base=ALGO_PRESETS[algo])
+
+
+def test_checkpoint_round_trip_is_exact(tmp_path):
+    from marl_viv.algo.rsl_trainer import RslTrainer
+
+    a = RslTrainer(_cfg("ppo", "train.obs_normalization=true"))
+    a.iterate()
+    a.iterate()
+    a.save(tmp_path / "c.pt")
+    b = RslTrainer(_cfg("ppo", "train.obs_normalization=true", "seed=99"))
+    b.restore_counters(b.load(tmp_path / "c.pt"))
+    for ma, mb in ((a.runner.alg.actor, b.runner.alg.actor), (a.runner.alg.critic, b.runner.alg.critic)):
+        sa, sb = ma.state_dict(), mb.state_dict()
+        assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+    oa, ob = a.runner.alg.optimizer.state_dict(), b.runner.alg.optimizer.state_dict()
+    assert all(torch.equal(oa["state"][k]["exp_avg"], ob["state"][k]["exp_avg"]) for k in oa["state"])
+    assert b.iteration == 2 and b.env_steps == a.env_steps
+
+
+def test_mappo_actor_of_cylinder_0_ignores_cylinder_1():
+    from marl_viv.algo.rsl_trainer import RslTrainer
+
+    tr = RslTrainer(_cfg("mappo"))
+    tr.iterate()
+    obs = tr.env.get_observations()
+    act = tr.policy()
+    base = act(obs)
+    other = obs.clone()
+    other["cylinder_1"] = other["cylinder_1"] + torch.randn_like(other["cylinder_1"])
+    moved = act(other)
+    assert torch.equal(base[:, 0], moved[:, 0])
+    assert not torch.equal(base[:, 1], moved[:, 1])
+
+
+def test_unknown_algo_and_rig_are_clear_errors(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--rig", "channel_a", "--run-dir",
+                          str(tmp_path / "x")], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "--rig 'channel_a'" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "x").exists()      # nothing half-written
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--config", "fully_actuatd"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "Did you mean 'fully_actuated'" in res.stderr
