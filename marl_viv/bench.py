@@ -1,5 +1,8 @@
 """``python -m marl_viv.bench``: speed figures, each against a baseline measured in the same run.
 
+``train``: wall time and env-steps until a deterministic deployment reaches Delta >= 0.9 on both cylinders, for
+batched rsl-rl ``ppo`` and for ``sb3_ppo`` (the paper's protocol, at most 200 episodes), and their ratio.
+
 ``plant``: env-steps per second of the batched surrogate (one env-step = 0.1 s of physical time) for several batch
 sizes, against a baseline that steps single-env plants one after another in Python, and the ratio. The first
 call of each compiled graph is timed separately (``first_call_s``: compilation, or a disk-cache hit).
@@ -65,6 +68,61 @@ def bench_plant(num_envs: list[int], seconds: float = 2.0, device: str = "cpu", 
     return results
 
 
+def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: int | None = None,
+                   config: str = "fully_actuated", overrides=(), seed: int = 0) -> dict:
+    """Train ``algo`` until a deterministic deployment reaches Delta >= target on both cylinders.
+
+    ppo: evaluated every ``eval_every`` iterations (budget: iterations, default 300). sb3_ppo: the paper's protocol,
+    evaluated every ``eval_every`` episodes (budget: episodes, default the paper's 200). Evaluation time is
+    measured separately and not counted in ``wall_s``.
+    """
+    from marl_viv.config import ALGO_PRESETS, load_config
+    from marl_viv.evaluate import deploy, policy_for_core
+
+    cfg = load_config(files=[config], overrides=[f"train.algo={algo}", f"seed={seed}", *overrides],
+                      base=ALGO_PRESETS[algo])
+    res = {"algo": algo, "reached": False, "num_envs": cfg.env.num_envs}
+    evals = {"s": 0.0, "last": None}
+
+    def check(trainer) -> bool:
+        t0 = time.perf_counter()
+        out = deploy(cfg, policy_for_core(cfg, trainer), cfg.train.eval_steps)
+        evals["s"] += time.perf_counter() - t0
+        evals["last"] = out
+        return out["delta_u"] >= target and out["delta_d"] >= target
+
+    t_start = time.perf_counter()
+    if algo == "sb3_ppo":
+        from marl_viv.algo.sb3_trainer import SB3Trainer
+
+        tr = SB3Trainer(cfg)
+        budget = budget or cfg.train.episodes
+
+        def on_episode(t):
+            if t.episodes % eval_every == 0 and check(t):
+                res["reached"] = True
+                t.stop_requested = True
+        tr.on_episode = on_episode
+        tr.learn(budget)
+    else:
+        from marl_viv.algo.rsl_trainer import RslTrainer
+
+        tr = RslTrainer(cfg)
+        budget = budget or 300
+        while tr.iteration < budget:
+            tr.iterate()
+            if tr.iteration % eval_every == 0 and check(tr):
+                res["reached"] = True
+                break
+        res["iterations"] = tr.iteration
+    wall = time.perf_counter() - t_start - evals["s"]
+    last = evals["last"] or {}
+    res.update({"wall_s": round(wall, 1), "env_steps": int(tr.env_steps), "episodes": int(tr.episodes),
+                "eval_s": round(evals["s"], 1), "delta_u": last.get("delta_u"), "delta_d": last.get("delta_d"),
+                "dominant_freq_hz": last.get("dominant_freq_hz"), "phase_deg": last.get("phase_deg")})
+    return res
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m marl_viv.bench", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -75,8 +133,31 @@ def main(argv: list[str] | None = None) -> int:
     pp.add_argument("--device", default="cpu")
     pp.add_argument("--eager", action="store_true", help="do not compile (eager torch)")
     pp.add_argument("--json", action="store_true", help="print one JSON object")
+    tp = sub.add_parser("train", help="time to Delta >= 0.9 on both cylinders: batched ppo vs the paper's sb3_ppo")
+    tp.add_argument("--target", type=float, default=0.9)
+    tp.add_argument("--seed", type=int, default=0)
+    tp.add_argument("--algos", default="ppo,sb3_ppo", help="comma-separated; the speedup needs ppo and sb3_ppo")
+    tp.add_argument("--threads", type=int, default=1)
+    tp.add_argument("--device", default="cpu")
+    tp.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     cpu_threads(args.device, args.threads)
+    if args.what == "train":
+        algos = [a for a in args.algos.split(",") if a]
+        results = [time_to_target(a, args.target, eval_every=5 if a == "ppo" else 10, seed=args.seed) for a in algos]
+        out = {"results": results, "target": args.target, "threads": torch.get_num_threads()}
+        by = {r["algo"]: r for r in results}
+        if "ppo" in by and "sb3_ppo" in by:
+            out["speedup"] = round(by["sb3_ppo"]["wall_s"] / max(by["ppo"]["wall_s"], 1e-9), 2)
+        if args.json:
+            print(json.dumps(out))
+        else:
+            for r in results:
+                print(f"{r['algo']:8s} reached={r['reached']} wall {r['wall_s']:7.1f} s  env-steps {r['env_steps']:9d}"
+                      f"  episodes {r['episodes']:6d}  Delta_u {r['delta_u']:.3f}  Delta_d {r['delta_d']:.3f}")
+            if "speedup" in out:
+                print(f"speedup (sb3_ppo wall / ppo wall): {out['speedup']}")
+        return 0
     try:
         sizes = [int(v) for v in args.num_envs.split(",") if v.strip()]
     except ValueError:

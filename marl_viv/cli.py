@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import sys
-import textwrap
 from typing import Callable
 
 from marl_viv.errors import MarlVivError
@@ -23,6 +22,6 @@ def run_cli(main: Callable[[list[str] | None], int | None], argv: list[str] | No
     try:
         code = main(argv)
     except MarlVivError as err:
-        print("error: " + textwrap.fill(str(err), width=110, subsequent_indent="       "), file=sys.stderr)
+        print(f"error: {err}", file=sys.stderr)   # one paragraph, one line: easy to read and to grep
         sys.exit(2)
     sys.exit(code or 0)

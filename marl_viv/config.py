@@ -203,7 +203,7 @@ class RewardCfg:
     """N_w, the sliding RMS window [control steps]."""
 
 
-ALGOS = ("sb3_ppo", "ppo", "mappo")
+ALGOS = ("sb3_ppo", "ppo", "mappo", "ippo")
 
 
 @dataclass
@@ -212,7 +212,8 @@ class TrainCfg:
 
     algo: str = knob("ppo", choices=ALGOS)
     """sb3_ppo: SB3 PPO, the paper's protocol; ppo: rsl-rl PPO on batched envs (joint action); mappo: one actor
-    per cylinder on its local observation, one critic on the global state."""
+    per cylinder on its local observation, one critic on the global state; ippo: independent actor and critic per
+    cylinder on its local observation."""
     iterations: int = knob(150, 1, 10**7)
     """Learning iterations (ppo, mappo): each collects num_steps_per_env steps from every env, then updates."""
     episodes: int = knob(200, 1, 10**7)
@@ -260,6 +261,8 @@ ALGO_PRESETS = {
     "sb3_ppo": {"env": {"num_envs": 1}, "train": {"algo": "sb3_ppo"}},
     "ppo": {"env": {"num_envs": 256}, "train": {"algo": "ppo", "learning_rate": 1e-3, "epochs": 5, "hidden": [64, 64],
                                                 "entropy_coef": 0.0, "init_std": 0.5, "max_grad_norm": 1.0}},
+    "ippo": {"env": {"num_envs": 256}, "train": {"algo": "ippo", "learning_rate": 1e-3, "epochs": 5, "hidden": [64, 64],
+                                                 "entropy_coef": 0.0, "init_std": 0.5, "max_grad_norm": 1.0}},
     "mappo": {"env": {"num_envs": 256}, "train": {"algo": "mappo", "learning_rate": 1e-3, "epochs": 5, "hidden": [64, 64],
                                                   "entropy_coef": 0.0, "init_std": 0.5, "max_grad_norm": 1.0}},
 }

@@ -125,12 +125,10 @@ def train_rsl(cfg: Cfg, run: Path, resume: bool, stop: StopFlag) -> dict:
         loaded = tr.load(latest_checkpoint(run, ".pt"))
         tr.restore_counters(loaded)
     else:
-        import contextlib
-        import io
+        from torch.utils.tensorboard import SummaryWriter
 
-        with contextlib.redirect_stdout(io.StringIO()):
-            tr.runner.logger.init_logging_writer()
-        tr.runner.logger.writer.add_text("hyperparameters", hyperparameter_text(cfg))
+        tr.writer = SummaryWriter(str(run))
+        tr.writer.add_text("hyperparameters", hyperparameter_text(cfg))
     t0, start = time.time(), tr.iteration
     total = cfg.train.iterations
     while tr.iteration < total and stop.signum is None:

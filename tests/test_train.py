@@ -42,7 +42,7 @@ def _scalars(run: Path) -> dict:
 
 
 @pytest.mark.parametrize("algo, budget", [("ppo", "train.iterations=2"), ("mappo", "train.iterations=2"),
-                                          ("sb3_ppo", "train.episodes=2")])
+                                          ("ippo", "train.iterations=2"), ("sb3_ppo", "train.episodes=2")])
 def test_two_iterations_through_the_cli(tmp_path, algo, budget):
     run, res = _train(tmp_path, algo, budget, algo=algo)
     for f in ("config.yaml", "version.txt", "summary.json", "eval.json", "displacement.png", "rpm.png",
@@ -57,7 +57,7 @@ def test_two_iterations_through_the_cli(tmp_path, algo, budget):
                 "VIV/mean_rpm_downstream", "VIV/saturated_upstream", "VIV/rms_downstream", "VIV/reward"):
         assert tag in tags, (tag, sorted(tags))
     assert "text:hyperparameters/text_summary" in tags
-    assert any(t.startswith("Loss/") or t.startswith("train/") for t in tags)
+    assert any(t.startswith("Loss/") or t.startswith("train/") for t in tags)   # rsl-rl's or SB3's losses
     assert "[2/2]" in res.stdout and "Delta_u" in res.stdout
 
 
@@ -68,8 +68,7 @@ def test_resume_continues_the_iteration_count(tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     assert "[3/4]" in res.stdout and "[1/4]" not in res.stdout
     assert json.loads((run / "summary.json").read_text())["iterations"] == 4
-    steps = _scalars(run)["Loss/surrogate"] if "Loss/surrogate" in _scalars(run) else None
-    assert steps is None or sorted(steps) == [0, 1, 2, 3]
+    assert sorted(_scalars(run)["Loss/surrogate"]) == [0, 1, 2, 3]     # one continuous TensorBoard timeline
 
 
 def test_sigint_leaves_a_usable_checkpoint(tmp_path):
@@ -88,7 +87,7 @@ def test_sigint_leaves_a_usable_checkpoint(tmp_path):
     it = int(ckpts[0].stem.split("-")[1])
     assert 2 <= it < 500
     loaded = torch.load(ckpts[0], weights_only=False)
-    assert loaded["iter"] == it and "optimizer_state_dict" in loaded
+    assert loaded["iter"] == it and "optimizer_state_dict" in loaded["algs"][0]
 
 
 def _cfg(algo, *extra):
@@ -105,10 +104,10 @@ def test_checkpoint_round_trip_is_exact(tmp_path):
     a.save(tmp_path / "c.pt")
     b = RslTrainer(_cfg("ppo", "train.obs_normalization=true", "seed=99"))
     b.restore_counters(b.load(tmp_path / "c.pt"))
-    for ma, mb in ((a.runner.alg.actor, b.runner.alg.actor), (a.runner.alg.critic, b.runner.alg.critic)):
+    for ma, mb in ((a.algs[0].actor, b.algs[0].actor), (a.algs[0].critic, b.algs[0].critic)):
         sa, sb = ma.state_dict(), mb.state_dict()
         assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
-    oa, ob = a.runner.alg.optimizer.state_dict(), b.runner.alg.optimizer.state_dict()
+    oa, ob = a.algs[0].optimizer.state_dict(), b.algs[0].optimizer.state_dict()
     assert all(torch.equal(oa["state"][k]["exp_avg"], ob["state"][k]["exp_avg"]) for k in oa["state"])
     assert b.iteration == 2 and b.env_steps == a.env_steps
 
@@ -122,6 +121,7 @@ def test_mappo_actor_of_cylinder_0_ignores_cylinder_1():
     act = tr.policy()
     base = act(obs)
     other = obs.clone()
+    other["policy"] = other["policy"] + 1.0  # nor the joint observation
     other["cylinder_1"] = other["cylinder_1"] + torch.randn_like(other["cylinder_1"])
     moved = act(other)
     assert torch.equal(base[:, 0], moved[:, 0])

@@ -1,17 +1,26 @@
-"""ppo and mappo: rsl-rl PPO on thousands of batched surrogate envs.
+"""ppo, mappo and ippo: rsl-rl PPO on thousands of batched surrogate envs.
 
-rsl-rl's OnPolicyRunner builds the algorithm, saves, loads and logs; this module drives the iterations itself
-(the same four calls as ``OnPolicyRunner.learn``: act, process_env_step, compute_returns, update) because
-``learn()`` re-creates its log writer on every call and cannot stop cleanly between iterations on Ctrl-C or hand
-over to the next curriculum stage. Orthogonal initialisation and action clipping, which rsl-rl lacks, are added.
+Each learner is built by rsl-rl itself (``PPO.construct_algorithm``: models, storage, optimiser) and driven by the
+same four calls as ``OnPolicyRunner.learn`` (act, process_env_step, compute_returns, update). The loop is ours
+because the runner holds exactly one algorithm (ippo needs one per cylinder), re-creates its log writer on every
+``learn()`` call, and cannot stop cleanly between iterations on Ctrl-C or hand over to a curriculum stage.
+Orthogonal initialisation and action clipping, which rsl-rl lacks, are added.
+
+- ppo: one learner, joint action, actor on the joint observation (``policy``), critic on the global state.
+- mappo: one learner whose actor is :class:`marl_viv.algo.actors.PerAgentMLPModel` (one MLP per cylinder on its
+  local observation), critic on the global state: centralised training, decentralised execution.
+- ippo: one independent learner per cylinder, actor and critic on that cylinder's local observation, each trained
+  on the shared team reward.
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 import math
 import time
+from types import SimpleNamespace
 
 import torch
 from torch import nn
@@ -22,13 +31,12 @@ from marl_viv.envs.rsl_rl_env import TandemRslRlEnv
 
 def orthogonal_init(model: nn.Module, out_gain: float) -> None:
     """Orthogonal weights (gain sqrt(2) hidden, ``out_gain`` on each last layer) and zero biases (as SB3/CleanRL)."""
-    linears = [m for m in model.modules() if isinstance(m, nn.Linear)]
     heads = set()
     for seq in [m for m in model.modules() if isinstance(m, nn.Sequential)]:
         last = [m for m in seq if isinstance(m, nn.Linear)]
         if last:
             heads.add(id(last[-1]))
-    for lin in linears:
+    for lin in [m for m in model.modules() if isinstance(m, nn.Linear)]:
         nn.init.orthogonal_(lin.weight, gain=out_gain if id(lin) in heads else math.sqrt(2.0))
         nn.init.zeros_(lin.bias)
 
@@ -40,50 +48,62 @@ class ClippedActions(TandemRslRlEnv):
         return super().step(actions.clamp(-1.0, 1.0))
 
 
-def build_runner(cfg, log_dir: str | None):
-    """An OnPolicyRunner for cfg.train.algo in {ppo, mappo} over a fresh batched env."""
-    from rsl_rl.runners import OnPolicyRunner
-
-    t = cfg.train
-    env = ClippedActions(cfg)
-    if t.algo == "mappo":
-        actor_groups, actor_class = list(env.core.agents), "marl_viv.algo.actors.PerAgentMLPModel"
-    else:
-        actor_groups, actor_class = ["policy"], "rsl_rl.models.MLPModel"
-    rcfg = runner_cfg(num_steps_per_env=t.num_steps_per_env, hidden=tuple(t.hidden), activation=t.activation,
-                      learning_rate=t.learning_rate, num_learning_epochs=t.epochs, num_mini_batches=t.mini_batches,
-                      gamma=t.gamma, lam=t.lam, clip_param=t.clip, entropy_coef=t.entropy_coef, init_std=t.init_std,
-                      actor_groups=actor_groups, critic_groups=["critic"], obs_normalization=t.obs_normalization,
-                      actor_class=actor_class, max_grad_norm=t.max_grad_norm)
-    with contextlib.redirect_stdout(io.StringIO()):   # rsl-rl prints the model architectures
-        runner = OnPolicyRunner(env, rcfg, log_dir=log_dir, device=t.device)
-    orthogonal_init(runner.alg.actor, 0.01)
-    orthogonal_init(runner.alg.critic, 1.0)
-    return runner, env
+def learner_specs(cfg, agents: list[str]) -> list[dict]:
+    """Per learner: actor/critic observation groups, actor class and the action columns it controls."""
+    algo = cfg.train.algo
+    if algo == "ippo":
+        return [{"actor": [a], "critic": [a], "actor_class": "rsl_rl.models.MLPModel", "cols": [i]}
+                for i, a in enumerate(agents)]
+    if algo == "mappo":
+        return [{"actor": list(agents), "critic": ["critic"], "actor_class": "marl_viv.algo.actors.PerAgentMLPModel",
+                 "cols": list(range(len(agents)))}]
+    return [{"actor": ["policy"], "critic": ["critic"], "actor_class": "rsl_rl.models.MLPModel",
+             "cols": list(range(len(agents)))}]
 
 
 class RslTrainer:
-    """Iterations of rsl-rl PPO with checkpoints, TensorBoard and a status line.
+    """Iterations of rsl-rl PPO learners over one batched env, with checkpoints and TensorBoard.
 
     Args:
-        cfg: the root config; run: the run directory (None: no files, for tests and benchmarks).
+        cfg: the root config (cfg.train.algo in {ppo, mappo, ippo}); run: the run directory (None: no files).
     """
 
     def __init__(self, cfg, run=None):
+        from rsl_rl.algorithms import PPO
+
         self.cfg, self.run = cfg, run
-        self.runner, self.env = build_runner(cfg, str(run) if run is not None else None)
+        t = cfg.train
+        self.env = ClippedActions(cfg)
+        obs = self.env.get_observations()
+        self.specs = learner_specs(cfg, self.env.core.agents)
+        self.algs = []
+        for spec in self.specs:
+            rcfg = runner_cfg(num_steps_per_env=t.num_steps_per_env, hidden=tuple(t.hidden), activation=t.activation,
+                              learning_rate=t.learning_rate, num_learning_epochs=t.epochs,
+                              num_mini_batches=t.mini_batches, gamma=t.gamma, lam=t.lam, clip_param=t.clip,
+                              entropy_coef=t.entropy_coef, init_std=t.init_std, actor_groups=spec["actor"],
+                              critic_groups=spec["critic"], obs_normalization=t.obs_normalization,
+                              actor_class=spec["actor_class"], max_grad_norm=t.max_grad_norm)
+            view = SimpleNamespace(num_envs=self.env.num_envs, num_actions=len(spec["cols"]))
+            with contextlib.redirect_stdout(io.StringIO()):   # rsl-rl prints the model architectures
+                alg = PPO.construct_algorithm(obs, view, rcfg, t.device)
+            orthogonal_init(alg.actor, 0.01)
+            orthogonal_init(alg.critic, 1.0)
+            self.algs.append(alg)
+        self.num_steps = t.num_steps_per_env
         self.iteration = 0           # iterations completed
         self.episodes = 0            # episodes completed (all envs)
         self.env_steps = 0
         self.last_log: dict = {}
         self.stop_requested = False
+        self.writer = None
+        self.step_offset = 0         # TensorBoard x of iteration 0 (curricula continue one timeline)
         self._obs = None
 
     # -- checkpoints -------------------------------------------------------------------------------------------
     def state(self) -> dict:
-        saved = self.runner.alg.save()
-        saved.update({"iter": self.iteration, "episodes": self.episodes, "env_steps": self.env_steps})
-        return saved
+        return {"algs": [alg.save() for alg in self.algs], "iter": self.iteration, "episodes": self.episodes,
+                "env_steps": self.env_steps}
 
     def save(self, path, extra: dict | None = None) -> None:
         from marl_viv.run_dir import atomic_save
@@ -94,66 +114,85 @@ class RslTrainer:
 
     def load(self, path, parts=("actor", "critic", "optimizer")) -> dict:
         loaded = torch.load(path, weights_only=False, map_location=self.cfg.train.device)
+        self.load_state(loaded, parts)
+        return loaded
+
+    def load_state(self, loaded: dict, parts=("actor", "critic", "optimizer")) -> None:
         load_cfg = {"actor": "actor" in parts, "critic": "critic" in parts, "optimizer": "optimizer" in parts,
                     "iteration": False}
-        self.runner.alg.load(loaded, load_cfg, strict=True)
-        return loaded
+        for alg, saved in zip(self.algs, loaded["algs"]):
+            alg.load(copy.deepcopy(saved), load_cfg, strict=True)
 
     def restore_counters(self, loaded: dict) -> None:
         self.iteration, self.episodes, self.env_steps = loaded["iter"], loaded["episodes"], loaded["env_steps"]
-        self.runner.current_learning_iteration = self.iteration
 
     # -- the loop ----------------------------------------------------------------------------------------------
+    def _act(self, obs) -> torch.Tensor:
+        acts = [alg.act(obs) for alg in self.algs]
+        return torch.cat(acts, dim=1) if len(acts) > 1 else acts[0]
+
     def iterate(self) -> dict:
-        """One iteration: rollout of num_steps_per_env steps in every env, GAE, PPO update. Returns the log."""
-        runner, alg, env = self.runner, self.runner.alg, self.env
+        """One iteration: rollout of num_steps_per_env steps in every env, GAE, PPO update(s). Returns the log."""
+        env = self.env
         if self._obs is None:
-            if self.run is not None and runner.logger.writer is None:
-                with contextlib.redirect_stdout(io.StringIO()):   # it reports the git diff it stores
-                    runner.logger.init_logging_writer()
-            self._obs = env.get_observations().to(runner.device)
-            alg.train_mode()
+            self._obs = env.get_observations()
+            for alg in self.algs:
+                alg.train_mode()
         t0 = time.time()
         logs = []
         with torch.inference_mode():
-            for _ in range(runner.cfg["num_steps_per_env"]):
-                actions = alg.act(self._obs)
-                self._obs, rewards, dones, extras = env.step(actions.to(env.device))
-                alg.process_env_step(self._obs, rewards, dones, extras)
-                if runner.logger.writer is not None:
-                    runner.logger.process_env_step(rewards, dones, extras, None)
+            for _ in range(self.num_steps):
+                actions = self._act(self._obs)
+                self._obs, rewards, dones, extras = env.step(actions)
+                for alg in self.algs:
+                    alg.process_env_step(self._obs, rewards, dones, extras)
                 if extras["log"]:
-                    logs.append(dict(extras["log"]))   # a copy: rsl-rl's logger turns its values into tensors
+                    logs.append(extras["log"])
                     self.episodes += int(dones.sum())
             collect = time.time() - t0
-            alg.compute_returns(self._obs)
+            for alg in self.algs:
+                alg.compute_returns(self._obs)
         t1 = time.time()
-        loss = alg.update()
+        losses = [alg.update() for alg in self.algs]
         learn = time.time() - t1
-        self.env_steps += runner.cfg["num_steps_per_env"] * env.num_envs
-        if runner.logger.writer is not None:
-            with contextlib.redirect_stdout(io.StringIO()):
-                runner.logger.log(it=self.iteration, start_it=0, total_it=self.cfg.train.iterations,
-                                  collect_time=collect, learn_time=learn, loss_dict=loss,
-                                  learning_rate=alg.learning_rate, action_std=alg.get_policy().output_std,
-                                  rnd_weight=None, print_minimal=True)
+        self.env_steps += self.num_steps * env.num_envs
         self.iteration += 1
         if logs:
             self.last_log = {k: sum(d[k] for d in logs) / len(logs) for k in logs[-1]}
-        self.last_log["steps_per_s"] = runner.cfg["num_steps_per_env"] * env.num_envs / (collect + learn)
-        self.last_log.update({f"loss/{k}": float(v) for k, v in loss.items()})
+        self.last_log["steps_per_s"] = self.num_steps * env.num_envs / (collect + learn)
+        for i, loss in enumerate(losses):
+            suffix = f"_{env.core.agents[i]}" if len(losses) > 1 else ""
+            self.last_log.update({f"Loss/{k}{suffix}": float(v) for k, v in loss.items()})
+            self.last_log[f"Policy/mean_std{suffix}"] = float(self.algs[i].get_policy().output_std.mean())
+        self._write(logs)
         return self.last_log
+
+    def _write(self, logs: list) -> None:
+        if self.run is None:
+            return
+        if self.writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(self.run))
+        x = self.step_offset + self.iteration - 1
+        for k, v in self.last_log.items():
+            if k.startswith("VIV/") and not logs:
+                continue               # no episode ended in this iteration: keep the curve honest
+            self.writer.add_scalar(k if "/" in k else f"Perf/{k}", v, x)
+        self.writer.add_scalar("Perf/env_steps", self.env_steps, x)
 
     def policy(self):
         """Deterministic policy: TensorDict observations -> actions (num_envs, num_actions), clipped."""
-        actor = self.runner.alg.get_policy()
-        actor.eval()
+        actors = [alg.get_policy() for alg in self.algs]
+        for a in actors:
+            a.eval()
 
         def act(obs):
             with torch.inference_mode():
-                return actor(obs).clamp(-1.0, 1.0)
+                out = [a(obs) for a in actors]
+                return (torch.cat(out, dim=1) if len(out) > 1 else out[0]).clamp(-1.0, 1.0)
         return act
 
     def close(self) -> None:
-        if self.runner.logger.writer is not None:
-            self.runner.logger.stop_logging_writer()
+        if self.writer is not None:
+            self.writer.close()
