@@ -136,3 +136,14 @@ def test_unknown_algo_and_rig_are_clear_errors(tmp_path):
     res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--config", "fully_actuatd"],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "Did you mean 'fully_actuated'" in res.stderr
+
+
+def test_compare_quick_writes_table_and_plot(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "marl_viv.compare", "--quick", "--seeds", "0,1", "--algos",
+                          "ppo,mappo", "--out", str(tmp_path / "cmp")], capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    md = (tmp_path / "cmp" / "compare.md").read_text()
+    assert "| ppo |" in md and "| mappo |" in md and "Delta_u" in md
+    assert (tmp_path / "cmp" / "learning_curves.png").stat().st_size > 1000
+    rows = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    assert {(r["algo"], r["seed"]) for r in rows} == {("ppo", 0), ("ppo", 1), ("mappo", 0), ("mappo", 1)}

@@ -23,7 +23,9 @@ def make_model(cfg, env, tensorboard_log: str | None):
     act = {"tanh": torch.nn.Tanh, "elu": torch.nn.ELU, "relu": torch.nn.ReLU}[t.activation]
     policy_kwargs = {"net_arch": {"pi": list(t.hidden), "vf": list(t.hidden)}, "activation_fn": act,
                      "ortho_init": True, "log_std_init": float(np.log(t.init_std))}
-    return PPO("MlpPolicy", env, learning_rate=t.learning_rate, n_steps=cfg.env.episode_steps,
+    # the paper's protocol: one env, one update per episode; batched: num_steps_per_env steps from every env
+    n_steps = cfg.env.episode_steps if env.num_envs == 1 else t.num_steps_per_env
+    return PPO("MlpPolicy", env, learning_rate=t.learning_rate, n_steps=n_steps,
                batch_size=t.batch_size, n_epochs=t.epochs, gamma=t.gamma, gae_lambda=t.lam, clip_range=t.clip,
                ent_coef=t.entropy_coef, max_grad_norm=t.max_grad_norm, policy_kwargs=policy_kwargs,
                tensorboard_log=tensorboard_log, seed=cfg.seed, device=t.device, verbose=0)
