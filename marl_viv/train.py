@@ -48,6 +48,10 @@ def parse(argv):
     ap.add_argument("--run-dir", default=None, help="run directory (default runs/<config>-<algo>-<time>)")
     ap.add_argument("--resume", default=None, metavar="RUN", help="continue an interrupted run")
     ap.add_argument("--no-eval", action="store_true", help="skip the deterministic deployment at the end")
+    ap.add_argument("--curriculum", default=None, metavar="NAME", help="run a curriculum of curricula/ (stages)")
+    ap.add_argument("--stage", default=None, metavar="NAME", help="curriculum: start at this stage")
+    ap.add_argument("--init", default=None, metavar="CHECKPOINT",
+                    help="warm-start the first trained stage from this checkpoint (with --stage)")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE config overrides")
     return ap.parse_args(argv)
 
@@ -86,6 +90,11 @@ def hyperparameter_text(cfg: Cfg) -> str:
                 rows.append(f"|{prefix}{k}|{v}|")
     walk(asdict(cfg))
     return "|key|value|\n|-|-|\n" + "\n".join(rows)
+
+
+def _is_curriculum_run(run: Path) -> bool:
+    meta = run / "run.json"
+    return meta.exists() and bool(json.loads(meta.read_text()).get("curriculum"))
 
 
 class StopFlag:
@@ -173,10 +182,80 @@ def train_sb3(cfg: Cfg, run: Path, resume: bool, stop: StopFlag) -> dict:
             "last_log": tr.last_log}
 
 
+def main_curriculum(args, argv) -> int:
+    """Train a named curriculum (see marl_viv.curriculum)."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    from marl_viv import curriculum, curriculum_run, run_dir
+
+    if args.rig != "surrogate":
+        resolve(args)                      # the same --rig error as a plain run
+    resume = args.resume is not None
+    if resume:
+        run = Path(args.resume)
+        meta_path = run / "run.json"
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        if not meta.get("curriculum"):
+            raise ConfigError(f"--resume {str(run)!r}: not a curriculum run (run.json names no curriculum).")
+        cur = curriculum.load(str(run / "curriculum.yaml"), display_name=meta["curriculum"])
+        algo, overrides, seed = meta["algo"], meta["overrides"] + list(args.overrides), meta["seed"]
+    else:
+        cur = curriculum.load(args.curriculum)
+        algo, overrides, seed = args.algo or cur.algo, list(args.overrides), args.seed
+    cfgs = curriculum.stage_configs(cur, algo, overrides, seed)
+    names = [s.name for s in cur.stages]
+    start = 0
+    if args.stage is not None:
+        if args.stage not in names:
+            raise ConfigError(f"--stage {args.stage!r} is not a stage of curriculum {cur.name!r}: {', '.join(names)}.")
+        start = names.index(args.stage)
+    if args.init is not None and not Path(args.init).exists():
+        raise ConfigError(f"--init {args.init!r}: no such checkpoint file.")
+    cpu_threads(cfgs[0].train.device, cfgs[0].train.threads)
+    if not resume:
+        run = Path(args.run_dir) if args.run_dir else run_dir.default_name(cur.name, algo)
+        run_dir.create(run, cfgs[-1], extra={"argv": sys.argv[1:] if argv is None else argv,
+                                             "curriculum": cur.name, "algo": algo, "overrides": overrides,
+                                             "seed": seed})
+        run_dir.atomic_write_text(run / "curriculum.yaml", curriculum.source_path(args.curriculum).read_text())
+        for i, c in enumerate(cfgs):
+            run_dir.atomic_write_text(run / f"stage-{i + 1}-{names[i]}.yaml", __import__("marl_viv.config",
+                                      fromlist=["x"]).to_yaml(c))
+    print(f"run directory: {run}\ncurriculum {cur.name}: " + "; ".join(
+        f"{s.name} ({s.advance.describe()})" for s in cur.stages), flush=True)
+    stop = StopFlag()
+    try:
+        if algo == "sb3_ppo":
+            summary = curriculum_run.run_sb3(cur, cfgs, run, resume, stop, init=args.init, start_stage=start)
+        else:
+            writer = SummaryWriter(str(run))
+            if not resume:
+                writer.add_text("hyperparameters", hyperparameter_text(cfgs[0]))
+                writer.add_text("curriculum", "\n".join(f"{i + 1}. {s.name}: {s.overrides} -> {s.advance.describe()}"
+                                                         for i, s in enumerate(cur.stages)))
+            summary = curriculum_run.run_rsl(cur, cfgs, run, resume, stop, writer, init=args.init,
+                                             start_stage=start)
+            writer.close()
+    finally:
+        stop.restore()
+    summary.pop("trainer", None)
+    summary.update({"algo": algo, "interrupted": stop.signum is not None})
+    if stop.signum is None and not args.no_eval:
+        from marl_viv.evaluate import evaluate_run
+
+        summary["eval"] = evaluate_run(run)
+        print("evaluation: " + json.dumps({k: summary["eval"][k] for k in ("delta_u", "delta_d",
+                                                                        "dominant_freq_hz", "phase_deg")}))
+    run_dir.write_summary(run, summary)
+    return 130 if stop.signum is not None else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from marl_viv import run_dir
 
     args = parse(argv)
+    if args.curriculum or args.stage or (args.resume and _is_curriculum_run(Path(args.resume))):
+        return main_curriculum(args, argv)
     cfg, run, resume = resolve(args)
     cpu_threads(cfg.train.device, cfg.train.threads)
     if not resume:

@@ -103,7 +103,7 @@ class RslTrainer:
     # -- checkpoints -------------------------------------------------------------------------------------------
     def state(self) -> dict:
         return {"algs": [alg.save() for alg in self.algs], "iter": self.iteration, "episodes": self.episodes,
-                "env_steps": self.env_steps}
+                "env_steps": self.env_steps, "env": self.env.core.state_dict()}
 
     def save(self, path, extra: dict | None = None) -> None:
         from marl_viv.run_dir import atomic_save
@@ -124,7 +124,11 @@ class RslTrainer:
             alg.load(copy.deepcopy(saved), load_cfg, strict=True)
 
     def restore_counters(self, loaded: dict) -> None:
+        """Continue a checkpointed run exactly: counters, and the environment (plant, histories, episodes)."""
         self.iteration, self.episodes, self.env_steps = loaded["iter"], loaded["episodes"], loaded["env_steps"]
+        if "env" in loaded:
+            self.env.core.load_state_dict(loaded["env"])
+            self._obs = None
 
     # -- the loop ----------------------------------------------------------------------------------------------
     def _act(self, obs) -> torch.Tensor:
@@ -163,7 +167,7 @@ class RslTrainer:
         for i, loss in enumerate(losses):
             suffix = f"_{env.core.agents[i]}" if len(losses) > 1 else ""
             self.last_log.update({f"Loss/{k}{suffix}": float(v) for k, v in loss.items()})
-            self.last_log[f"Policy/mean_std{suffix}"] = float(self.algs[i].get_policy().output_std.mean())
+            self.last_log[f"Policy/mean_std{suffix}"] = float(self.algs[i].get_policy().output_std.detach().mean())
         self._write(logs)
         return self.last_log
 

@@ -55,6 +55,8 @@ def _callback_class():
                         log[f"VIV/{name}_{cyl}"] = float(m[key][j])
                 for k, v in log.items():
                     self.logger.record(k, v)
+                if getattr(tr, "logger_stage", None) is not None:
+                    self.logger.record("Curriculum/stage", tr.logger_stage)
                 tr.last_log = log
                 tr.on_episode(tr)
             return not tr.stop_requested

@@ -263,6 +263,22 @@ class TandemCore:
         episode = self.episode_metrics(done) if bool(done.any()) else {}
         return CoreStep(self.observation(), r, terminated, truncated, episode)
 
+    # ---------------------------------------------------------------------------------------------- checkpoints
+    _STATE = ("hist", "ywin", "ep_len", "ep_y", "ep_rpm", "ep_sat", "ep_reward", "baseline", "last_action")
+
+    def state_dict(self) -> dict:
+        """The core's and its plant's state: a resumed run continues exactly where it stopped."""
+        d = {k: getattr(self, k).clone() for k in self._STATE}
+        d["started"] = self._started
+        d["plant"] = self.plant.state_dict()
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        self.plant.load_state_dict(d["plant"])
+        for k in self._STATE:
+            setattr(self, k, d[k].clone().to(self.device))
+        self._started = bool(d["started"])
+
     # ---------------------------------------------------------------------------------------------- metrics
     def episode_metrics(self, done: torch.Tensor) -> dict:
         """Metrics of the episodes of the ``done`` envs (batched over them), see the module docstring."""

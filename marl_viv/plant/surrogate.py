@@ -351,6 +351,24 @@ class SurrogatePlant:
         for i, key in enumerate(keys):
             self._bank[key] = (xs_t[i], hs_t[i], base[i])
 
+    # ------------------------------------------------------------------------------------------------ checkpoints
+    _STATE = ("x", "buf", "p", "seeds", "step_count", "reset_count", "clip_count", "time_s", "_k")
+
+    def state_dict(self) -> dict:
+        """Everything that determines the future of the plant (state, delay line, parameters, RNG counters)."""
+        d = {k: getattr(self, k).clone() for k in self._STATE}
+        d["head"] = self.head
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore :meth:`state_dict` (same num_envs); the plant then continues bit for bit."""
+        if d["x"].shape != self.x.shape:
+            raise ConfigError(f"Plant state of shape {tuple(d['x'].shape)} does not fit this plant "
+                              f"({tuple(self.x.shape)}): the checkpoint was made with another env.num_envs.")
+        for k in self._STATE:
+            setattr(self, k, d[k].clone().to(self.device))
+        self.head = int(d["head"])
+
     # ------------------------------------------------------------------------------------------------ views
     @property
     def state(self) -> torch.Tensor:

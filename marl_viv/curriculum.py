@@ -1,0 +1,202 @@
+"""Curricula: named, ordered reward-weight (or any config) stages with advance rules and warm starts.
+
+A curriculum is ``curricula/NAME.yaml``::
+
+    description: the paper's staggered curriculum
+    base: underactuated_staggered      # a file in configs/
+    algo: ppo                          # default trainer (--algo overrides)
+    overrides: {env.num_envs: 64}      # applied to every stage (CLI key=value overrides come after these)
+    stages:
+      - name: downstream_only
+        overrides: {reward.w_u: 0.0, reward.w_d: 1.0}
+        advance: {episodes: 200}                       # or {metric: delta_downstream, threshold: 0.85,
+        carry: [actor, critic, optimizer]              #     patience: 3, max_episodes: 400}
+
+Advance rules count episodes *per env* (with one env, as in the paper's protocol, that is the episode count): a
+stage of ``episodes: 200`` on 64 batched envs trains 200 episodes in each. A metric rule advances once the named
+training metric (mean over the episodes finished in an iteration) stays at or above ``threshold`` for ``patience``
+consecutive iterations, or after ``max_episodes``. Warm starts carry any of ``actor``, ``critic``, ``optimizer``
+(default: all; in rsl-rl the observation normaliser lives inside the actor and the critic, so it travels with them).
+Each stage builds its environment afresh from its own config, so a stage may change rewards, geometry, plant
+parameters or the reset policy; a stage that would change the observation or action spaces is refused before
+training starts.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from marl_viv.config import ALGO_PRESETS, Cfg, load_config
+from marl_viv.errors import ConfigError
+
+CURRICULA_DIR = Path(__file__).resolve().parent.parent / "curricula"
+CARRY_PARTS = ("actor", "critic", "optimizer")
+SPACE_KEYS = ("env.actuation", "obs.history", "obs.include_neighbour")   # keys that change the spaces
+METRICS = ("delta_upstream", "delta_downstream", "rms_upstream", "rms_downstream", "reward")
+
+
+@dataclass
+class AdvanceRule:
+    """When a stage ends: after ``episodes`` per env, or when ``metric`` >= ``threshold`` for ``patience``
+    consecutive iterations (at most ``max_episodes`` per env)."""
+
+    episodes: int | None = None
+    metric: str | None = None
+    threshold: float = 0.9
+    patience: int = 3
+    max_episodes: int = 1000
+
+    def describe(self) -> str:
+        if self.metric is None:
+            return f"after {self.episodes} episodes per env"
+        return (f"when {self.metric} >= {self.threshold} for {self.patience} iterations "
+                f"(at most {self.max_episodes} episodes per env)")
+
+
+@dataclass
+class Stage:
+    name: str
+    overrides: dict
+    advance: AdvanceRule
+    carry: list = field(default_factory=lambda: list(CARRY_PARTS))
+
+
+@dataclass
+class Curriculum:
+    name: str
+    description: str
+    base: str
+    algo: str
+    overrides: dict
+    stages: list
+
+
+def available() -> list[str]:
+    return sorted(p.stem for p in CURRICULA_DIR.glob("*.yaml"))
+
+
+def source_path(name: str) -> Path:
+    """The YAML file of a curriculum name or path (it may not exist)."""
+    return Path(name) if str(name).endswith((".yaml", ".yml")) else CURRICULA_DIR / f"{name}.yaml"
+
+
+def load(name: str, display_name: str | None = None) -> Curriculum:
+    """Read and check ``curricula/NAME.yaml`` (or a YAML path)."""
+    from omegaconf import OmegaConf
+
+    path = source_path(name)
+    if not path.exists():
+        close = difflib.get_close_matches(str(name), available(), n=1)
+        raise ConfigError(f"Unknown curriculum {str(name)!r}. Available: {', '.join(available())}."
+                          f"{f' Did you mean {close[0]!r}?' if close else ''}")
+    raw = OmegaConf.to_container(OmegaConf.load(path))
+    where = f"curriculum {path.name}"
+    allowed = {"description", "base", "algo", "overrides", "stages"}
+    _no_unknown(raw, allowed, where)
+    if not raw.get("stages"):
+        raise ConfigError(f"{where} has no stages: give a list of stages with name, overrides, advance.")
+    stages = []
+    for i, st in enumerate(raw["stages"]):
+        swhere = f"{where}, stage {i + 1}"
+        _no_unknown(st, {"name", "overrides", "advance", "carry"}, swhere)
+        adv = st.get("advance") or {}
+        _no_unknown(adv, {"episodes", "metric", "threshold", "patience", "max_episodes"}, swhere + " advance")
+        rule = AdvanceRule(**adv)
+        if (rule.episodes is None) == (rule.metric is None):
+            raise ConfigError(f"{swhere}: advance must give either 'episodes: N' or 'metric: NAME' (with "
+                              f"threshold, patience, max_episodes), got {adv!r}.")
+        if rule.metric is not None and rule.metric not in METRICS:
+            raise ConfigError(f"{swhere}: advance metric {rule.metric!r} is unknown; use one of {', '.join(METRICS)}.")
+        carry = list(st.get("carry", CARRY_PARTS))
+        bad = [c for c in carry if c not in CARRY_PARTS]
+        if bad:
+            raise ConfigError(f"{swhere}: carry {bad} is not allowed; choose from {', '.join(CARRY_PARTS)}.")
+        stages.append(Stage(st.get("name") or f"stage{i + 1}", dict(st.get("overrides") or {}), rule, carry))
+    names = [s.name for s in stages]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{where}: stage names must be unique, got {names}.")
+    return Curriculum(display_name or path.stem, raw.get("description", ""), raw.get("base", "fully_actuated"),
+                      raw.get("algo", "ppo"), dict(raw.get("overrides") or {}), stages)
+
+
+def _no_unknown(d: dict, allowed: set, where: str) -> None:
+    for k in d:
+        if k not in allowed:
+            close = difflib.get_close_matches(k, sorted(allowed), n=1)
+            raise ConfigError(f"Unknown key {k!r} in {where}. Allowed: {', '.join(sorted(allowed))}."
+                              f"{f' Did you mean {close[0]!r}?' if close else ''}")
+
+
+def _dotlist(d: dict) -> list[str]:
+    return [f"{k}={'true' if v is True else 'false' if v is False else v}" for k, v in d.items()]
+
+
+def stage_configs(cur: Curriculum, algo: str, cli_overrides=(), seed: int | None = None) -> list[Cfg]:
+    """The validated config of every stage, built before anything trains.
+
+    Raises:
+        ConfigError: an invalid key or value in a stage (named), or a stage that changes the observation or
+            action space (naming the key).
+    """
+    cfgs = []
+    for st in cur.stages:
+        dl = _dotlist(cur.overrides) + _dotlist(st.overrides) + list(cli_overrides) + [f"train.algo={algo}"]
+        if seed is not None:
+            dl.append(f"seed={seed}")
+        try:
+            cfgs.append(load_config(files=[cur.base], overrides=dl, base=ALGO_PRESETS[algo]))
+        except ConfigError as err:
+            raise ConfigError(f"Curriculum {cur.name!r}, stage {st.name!r}: {err}") from None
+    first = cfgs[0]
+    for st, cfg in zip(cur.stages[1:], cfgs[1:]):
+        for key in SPACE_KEYS:
+            a, b = _get(first, key), _get(cfg, key)
+            if a != b:
+                raise ConfigError(f"Curriculum {cur.name!r}, stage {st.name!r} sets {key}={b!r} (the first stage "
+                                  f"has {a!r}): that changes the observation or action space, so no policy can be "
+                                  f"warm-started across it. Keep {key} the same in every stage.")
+    return cfgs
+
+
+def _get(cfg, key: str):
+    obj = cfg
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+class RuleState:
+    """Progress of a stage under its advance rule (checkpointed)."""
+
+    def __init__(self, rule: AdvanceRule, num_envs: int, state: dict | None = None):
+        self.rule, self.num_envs = rule, num_envs
+        s = state or {}
+        self.episodes = int(s.get("episodes", 0))        # total finished episodes in this stage (all envs)
+        self.streak = int(s.get("streak", 0))
+        self.reason = s.get("reason")
+
+    def update(self, new_episodes: int, log: dict) -> bool:
+        """Account one iteration; True when the stage is complete."""
+        self.episodes += new_episodes
+        per_env = self.episodes / self.num_envs
+        r = self.rule
+        if r.metric is None:
+            if per_env >= r.episodes:
+                self.reason = f"{r.episodes} episodes per env"
+                return True
+            return False
+        value = log.get(f"VIV/{r.metric}")
+        if new_episodes and value is not None:
+            self.streak = self.streak + 1 if value >= r.threshold else 0
+        if self.streak >= r.patience:
+            self.reason = f"{r.metric} >= {r.threshold} for {r.patience} iterations"
+            return True
+        if per_env >= r.max_episodes:
+            self.reason = f"max_episodes {r.max_episodes} reached"
+            return True
+        return False
+
+    def as_dict(self) -> dict:
+        return {"episodes": self.episodes, "streak": self.streak, "reason": self.reason}

@@ -1,0 +1,152 @@
+"""Curricula: warm starts are exact, space changes are refused, kill + resume matches an uninterrupted run."""
+
+import copy
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from marl_viv import curriculum
+from marl_viv.errors import ConfigError
+
+TINY = ("{env.num_envs: 4, train.num_steps_per_env: 16, train.hidden: '[32,32]', train.eval_steps: 60, "
+        "env.episode_steps: 32, train.save_interval: 1}")
+
+
+def _yaml(tmp_path: Path, name="tiny2", algo="ppo", s2_extra="", episodes=(2, 3)) -> Path:
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(f"""description: two tiny stages
+base: underactuated_staggered
+algo: {algo}
+overrides: {TINY}
+stages:
+  - name: s1
+    overrides: {{reward.w_u: 0.0, reward.w_d: 1.0}}
+    advance: {{episodes: {episodes[0]}}}
+  - name: s2
+    overrides: {{reward.w_u: 0.2, reward.w_d: 0.8{s2_extra}}}
+    advance: {{episodes: {episodes[1]}}}
+    carry: [actor, critic, optimizer]
+""")
+    return p
+
+
+def test_shipped_curricula_load_and_validate():
+    names = curriculum.available()
+    for required in ("staggered_2stage", "inline_asym", "fully_actuated", "randomised_then_nominal"):
+        assert required in names
+    cur = curriculum.load("staggered_2stage")
+    assert [s.name for s in cur.stages] == ["downstream_only", "both_weighted"]
+    assert [s.advance.episodes for s in cur.stages] == [200, 200]
+    cfgs = curriculum.stage_configs(cur, "ppo")
+    assert (cfgs[0].reward.w_u, cfgs[0].reward.w_d, cfgs[1].reward.w_u, cfgs[1].reward.w_d) == (0.0, 1.0, 0.2, 0.8)
+    assert all(c.env.arrangement == "staggered" and c.env.actuation == "underactuated" for c in cfgs)
+    for name in names:
+        curriculum.stage_configs(curriculum.load(name), "ppo")
+
+
+def test_unknown_curriculum_lists_the_available_ones():
+    with pytest.raises(ConfigError, match=r"Unknown curriculum 'staggered_2stag'.*staggered_2stage.*Did you mean"):
+        curriculum.load("staggered_2stag")
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--curriculum", "nope"], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 2 and "Available:" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_stage_that_changes_the_observation_size_is_refused(tmp_path):
+    cur = curriculum.load(str(_yaml(tmp_path, s2_extra=", obs.history: 10")))
+    with pytest.raises(ConfigError, match=r"stage 's2' sets obs.history=10 .* changes the observation"):
+        curriculum.stage_configs(cur, "ppo")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: fully_actuated\nstages:\n  - name: a\n    advance: {episodes: 1}\n    carry: [brain]\n")
+    with pytest.raises(ConfigError, match="carry \\['brain'\\]"):
+        curriculum.load(str(bad))
+
+
+def test_first_stage2_policy_equals_last_stage1_policy(tmp_path):
+    from marl_viv.curriculum_run import run_rsl
+
+    cur = curriculum.load(str(_yaml(tmp_path)))
+    cfgs = curriculum.stage_configs(cur, "ppo")
+    seen = {}
+
+    def on_start(si, tr):
+        seen[si] = {k: v.clone() for k, v in tr.algs[0].actor.state_dict().items()}, \
+            {k: v.clone() for k, v in tr.algs[0].critic.state_dict().items()}, \
+            copy.deepcopy(tr.algs[0].optimizer.state_dict()["state"])
+
+    class NoStop:
+        signum = None
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    out = run_rsl(cur, cfgs, run, False, NoStop(), None, on_stage_start=on_start)
+    end_of_s1 = torch.load(run / "checkpoints" / f"ckpt-{out['stage_ends'][0]['iteration']}.pt", weights_only=False)
+    actor, critic, opt = seen[1]
+    saved = end_of_s1["algs"][0]
+    assert all(torch.equal(actor[k], saved["actor_state_dict"][k]) for k in actor)
+    assert all(torch.equal(critic[k], saved["critic_state_dict"][k]) for k in critic)
+    assert opt and all(torch.equal(opt[k]["exp_avg"], saved["optimizer_state_dict"]["state"][k]["exp_avg"])
+                       for k in opt)
+    assert not all(torch.equal(actor[k], seen[0][0][k]) for k in actor)   # stage 1 did train
+    assert [e["stage"] for e in out["stage_ends"]] == ["s1", "s2"]
+
+
+def _train(args, cwd, **kw):
+    return subprocess.run([sys.executable, "-m", "marl_viv.train", *args], capture_output=True, text=True,
+                          timeout=600, cwd=cwd, env=dict(os.environ, OMP_NUM_THREADS="1"), **kw)
+
+
+def test_kill_in_stage2_and_resume_matches_an_uninterrupted_run(tmp_path):
+    cur = _yaml(tmp_path, episodes=(2, 4))
+    full = _train(["--curriculum", str(cur), "--run-dir", str(tmp_path / "full"), "--no-eval"], tmp_path)
+    assert full.returncode == 0, full.stderr[-3000:]
+    ref = json.loads((tmp_path / "full" / "summary.json").read_text())
+
+    run = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "marl_viv.train", "--curriculum", str(cur), "--run-dir", str(run),
+                             "--no-eval"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    for line in proc.stdout:
+        if line.startswith("[s2 2/2]") and "episodes/env    1.0" in line:
+            proc.send_signal(signal.SIGKILL)
+            break
+    proc.wait(timeout=120)
+    assert proc.returncode == -signal.SIGKILL
+    assert not (run / "summary.json").exists()
+    res = _train(["--resume", str(run), "--no-eval"], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "[s1" not in res.stdout                                   # resumed inside stage 2
+    got = json.loads((run / "summary.json").read_text())
+    assert [e["stage"] for e in got["stage_ends"]] == [e["stage"] for e in ref["stage_ends"]] == ["s1", "s2"]
+    assert got["episodes"] == ref["episodes"] and got["iterations"] == ref["iterations"]
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    steps = set()
+    stages = []
+    for ev in run.glob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(ev))
+        acc.Reload()
+        steps |= {e.step for e in acc.Scalars("Curriculum/stage")}
+        stages += [e.value for e in acc.Scalars("Curriculum/stage")]
+    assert min(steps) == 0 and max(steps) == got["iterations"] - 1 and set(stages) == {0.0, 1.0}
+
+
+def test_sb3_curriculum_and_start_at_a_stage(tmp_path):
+    cur = _yaml(tmp_path, name="sb3", algo="sb3_ppo", episodes=(2, 2))
+    res = _train(["--curriculum", str(cur), "--run-dir", str(tmp_path / "sb3"), "train.batch_size=32"], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    summary = json.loads((tmp_path / "sb3" / "summary.json").read_text())
+    assert [e["stage"] for e in summary["stage_ends"]] == ["s1", "s2"] and "eval" in summary
+    ckpt = sorted((tmp_path / "sb3" / "checkpoints").glob("ckpt-*.zip"))[0]
+    res = _train(["--curriculum", str(cur), "--stage", "s2", "--init", str(ckpt), "--run-dir",
+                  str(tmp_path / "s2only"), "train.batch_size=32", "--no-eval"], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "[s1" not in res.stdout and "[s2 2/2]" in res.stdout
+    res = _train(["--curriculum", str(cur), "--stage", "s3"], tmp_path)
+    assert res.returncode == 2 and "not a stage" in res.stderr
