@@ -91,11 +91,13 @@ def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: 
         evals["last"] = out
         return out["delta_u"] >= target and out["delta_d"] >= target
 
-    t_start = time.perf_counter()
     if algo == "sb3_ppo":
         from marl_viv.algo.sb3_trainer import SB3Trainer
 
+        t_build = time.perf_counter()
         tr = SB3Trainer(cfg)
+        res["setup_s"] = round(time.perf_counter() - t_build, 1)   # env, reset bank, compilation: not training
+        t_start = time.perf_counter()
         budget = budget or cfg.train.episodes
 
         def on_episode(t):
@@ -107,7 +109,10 @@ def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: 
     else:
         from marl_viv.algo.rsl_trainer import RslTrainer
 
+        t_build = time.perf_counter()
         tr = RslTrainer(cfg)
+        res["setup_s"] = round(time.perf_counter() - t_build, 1)
+        t_start = time.perf_counter()
         budget = budget or 300
         while tr.iteration < budget:
             tr.iterate()

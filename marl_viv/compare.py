@@ -69,13 +69,26 @@ def _ms(values) -> str:
     return f"{statistics.mean(vals):.1f} ± {sd:.1f}"
 
 
+def _circ(degrees) -> str:
+    """Circular mean +- circular standard deviation of angles in degrees (phases wrap at 360)."""
+    import math
+
+    vals = [math.radians(v) for v in degrees if v is not None]
+    if not vals:
+        return "-"
+    c, s = sum(map(math.cos, vals)) / len(vals), sum(map(math.sin, vals)) / len(vals)
+    r = min(1.0, math.hypot(c, s))
+    sd = math.degrees(math.sqrt(-2.0 * math.log(r))) if r > 1e-12 else 180.0
+    return f"{math.degrees(math.atan2(s, c)) % 360:.0f} ± {sd:.0f}"
+
+
 def table(results: list[dict], budget: int) -> str:
     """The comparison as markdown."""
     lines = [f"Fully actuated, inline, U = 7; {budget} env-steps per run on 64 batched envs; "
              f"{len({r['seed'] for r in results})} seeds. Delta from the deterministic 1000-step deployment; "
              f"'to 0.9' = first training iteration whose finished episodes average Delta >= 0.9 on both cylinders.",
              "", "| algo | Delta_u % | Delta_d % | runs reaching 0.9 | episodes to 0.9 | env-steps to 0.9 | "
-             "wall s to 0.9 | wall s total | frequency Hz (u / d) | phase lag deg |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "wall s to 0.9 | wall s total | frequency Hz (u / d) | phase lag deg (circular) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for algo in ALGOS:
         rs = [r for r in results if r["algo"] == algo]
         if not rs:
@@ -86,7 +99,7 @@ def table(results: list[dict], budget: int) -> str:
             f"{len(hit)}/{len(rs)} | {_ms([h['episodes'] for h in hit])} | {_ms([h['env_steps'] for h in hit])} | "
             f"{_ms([h['wall_s'] for h in hit])} | {_ms([r['wall_s'] for r in rs])} | "
             f"{_ms([r['dominant_freq_hz'][0] for r in rs])} / {_ms([r['dominant_freq_hz'][1] for r in rs])} | "
-            f"{_ms([r['phase_deg'] for r in rs])} |")
+            f"{_circ([r['phase_deg'] for r in rs])} |")
     return "\n".join(lines) + "\n"
 
 

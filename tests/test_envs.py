@@ -37,7 +37,9 @@ def test_agents_and_spaces():
 
 
 def _no_user_warnings(record):
-    bad = [str(w.message) for w in record if issubclass(w.category, UserWarning)]
+    """No warning at all, except torch's own deprecation notices raised inside torch (its compile stack imports)."""
+    bad = [f"{w.category.__name__}: {w.message} ({w.filename})" for w in record
+           if not (issubclass(w.category, DeprecationWarning) and "/torch/" in w.filename)]
     assert not bad, bad
 
 
