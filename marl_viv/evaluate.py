@@ -85,17 +85,21 @@ def figures(result: dict, out_dir: Path) -> list[Path]:
     paths.append(out_dir / "displacement.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
+    def save(fig, name):
+        ax = fig.axes[-1]
+        ax.legend()
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        paths.append(out_dir / name)
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+
     fig, ax = plt.subplots(figsize=(8, 3.2))
     for j in range(2):
         ax.plot(t, rpm[:, j], lw=0.8, label=names[j])
     ax.set_xlabel("t [s]")
     ax.set_ylabel("motor speed [rpm]")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    paths.append(out_dir / "rpm.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    save(fig, "rpm.png")
     fig, ax = plt.subplots(figsize=(6, 3.5))
     tail = min(len(t), int(TAIL_S * 10))
     for j in range(2):
@@ -103,12 +107,7 @@ def figures(result: dict, out_dir: Path) -> list[Path]:
         ax.semilogy(f, p + 1e-12, label=names[j])
     ax.set_xlabel("f [Hz]")
     ax.set_ylabel("PSD of motor speed [rpm^2/Hz]")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    paths.append(out_dir / "rpm_psd.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    save(fig, "rpm_psd.png")
     return paths
 
 

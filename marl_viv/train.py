@@ -182,6 +182,21 @@ def train_sb3(cfg: Cfg, run: Path, resume: bool, stop: StopFlag) -> dict:
             "last_log": tr.last_log}
 
 
+def finish(run: Path, summary: dict, stop: "StopFlag", no_eval: bool) -> int:
+    """Deploy the final policy (unless interrupted or --no-eval), write summary.json, return the exit code."""
+    from marl_viv import run_dir
+
+    summary["interrupted"] = stop.signum is not None
+    if stop.signum is None and not no_eval:
+        from marl_viv.evaluate import evaluate_run
+
+        summary["eval"] = evaluate_run(run)
+        print("evaluation: " + json.dumps({k: summary["eval"][k] for k in ("delta_u", "delta_d",
+                                                                        "dominant_freq_hz", "phase_deg")}))
+    run_dir.write_summary(run, summary)
+    return 130 if stop.signum is not None else 0
+
+
 def main_curriculum(args, argv) -> int:
     """Train a named curriculum (see marl_viv.curriculum)."""
     from torch.utils.tensorboard import SummaryWriter
@@ -239,15 +254,8 @@ def main_curriculum(args, argv) -> int:
     finally:
         stop.restore()
     summary.pop("trainer", None)
-    summary.update({"algo": algo, "interrupted": stop.signum is not None})
-    if stop.signum is None and not args.no_eval:
-        from marl_viv.evaluate import evaluate_run
-
-        summary["eval"] = evaluate_run(run)
-        print("evaluation: " + json.dumps({k: summary["eval"][k] for k in ("delta_u", "delta_d",
-                                                                        "dominant_freq_hz", "phase_deg")}))
-    run_dir.write_summary(run, summary)
-    return 130 if stop.signum is not None else 0
+    summary.update({"algo": algo})
+    return finish(run, summary, stop, args.no_eval)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -267,15 +275,8 @@ def main(argv: list[str] | None = None) -> int:
         summary = fn(cfg, run, resume, stop)
     finally:
         stop.restore()
-    summary.update({"algo": cfg.train.algo, "config": str(args.config), "interrupted": stop.signum is not None})
-    if stop.signum is None and not args.no_eval:
-        from marl_viv.evaluate import evaluate_run
-
-        summary["eval"] = evaluate_run(run)
-        print("evaluation: " + json.dumps({k: summary["eval"][k] for k in ("delta_u", "delta_d",
-                                                                        "dominant_freq_hz", "phase_deg")}))
-    run_dir.write_summary(run, summary)
-    return 130 if stop.signum is not None else 0
+    summary.update({"algo": cfg.train.algo, "config": str(args.config)})
+    return finish(run, summary, stop, args.no_eval)
 
 
 if __name__ == "__main__":

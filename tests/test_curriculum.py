@@ -68,11 +68,12 @@ def test_a_stage_that_changes_the_observation_size_is_refused(tmp_path):
         curriculum.load(str(bad))
 
 
-def test_first_stage2_policy_equals_last_stage1_policy(tmp_path):
+@pytest.mark.parametrize("algo", ["ppo", "mappo"])
+def test_first_stage2_policy_equals_last_stage1_policy(tmp_path, algo):
     from marl_viv.curriculum_run import run_rsl
 
     cur = curriculum.load(str(_yaml(tmp_path)))
-    cfgs = curriculum.stage_configs(cur, "ppo")
+    cfgs = curriculum.stage_configs(cur, algo)
     seen = {}
 
     def on_start(si, tr):
