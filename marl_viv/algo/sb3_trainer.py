@@ -81,6 +81,11 @@ class SB3Trainer:
     def env_steps(self) -> int:
         return int(self.model.num_timesteps)
 
+    @property
+    def iteration(self) -> int:
+        """PPO updates so far (one per rollout of n_steps from every env)."""
+        return int(self.model.num_timesteps // (self.model.n_steps * self.env.num_envs))
+
     def learn(self, episodes: int) -> None:
         """Train for ``episodes`` more episodes (continuing the timestep counter and TensorBoard curves)."""
         steps = episodes * self.cfg.env.episode_steps * self.env.num_envs
