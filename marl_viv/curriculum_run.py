@@ -23,7 +23,8 @@ def _status(cur, si, tr, rule, t0) -> str:
             f"{rule.episodes / tr.env.num_envs:6.1f}  reward {log.get('VIV/reward', float('nan')):8.2f}  "
             f"Delta_u {100 * log.get('VIV/delta_upstream', float('nan')):6.1f}%  "
             f"Delta_d {100 * log.get('VIV/delta_downstream', float('nan')):6.1f}%  "
-            f"{log.get('steps_per_s', 0):7.0f} steps/s  {time.time() - t0:5.0f}s")
+            f"{log.get('steps_per_s', tr.env_steps / max(time.time() - t0, 1e-9)):7.0f} steps/s  "
+            f"{time.time() - t0:5.0f}s")
 
 
 def _resume_point(run: Path, suffix: str):
