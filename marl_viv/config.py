@@ -201,6 +201,9 @@ class RewardCfg:
     """Weight of the downstream RMS."""
     window: int = knob(5, 1, 1000)
     """N_w, the sliding RMS window [control steps]."""
+    abort_penalty: bool = True
+    """On a safety abort, charge the rest of the episode at the limit: -(w_u + w_d) * safety_limit * steps left.
+    Without it, ending an episode early by driving a cylinder past the limit is a way to collect less penalty."""
 
 
 ALGOS = ("sb3_ppo", "ppo", "mappo", "ippo")

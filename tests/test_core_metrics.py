@@ -46,8 +46,9 @@ def test_full_command_counts_as_saturated_and_spins_the_motors():
     assert res.episode["mean_rpm"][0, 0] > 500 and res.episode["mean_rpm"][0, 1] < -300
 
 
-def test_safety_abort_terminates():
-    cfg = load_config(overrides=["env.num_envs=1", "env.safety_limit=0.3"])
+@pytest.mark.parametrize("penalty", [True, False])
+def test_safety_abort_terminates_and_costs_the_rest_of_the_episode(penalty):
+    cfg = load_config(overrides=["env.num_envs=1", "env.safety_limit=0.3", f"reward.abort_penalty={penalty}"])
     core = TandemCore(cfg)
     core.reset(seed=0)
     term = False
@@ -55,7 +56,14 @@ def test_safety_abort_terminates():
         res = core.step(torch.zeros(1, 2))
         if bool(res.terminated[0]):
             term = True
-            assert not bool(res.truncated[0]) and res.episode["length"][0] < 256
+            length = int(res.episode["length"][0])
+            assert not bool(res.truncated[0]) and length < 256
+            window_cost = float(core.reward()[0])                     # -w . RMS over the window, unpenalised
+            expected = window_cost - (0.5 + 0.5) * 0.3 * (256 - length) if penalty else window_cost
+            assert float(res.reward[0]) == pytest.approx(expected, rel=1e-5)
+            # aborting is then never cheaper than running the episode out at the limit
+            if penalty:
+                assert float(res.episode["reward"][0]) < -(0.5 + 0.5) * 0.3 / 2 * (256 - length)
             break
     assert term
 

@@ -22,7 +22,8 @@ Reward: ``r = -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D)``, RMS over the last N_w me
 one shared team reward in the multi-agent case.
 
 Episodes: ``env.episode_steps`` steps (256 = 25.6 s), ended by truncation; ``terminated`` only for a safety abort
-(|Y/D| > ``env.safety_limit``). At episode end the plant follows ``env.reset_plant``: ``never`` (runs on, as the
+(|Y/D| > ``env.safety_limit``), which costs the rest of the episode at the limit (``reward.abort_penalty``):
+otherwise, with negative rewards, driving a cylinder past the limit would be a way to end an episode cheaply. At episode end the plant follows ``env.reset_plant``: ``never`` (runs on, as the
 rig), ``uncontrolled`` (developed uncontrolled state) or ``randomised`` (a pre-warmed randomised parameter set).
 
 Metrics, per finished episode and cylinder: RMS(Y/D), Delta = 1 - RMS / RMS_baseline (the uncontrolled RMS of the
@@ -255,9 +256,14 @@ class TandemCore:
         self.ep_y[rows, k] = out.y_over_d.to(self.dtype)
         self.ep_rpm[rows, k] = out.rpm.to(self.dtype)
         self.ep_sat += (a.abs() >= SATURATION).to(self.dtype)
-        self.ep_reward += r
         self.ep_len += 1
         terminated = (out.y_over_d.abs() > self.cfg.env.safety_limit).any(1)
+        if self.cfg.reward.abort_penalty:
+            # the rest of the episode at the limit: never better than continuing (every step's RMS < the limit)
+            rest = (self.episode_steps - self.ep_len).clamp(min=0).to(self.dtype)
+            w = self.cfg.reward.w_u + self.cfg.reward.w_d
+            r = torch.where(terminated, r - w * self.cfg.env.safety_limit * rest, r)
+        self.ep_reward += r
         truncated = (self.ep_len >= self.episode_steps) & ~terminated
         done = terminated | truncated
         episode = self.episode_metrics(done) if bool(done.any()) else {}
