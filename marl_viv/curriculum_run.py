@@ -17,9 +17,10 @@ from marl_viv.curriculum import Curriculum, RuleState
 from marl_viv.run_dir import atomic_save, checkpoints
 
 
-def _status(cur, si, tr, rule, t0) -> str:
+def _status(cur, si, tr, rule, t0, counter: str = "it") -> str:
     log = tr.last_log
-    return (f"[{cur.stages[si].name} {si + 1}/{len(cur.stages)}] it {tr.iteration}  episodes/env "
+    count = tr.iteration if counter == "it" else tr.episodes
+    return (f"[{cur.stages[si].name} {si + 1}/{len(cur.stages)}] {counter} {count}  episodes/env "
             f"{rule.episodes / tr.env.num_envs:6.1f}  reward {log.get('VIV/reward', float('nan')):8.2f}  "
             f"Delta_u {100 * log.get('VIV/delta_upstream', float('nan')):6.1f}%  "
             f"Delta_d {100 * log.get('VIV/delta_downstream', float('nan')):6.1f}%  "
@@ -151,7 +152,7 @@ def run_sb3(cur: Curriculum, cfgs, run: Path, resume: bool, stop, init=None, sta
             t.logger_stage = si
             if stop.signum is not None:
                 t.stop_requested = True
-            print(_status(cur, si, t, rule, t0).replace(" it ", " episode "), flush=True)
+            print(_status(cur, si, t, rule, t0, counter="episode"), flush=True)
             if rule.reason or t.stop_requested or t.episodes % cfg.train.save_interval == 0:
                 path = run / "checkpoints" / f"ckpt-{t.episodes}.zip"
                 t.save(path)
