@@ -149,6 +149,10 @@ def main(argv: list[str] | None = None) -> int:
     cpu_threads(args.device, args.threads)
     if args.what == "train":
         algos = [a for a in args.algos.split(",") if a]
+        bad = [a for a in algos if a not in ("ppo", "sb3_ppo", "mappo", "ippo")]
+        if bad:
+            raise ConfigError(f"--algos {args.algos!r}: unknown {bad}; choose from ppo, sb3_ppo, mappo, ippo "
+                              f"(the speedup needs ppo and sb3_ppo).")
         results = [time_to_target(a, args.target, eval_every=5 if a == "ppo" else 10, seed=args.seed) for a in algos]
         out = {"results": results, "target": args.target, "threads": torch.get_num_threads()}
         by = {r["algo"]: r for r in results}

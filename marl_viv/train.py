@@ -92,6 +92,27 @@ def hyperparameter_text(cfg: Cfg) -> str:
     return "|key|value|\n|-|-|\n" + "\n".join(rows)
 
 
+def check_checkpoint(path: Path, algo: str) -> None:
+    """Refuse an --init file that is missing or is not a checkpoint of ``algo`` (before any file is written)."""
+    import zipfile
+
+    import torch
+
+    kind = "an SB3 model (.zip)" if algo == "sb3_ppo" else "a marl_viv rsl-rl checkpoint (.pt)"
+    if not path.is_file():
+        raise ConfigError(f"--init {str(path)!r}: no such checkpoint file. Give {kind} from a run's checkpoints/.")
+    try:
+        if algo == "sb3_ppo":
+            ok = zipfile.is_zipfile(path)
+        else:
+            ok = "algs" in torch.load(path, weights_only=False, map_location="cpu")
+    except Exception:  # any unreadable file is the same user mistake
+        ok = False
+    if not ok:
+        raise ConfigError(f"--init {str(path)!r} is not {kind}, which --algo {algo} needs. Pass a file from the "
+                          f"checkpoints/ folder of a run trained with the same algorithm.")
+
+
 def _is_curriculum_run(run: Path) -> bool:
     meta = run / "run.json"
     return meta.exists() and bool(json.loads(meta.read_text()).get("curriculum"))
@@ -224,8 +245,8 @@ def main_curriculum(args, argv) -> int:
         if args.stage not in names:
             raise ConfigError(f"--stage {args.stage!r} is not a stage of curriculum {cur.name!r}: {', '.join(names)}.")
         start = names.index(args.stage)
-    if args.init is not None and not Path(args.init).exists():
-        raise ConfigError(f"--init {args.init!r}: no such checkpoint file.")
+    if args.init is not None:
+        check_checkpoint(Path(args.init), algo)
     cpu_threads(cfgs[0].train.device, cfgs[0].train.threads)
     if not resume:
         run = Path(args.run_dir) if args.run_dir else run_dir.default_name(cur.name, algo)

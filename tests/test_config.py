@@ -16,11 +16,13 @@ def test_defaults_and_overrides():
     assert cfg.plant.fn_up_hz == 1.35 and cfg.obs.history == 15 and cfg.reward.window == 5
 
 
-def test_every_field_has_a_docstring():
-    docs = field_docs(PlantCfg)
+def test_every_field_of_every_config_class_has_a_docstring():
     import dataclasses
 
-    missing = [f.name for f in dataclasses.fields(PlantCfg) if f.name not in docs]
+    from marl_viv.config import EnvCfg, ObsCfg, RewardCfg, TrainCfg
+
+    missing = [f"{cls.__name__}.{f.name}" for cls in (Cfg, PlantCfg, EnvCfg, ObsCfg, RewardCfg, TrainCfg)
+               for f in dataclasses.fields(cls) if f.name not in field_docs(cls)]
     assert not missing
 
 

@@ -151,3 +151,12 @@ def test_sb3_curriculum_and_start_at_a_stage(tmp_path):
     assert "[s1" not in res.stdout and "[s2 2/2]" in res.stdout
     res = _train(["--curriculum", str(cur), "--stage", "s3"], tmp_path)
     assert res.returncode == 2 and "not a stage" in res.stderr
+
+
+def test_a_bad_init_checkpoint_is_refused_before_any_file_is_written(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a checkpoint")
+    res = _train(["--curriculum", "staggered_2stage", "--stage", "both_weighted", "--init", str(bad),
+                  "--run-dir", str(tmp_path / "run")], tmp_path)
+    assert res.returncode == 2 and "is not a marl_viv rsl-rl checkpoint" in res.stderr
+    assert "Traceback" not in res.stderr and not (tmp_path / "run").exists()

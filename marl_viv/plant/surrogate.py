@@ -50,7 +50,7 @@ def _step_function(compile_: bool, num_envs: int):
 
     A chunk of 5 substeps is the measured sweet spot on CPU: one call per substep pays ~50 us of Python and guard
     overhead 20 times per control step, while unrolling all 20 substeps took over 10 minutes to compile.
-    Batches of STATIC_SHAPES_FROM envs or more get a shape-specialised graph (measured ~25 % faster at 4096 envs);
+    Batches of STATIC_SHAPES_FROM envs or more get a shape-specialised graph (measured ~20 % faster at 4096 envs);
     smaller batches share one dynamic-shape graph, so tests and small runs pay the compilation once.
     """
     if not compile_:
