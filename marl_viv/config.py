@@ -289,6 +289,83 @@ class Cfg:
     """Base seed; env k of a batch is seeded seed + k."""
 
 
+@dataclass
+class FaultCfg:
+    """Seeded fault injection of the device emulator (rig-protocol.md §4.2); rates are per byte or per frame."""
+
+    seed: int = knob(0, 0, 2**31 - 1)
+    """Seed of the fault stream (the same seed injects the same faults at the same bytes)."""
+    flip_per_byte: float = knob(0.0, 0.0, 0.5)
+    """Probability of one flipped bit per byte, in both directions."""
+    drop_per_frame: float = knob(0.0, 0.0, 0.5)
+    """Probability that a whole frame is dropped, in both directions."""
+    dup_per_frame: float = knob(0.0, 0.0, 0.5)
+    """Probability that a device frame is sent twice (a replayed TLM)."""
+    garbage_per_s: float = knob(0.0, 0.0, 100.0)
+    """Rate of garbage bursts (1..40 random bytes, zeros included) on the device->host stream [1/s]."""
+
+
+@dataclass
+class RigCfg:
+    """A physical rig (rigs/<name>.yaml): link, identity, calibration, safety limits and timeouts.
+
+    Times are physical; ``time_scale`` s > 1 divides every period and timeout on the host and in the emulator
+    alike (tests run the whole protocol s times faster than real time).
+    """
+
+    port: str = "emulator"
+    """Serial port URL (anything serial.serial_for_url accepts: /dev/ttyACM0, /dev/serial/by-id/..., a pty path),
+    or 'emulator' to start the device emulator (the surrogate behind the firmware rules) on a pseudo-terminal."""
+    baud: int = knob(230400, 9600, 4_000_000)
+    """Baud rate (8N1, no flow control); native USB CDC ignores it."""
+    device_id: int = knob(0x56495631, 0, 2**32 - 1)
+    """The device id HELLO_ACK must report; any other device is refused before anything moves."""
+    time_scale: float = knob(1.0, 1.0, 50.0)
+    """Speed-up of every period and timeout (1 = real time; tests use 5)."""
+    control_period_s: float = knob(0.1, 0.01, 1.0)
+    """Control period T [s] (10 Hz)."""
+    tlm_hz: int = knob(50, 10, 500)
+    """Telemetry rate requested in HELLO [Hz]."""
+    wdt_ms: int = knob(250, 100, 1000)
+    """Device watchdog requested in HELLO [ms]: outputs 0 and FAULT after this long without a valid command."""
+    host_wdt_ms: float = knob(150.0, 50.0, 1000.0)
+    """Host supervisor: a step still running this long after its wake-up is DISARMed and aborted [ms]."""
+    obs_stale_ms: float = knob(50.0, 5.0, 1000.0)
+    """Telemetry older than this at a tick flags the step obs_stale; 3 in a row abort the episode [ms]."""
+    link_stale_ms: float = knob(200.0, 20.0, 5000.0)
+    """No valid frame for this long: LINK_STALE, abort and DISARM [ms]."""
+    link_down_s: float = knob(1.0, 0.1, 60.0)
+    """No frame for this long (or an I/O error): LINK_DOWN, reconnect with backoff [s]."""
+    reconnect_give_up_s: float = knob(300.0, 1.0, 86400.0)
+    """Give up reconnecting after this long: checkpoint and exit 75 [s]."""
+    handshake_timeout_s: float = knob(5.0, 0.5, 60.0)
+    """HELLO is repeated every 250 ms for up to this long (bootloader time) [s]."""
+    y_um_per_d: float = knob(17500.0, 1.0, 1e7)
+    """Sensor calibration: micrometres per cylinder diameter (D = 17.5 mm on the reference rig)."""
+    y_offset_um: list = knob(None, factory=lambda: [0.0, 0.0])
+    """Sensor zero offsets of (upstream, downstream) [um], subtracted before scaling."""
+    pwm_scale: list = knob(None, factory=lambda: [1.0, 1.0])
+    """Motor calibration: factor (and sign) from the policy's command to the PWM sent, per motor."""
+    y_hard_um: int = knob(35000, 1, 10**7)
+    """The firmware's hard displacement limit the device must report [um] (2 D; the soft limit 0.8 of it, and
+    the settling threshold after a soft stop half of that, 0.8 D, sits above the uncontrolled amplitude 0.7 D)."""
+    soft_limit_frac: float = knob(0.8, 0.1, 1.0)
+    """Host soft limit as a fraction of y_hard: past it, abort with safety_stop and wait before re-arming."""
+    pwm_max: float = knob(1.0, 0.0, 1.0)
+    """The PWM clamp the device must report (the firmware's own; the host cannot raise it)."""
+    v_max_d_per_s: float = knob(20.0, 0.1, 1000.0)
+    """Largest plausible |dY/dt| [D/s]; a faster jump between samples is a sensor spike (obs_valid = 0)."""
+    baseline_rms: list = knob(None, factory=lambda: [0.0, 0.0])
+    """Uncontrolled RMS of Y/D (upstream, downstream) on this rig, the reference of Delta; 0 = measure it from
+    the surrogate (emulator only)."""
+    fsync_every: int = knob(50, 1, 10**6)
+    """fsync the step log every this many steps (and at each episode end)."""
+    min_free_gib: float = knob(1.0, 0.0, 10**4)
+    """Preflight: free disk space the run directory needs, rechecked each episode [GiB]."""
+    emulator_faults: FaultCfg = field(default_factory=FaultCfg)
+    """Fault injection of the emulator (port: emulator)."""
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # docs, validation, loading
 # ----------------------------------------------------------------------------------------------------------------
@@ -376,12 +453,13 @@ def validate(cfg: Any, prefix: str = "") -> None:
             check_value(key, value, f.metadata)
 
 
-def _friendly(err: Exception, source: str) -> ConfigError:
+def _friendly(err: Exception, source: str, cls: type = None) -> ConfigError:
     """Turn an omegaconf exception into a one-paragraph ConfigError."""
+    cls = cls or Cfg
     key = getattr(err, "full_key", None) or "?"
     msg = str(err).splitlines()[0]
     if "not in" in msg or "Key '" in msg and "not" in msg:
-        return ConfigError(f"Unknown config key '{key}' in {source}.{suggest(key)} "
+        return ConfigError(f"Unknown config key '{key}' in {source}.{suggest(key, cls)} "
                            f"Run 'python -m marl_viv.train --help' for the list of keys.")
     value = getattr(err, "value", None) if hasattr(err, "value") else None
     return ConfigError(f"Config key '{key}' in {source} has an invalid value"
@@ -389,13 +467,15 @@ def _friendly(err: Exception, source: str) -> ConfigError:
                        f"(see 'python -m marl_viv.train --help').")
 
 
-def load_config(files: Sequence[str | Path] = (), overrides: Sequence[str] = (), base: Any = None) -> Cfg:
+def load_config(files: Sequence[str | Path] = (), overrides: Sequence[str] = (), base: Any = None,
+                schema_cls: type = None, config_dir: Path = CONFIG_DIR) -> Cfg:
     """Build a validated :class:`Cfg` from YAML files (merged in order) and ``key=value`` overrides.
 
     Args:
         files: YAML paths, or names of files in ``configs/`` (``"fully_actuated"`` -> ``configs/fully_actuated.yaml``).
         overrides: dotted ``key=value`` strings, applied last.
         base: an optional starting config (a Cfg or a plain nested dict) instead of the defaults.
+        schema_cls: the config class (default Cfg; RigCfg for rigs/*.yaml); config_dir: where bare names live.
 
     Raises:
         ConfigError: unknown key (with the closest valid key), wrong type, out-of-range value, missing file.
@@ -403,43 +483,44 @@ def load_config(files: Sequence[str | Path] = (), overrides: Sequence[str] = (),
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    schema = OmegaConf.structured(Cfg)
+    cls = schema_cls or Cfg
+    schema = OmegaConf.structured(cls)
     try:
         if base is not None:
             schema = OmegaConf.merge(schema, OmegaConf.structured(base) if dataclasses.is_dataclass(base) else base)
     except OmegaConfBaseException as err:
-        raise _friendly(err, "the base config") from None
+        raise _friendly(err, "the base config", cls) from None
     for f in files:
-        path = resolve_config_path(f)
+        path = resolve_config_path(f, config_dir)
         try:
             schema = OmegaConf.merge(schema, OmegaConf.load(path))
         except OmegaConfBaseException as err:
-            raise _friendly(err, str(path)) from None
+            raise _friendly(err, str(path), cls) from None
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"The override {item!r} is not of the form key=value (for example plant.u_reduced=7)."
-                              f"{suggest(item)}")
+                              f"{suggest(item, cls)}")
         key, value = item.split("=", 1)
         try:
             schema = OmegaConf.merge(schema, OmegaConf.from_dotlist([f"{key}={value}"]))
         except OmegaConfBaseException as err:
-            raise _friendly(err, f"the override '{item}'") from None
+            raise _friendly(err, f"the override '{item}'", cls) from None
     cfg = OmegaConf.to_object(schema)
     validate(cfg)
     return cfg
 
 
-def resolve_config_path(name: str | Path) -> Path:
+def resolve_config_path(name: str | Path, config_dir: Path = CONFIG_DIR) -> Path:
     """A YAML path from a file path or a bare name of a file in ``configs/``; ConfigError lists the choices."""
     path = Path(name)
     if path.suffix in (".yaml", ".yml") and path.exists():
         return path
-    cand = CONFIG_DIR / f"{name}.yaml"
+    cand = config_dir / f"{name}.yaml"
     if cand.exists():
         return cand
-    avail = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+    avail = sorted(p.stem for p in config_dir.glob("*.yaml"))
     close = difflib.get_close_matches(str(name), avail, n=1)
-    raise ConfigError(f"No config file {str(name)!r}: it is neither a YAML path nor a name in configs/. "
+    raise ConfigError(f"No config file {str(name)!r}: it is neither a YAML path nor a name in {config_dir.name}/. "
                       f"Available: {', '.join(avail) or '(none)'}.{f' Did you mean {close[0]!r}?' if close else ''}")
 
 
@@ -448,3 +529,11 @@ def to_yaml(cfg: Any) -> str:
     from omegaconf import OmegaConf
 
     return OmegaConf.to_yaml(OmegaConf.structured(cfg))
+
+
+RIG_DIR = CONFIG_DIR.parent / "rigs"
+
+
+def load_rig_config(name: str | Path, overrides: Sequence[str] = ()) -> RigCfg:
+    """A validated :class:`RigCfg` from ``rigs/<name>.yaml`` (or a YAML path) and ``key=value`` overrides."""
+    return load_config(files=[name], overrides=overrides, schema_cls=RigCfg, config_dir=RIG_DIR)

@@ -43,7 +43,10 @@ def parse(argv):
                                  epilog=config_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="fully_actuated", help="a file in configs/ (or a YAML path)")
     ap.add_argument("--algo", choices=sorted(ALGO_PRESETS), default=None, help="trainer (default: train.algo)")
-    ap.add_argument("--rig", default="surrogate", help="plant: 'surrogate' (the embedded model)")
+    ap.add_argument("--rig", default="surrogate",
+                    help="plant: 'surrogate' (the embedded model), or a rig of rigs/ (NAME or a YAML path), e.g. "
+                         "'emulator' (the device emulator on a pty: the whole real-time path); override its keys "
+                         "with rig.KEY=VALUE")
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--run-dir", default=None, help="run directory (default runs/<config>-<algo>-<time>)")
     ap.add_argument("--resume", default=None, metavar="RUN", help="continue an interrupted run")
@@ -56,22 +59,52 @@ def parse(argv):
     return ap.parse_args(argv)
 
 
+def split_rig_overrides(overrides) -> tuple[list[str], list[str]]:
+    """(config overrides, rig overrides without their 'rig.' prefix)."""
+    cfg_o = [o for o in overrides if not o.startswith("rig.")]
+    return cfg_o, [o[len("rig."):] for o in overrides if o.startswith("rig.")]
+
+
+def resolve_rig(args, cfg: Cfg, run: Path | None):
+    """The RigCfg of --rig (or of a resumed rig run), checked against the task config; None for the surrogate."""
+    from marl_viv.config import load_rig_config
+
+    _, rig_o = split_rig_overrides(args.overrides)
+    if args.resume and run is not None and (run / "rig.yaml").exists():
+        rig = load_rig_config(run / "rig.yaml", rig_o)
+    elif args.rig == "surrogate":
+        if rig_o:
+            raise ConfigError(f"The override {'rig.' + rig_o[0]!r} sets a rig key, but --rig is 'surrogate'. Pass "
+                              f"--rig NAME (a file in rigs/, e.g. emulator) or drop the override.")
+        return None
+    else:
+        rig = load_rig_config(args.rig, rig_o)
+    if cfg.env.num_envs != 1:
+        raise ConfigError(f"env.num_envs = {cfg.env.num_envs}, but a rig is one physical plant: training on --rig "
+                          f"needs env.num_envs=1 (drop the override).")
+    if cfg.env.reset_plant != "never":
+        raise ConfigError(f"env.reset_plant = {cfg.env.reset_plant!r}, but a rig cannot be reset: use "
+                          f"env.reset_plant=never with --rig.")
+    return rig
+
+
 def resolve(args) -> tuple[Cfg, Path, bool]:
     """(config, run directory, resuming?) from the arguments; validates everything before any file is written."""
-    if args.rig != "surrogate":
-        raise ConfigError(f"--rig {args.rig!r}: only the embedded surrogate ('surrogate') is available in this "
-                          f"version; the serial rig adapter and its emulator are not built yet.")
+    overrides, _ = split_rig_overrides(args.overrides)
     if args.resume:
         run = Path(args.resume)
         if not (run / "config.yaml").exists():
             raise ConfigError(f"--resume {str(run)!r}: no config.yaml there, so it is not a marl_viv run directory.")
-        cfg = load_config(files=[run / "config.yaml"], overrides=args.overrides)
+        cfg = load_config(files=[run / "config.yaml"], overrides=overrides)
         return cfg, run, True
     algo = args.algo
     if algo is None:
         algo = load_config(files=[args.config]).train.algo
-    dotlist = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
-    cfg = load_config(files=[args.config], overrides=dotlist + [f"train.algo={algo}"], base=ALGO_PRESETS[algo])
+    dotlist = list(overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
+    base = ALGO_PRESETS[algo]
+    if args.rig != "surrogate":       # a rig is one env, and it is never reset
+        base = {**base, "env": {**base.get("env", {}), "num_envs": 1, "reset_plant": "never"}}
+    cfg = load_config(files=[args.config], overrides=dotlist + [f"train.algo={algo}"], base=base)
     run = Path(args.run_dir) if args.run_dir else None
     return cfg, run or __import__("marl_viv.run_dir", fromlist=["x"]).default_name(args.config, algo), False
 
@@ -123,12 +156,15 @@ class StopFlag:
 
     def __init__(self):
         self.signum = None
+        self.on_signal = None      # the rig: end the episode at the next tick and DISARM
         self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def _handle(self, signum, frame):
         if self.signum is not None:
             raise KeyboardInterrupt
         self.signum = signum
+        if self.on_signal is not None:
+            self.on_signal()
         print("\nstopping after this iteration (signal again to abort without a checkpoint)", file=sys.stderr)
 
     def restore(self):
@@ -225,7 +261,9 @@ def main_curriculum(args, argv) -> int:
     from marl_viv import curriculum, curriculum_run, run_dir
 
     if args.rig != "surrogate":
-        resolve(args)                      # the same --rig error as a plain run
+        raise ConfigError(f"--rig {args.rig!r} with --curriculum: curricula run on the surrogate only in this "
+                          f"version. Train the stages on the surrogate, then warm-start a rig run from the last "
+                          f"stage's checkpoint.")
     resume = args.resume is not None
     if resume:
         run = Path(args.resume)
@@ -286,11 +324,27 @@ def main(argv: list[str] | None = None) -> int:
     if args.curriculum or args.stage or (args.resume and _is_curriculum_run(Path(args.resume))):
         return main_curriculum(args, argv)
     cfg, run, resume = resolve(args)
+    rig = resolve_rig(args, cfg, run)
     cpu_threads(cfg.train.device, cfg.train.threads)
     if not resume:
-        run_dir.create(run, cfg, extra={"argv": sys.argv[1:] if argv is None else argv, "config": args.config})
+        run_dir.create(run, cfg, extra={"argv": sys.argv[1:] if argv is None else argv, "config": args.config,
+                                        "rig": args.rig})
+        if rig is not None:
+            run_dir.atomic_write_text(run / "rig.yaml", __import__("marl_viv.config", fromlist=["x"]).to_yaml(rig))
     print(f"run directory: {run}", flush=True)
     stop = StopFlag()
+    if rig is not None:
+        from marl_viv.rig.train_rig import train_rig
+
+        try:
+            summary, code = train_rig(cfg, rig, run, resume, stop, status=status)
+        finally:
+            stop.restore()
+        summary.update({"algo": cfg.train.algo, "config": str(args.config), "interrupted": stop.signum is not None,
+                        "eval": "skipped: a rig run is evaluated on the rig (deploy the checkpoint), not on the "
+                                "surrogate"})
+        run_dir.write_summary(run, summary)
+        return code
     try:
         fn = train_sb3 if cfg.train.algo == "sb3_ppo" else train_rsl
         summary = fn(cfg, run, resume, stop)

@@ -68,12 +68,12 @@ class RslTrainer:
         cfg: the root config (cfg.train.algo in {ppo, mappo, ippo}); run: the run directory (None: no files).
     """
 
-    def __init__(self, cfg, run=None):
+    def __init__(self, cfg, run=None, core=None):
         from rsl_rl.algorithms import PPO
 
         self.cfg, self.run = cfg, run
         t = cfg.train
-        self.env = ClippedActions(cfg)
+        self.env = ClippedActions(core if core is not None else cfg)
         obs = self.env.get_observations()
         self.specs = learner_specs(cfg, self.env.core.agents)
         self.algs = []
@@ -98,6 +98,7 @@ class RslTrainer:
         self.stop_requested = False
         self.writer = None
         self.step_offset = 0         # TensorBoard x of iteration 0 (curricula continue one timeline)
+        self.after_update = None     # called after each update, still inside a rig's hold (its checkpoint)
         self._obs = None
 
     # -- checkpoints -------------------------------------------------------------------------------------------
@@ -157,10 +158,14 @@ class RslTrainer:
             for alg in self.algs:
                 alg.compute_returns(self._obs)
         t1 = time.time()
-        losses = [alg.update() for alg in self.algs]
-        learn = time.time() - t1
-        self.env_steps += self.num_steps * env.num_envs
-        self.iteration += 1
+        hold = getattr(env.core.plant, "hold", None)    # a rig: keep it controlled while the learner updates
+        with hold() if hold is not None else contextlib.nullcontext():
+            losses = [alg.update() for alg in self.algs]
+            learn = time.time() - t1
+            self.env_steps += self.num_steps * env.num_envs
+            self.iteration += 1
+            if self.after_update is not None:
+                self.after_update(self)
         if logs:
             self.last_log = {k: sum(d[k] for d in logs) / len(logs) for k in logs[-1]}
         self.last_log["steps_per_s"] = self.num_steps * env.num_envs / (collect + learn)

@@ -61,20 +61,28 @@ def _callback_class():
                 tr.on_episode(tr)
             return not tr.stop_requested
 
+        def _on_rollout_start(self) -> None:
+            self.trainer.on_rollout_start(self.trainer)
+
+        def _on_rollout_end(self) -> None:
+            self.trainer.on_rollout_end(self.trainer)
+
     return VivCallback
 
 
 class SB3Trainer:
     """The paper's protocol through Stable-Baselines3, episode by episode."""
 
-    def __init__(self, cfg, run=None):
+    def __init__(self, cfg, run=None, core=None):
         self.cfg, self.run = cfg, run
-        self.env = TandemSB3VecEnv(cfg)
+        self.env = TandemSB3VecEnv(core if core is not None else cfg)
         self.model = make_model(cfg, self.env, str(run) if run is not None else None)
         self.episodes = 0
         self.last_log: dict = {}
         self.stop_requested = False
         self.on_episode = lambda tr: None
+        self.on_rollout_start = lambda tr: None   # the rig: end the hold (and checkpoint) after each update
+        self.on_rollout_end = lambda tr: None     # the rig: hold the safe action while PPO updates
         self._t0 = time.time()
 
     @property

@@ -264,8 +264,14 @@ class TandemCore:
             w = self.cfg.reward.w_u + self.cfg.reward.w_d
             r = torch.where(terminated, r - w * self.cfg.env.safety_limit * rest, r)
         self.ep_reward += r
-        truncated = (self.ep_len >= self.episode_steps) & ~terminated
+        truncated = self.ep_len >= self.episode_steps
+        if out.abort is not None:          # a rig abort (link, device fault, soft limit ...): the episode ends
+            truncated = truncated | out.abort.to(self.device)
+        truncated = truncated & ~terminated
         done = terminated | truncated
+        note = getattr(self.plant, "note", None)
+        if note is not None:               # the rig logs every transition with its reward
+            note(float(r[0]), bool(done[0]))
         episode = self.episode_metrics(done) if bool(done.any()) else {}
         return CoreStep(self.observation(), r, terminated, truncated, episode)
 

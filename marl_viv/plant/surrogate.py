@@ -35,11 +35,16 @@ class PlantStep(NamedTuple):
         y_over_d: measured displacements Y/D of (upstream, downstream), noisy and quantised. Shape (num_envs, 2).
         rpm: measured motor speeds [rpm] of (upstream, downstream). Shape (num_envs, 2).
         dt: control time step [s] (0.1).
+        abort: only from a rig plant: the episode must end now (the device was DISARMed). Shape (num_envs,), bool;
+            None from the surrogate.
+        abort_reason: the rig's reason per env (None where not aborted), e.g. "link_down", "safety_stop".
     """
 
     y_over_d: torch.Tensor
     rpm: torch.Tensor
     dt: float
+    abort: torch.Tensor | None = None
+    abort_reason: list | None = None
 
 
 STATIC_SHAPES_FROM = dyn.STATIC_FROM

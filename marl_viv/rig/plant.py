@@ -1,0 +1,746 @@
+"""The rig plant: the surrogate's API (``num_envs = 1``) over the physical channel, on a safe, timed, logged 10 Hz loop.
+
+``step(action)`` sends the command for the current tick, sleeps to the next absolute deadline (skip-forward on
+overrun), takes the newest telemetry, checks it (obs age, link, device state, sensor validity and spikes, soft
+limits, overruns) and returns Y/D and rpm like :class:`marl_viv.plant.SurrogatePlant`, plus ``abort`` when the
+episode must end (the device is then DISARMed; the next step recovers: reconnect with backoff, handshake, the
+allowed CLEAR_FAULT, the soft-limit settling wait, ARM). A supervisor thread DISARMs a step whose compute runs past
+``host_wdt_ms`` after its wake-up. :meth:`hold` runs the same loop with the safe action (motors off, still ARMED,
+every tick logged as ``hold``) on its own thread while the learner updates, so the rig is never uncontrolled and
+those steps never enter a training batch.
+
+Each tick becomes one line of ``RUN/episodes/NNNNN.jsonl`` (timestamps of rig-protocol.md §5.5, obs, action,
+reward, flags, TLM seq and device time); ``run_summary.json`` holds the counters of §4.4.
+
+Example::
+
+    rig = RigPlant(load_rig_config("emulator"), run=Path("runs/dry"), plant_cfg=PlantCfg())
+    out = rig.reset()                       # the current measurement (a rig cannot be reset)
+    out = rig.step(torch.zeros(1, 2))       # one 0.1 s tick
+    rig.close()                             # STOP + DISARM, logs fsynced, run_summary.json
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import gc
+import json
+import os
+import queue
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import torch
+
+from marl_viv.config import PlantCfg, RigCfg
+from marl_viv.errors import ActionError, ConfigError, RigError
+from marl_viv.plant.surrogate import PlantStep
+from marl_viv.rig import codec as C
+from marl_viv.rig.link import Clock, LinkDown, RigLink, SerialTransport
+from marl_viv.rig.pacer import Pacer
+from marl_viv.rig.steplog import StepLog
+
+EXIT_LINK_LOST = 75
+EXIT_DISK = 74
+
+
+class RigLost(RigError):
+    """Reconnecting failed for ``reconnect_give_up_s``: the run checkpoints and exits 75."""
+
+    exit_code = EXIT_LINK_LOST
+
+
+class DiskError(RigError):
+    """The step log cannot be written (ENOSPC, EIO): the rig was DISARMed first; exit 74."""
+
+    exit_code = EXIT_DISK
+
+
+class EmulatorProcess:
+    """The device emulator (marl_viv.plant.rig_emulator) in its own process, on a pty under the symlink ``link``.
+
+    ``control(op, **kw)`` sends one control line and returns the emulator's reply (see the emulator's docstring).
+    """
+
+    def __init__(self, link: Path, plant_cfg: PlantCfg, rig: RigCfg, seed: int = 0, extra: dict | None = None,
+                 timeout_s: float = 300.0):
+        self.link = Path(link)
+        spec = {"link": str(self.link), "plant": dataclasses.asdict(plant_cfg), "rig": dataclasses.asdict(rig),
+                "seed": seed, **(extra or {})}
+        self.spec_path = self.link.with_name(self.link.name + ".spec.json")
+        self.spec_path.write_text(json.dumps(spec))
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        self.proc = subprocess.Popen([sys.executable, "-m", "marl_viv.plant.rig_emulator", "--spec",
+                                      str(self.spec_path)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True, env=env, start_new_session=True)
+        self.lines: queue.Queue = queue.Queue()
+        self._t = threading.Thread(target=self._pump, daemon=True)
+        self._t.start()
+        self.wait_event("ready", timeout_s)
+
+    def _pump(self) -> None:
+        for line in self.proc.stdout:
+            try:
+                self.lines.put(json.loads(line))
+            except json.JSONDecodeError:
+                pass
+        self.lines.put({"event": "exit"})
+
+    def wait_event(self, name: str, timeout_s: float = 10.0) -> dict:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            try:
+                msg = self.lines.get(timeout=max(0.01, end - time.monotonic()))
+            except queue.Empty:
+                break
+            if msg.get("event") == name:
+                return msg
+            if msg.get("event") == "exit":
+                raise RigError(f"The device emulator exited (code {self.proc.poll()}) before '{name}'.")
+        raise RigError(f"The device emulator did not report '{name}' within {timeout_s:.0f} s.")
+
+    def control(self, op: str, **kw) -> dict:
+        self.proc.stdin.write(json.dumps({"op": op, **kw}) + "\n")
+        self.proc.stdin.flush()
+        return self.wait_event("stats" if op == "stats" else "ok")
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.write('{"op": "quit"}\n')
+                self.proc.stdin.flush()
+                self.proc.wait(timeout=5)
+            except (OSError, subprocess.TimeoutExpired, ValueError):
+                self.proc.kill()
+                self.proc.wait()
+
+
+def _pct(xs: list[float], q: float) -> float:
+    if not xs:
+        return float("nan")
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(round(q / 100.0 * (len(s) - 1))))]
+
+
+def timing_table(t: dict) -> dict:
+    """The timing figures of rig-protocol.md §4.4/§5.3 from per-step samples [ms, physical time]."""
+    def stats(xs):
+        return {"p50": _pct(xs, 50), "p95": _pct(xs, 95), "p99": _pct(xs, 99), "max": max(xs) if xs else float("nan")}
+    period = t["period_ms"]
+    mean = sum(period) / len(period) if period else float("nan")
+    sd = (sum((p - mean) ** 2 for p in period) / len(period)) ** 0.5 if period else float("nan")
+    dev = t["cmd_dev_dt_ms"]
+    dmean = sum(dev) / len(dev) if dev else float("nan")
+    return {"ticks": len(t["lateness_ms"]), "lateness_ms": stats(t["lateness_ms"]),
+            "period_ms": {"mean": mean, "sd": sd, "min": min(period) if period else float("nan"),
+                          "max": max(period) if period else float("nan")},
+            "obs_age_ms": stats(t["obs_age_ms"]), "cmd_rtt_ms": stats(t["rtt_ms"]),
+            "compute_ms": stats(t["compute_ms"]),
+            "device_cmd_interarrival_sd_ms": (sum((d - dmean) ** 2 for d in dev) / len(dev)) ** 0.5 if dev else
+            float("nan"),
+            "deadline_misses": sum(1 for x in t["lateness_ms"] if x > 10.0)}
+
+
+class RigPlant:
+    """The rig behind the plant API. See the module docstring.
+
+    Args:
+        rig: the rig config (rigs/<name>.yaml).
+        run: the run directory (step logs, events, run_summary.json); None keeps no logs (bench without a run).
+        plant_cfg: the surrogate config the emulator runs (port: emulator) and the source of the baseline RMS when
+            rig.baseline_rms is 0.
+        seed: emulator seed.
+        emulator: an already running EmulatorProcess to talk to (tests), instead of starting one.
+    """
+
+    num_envs = 1
+
+    def __init__(self, rig: RigCfg, run: Path | None = None, plant_cfg: PlantCfg | None = None, seed: int = 0,
+                 emulator: EmulatorProcess | None = None, first_episode: int | None = None):
+        self.cfg = rig
+        self.plant_cfg = plant_cfg or PlantCfg()
+        self.device = torch.device("cpu")
+        self.dtype = torch.float32
+        self.control_dt = float(rig.control_period_s)
+        self.clock = Clock(rig.time_scale)
+        self.run = Path(run) if run is not None else None
+        self.seeds = torch.zeros(1, dtype=torch.int64)
+        self.reset_count = torch.zeros(1, dtype=torch.int64)
+        self.clip_count = torch.zeros(1, 2, dtype=torch.int64)
+        self._own_tmp = None
+        self.emulator = emulator
+        url = rig.port
+        if rig.port == "emulator" and emulator is None:
+            self._own_tmp = Path(tempfile.mkdtemp(prefix="marl_viv_rig_"))
+            self.emulator = EmulatorProcess(self._own_tmp / "rig", self.plant_cfg, rig, seed=seed)
+        if rig.port == "emulator":
+            url = str(self.emulator.link)
+        self.url = url
+        self.log = StepLog(self.run, rig.fsync_every) if self.run is not None else None
+        if self.run is not None:
+            self._preflight()
+        self.link = RigLink(rig, lambda: SerialTransport(url, rig.baud, rig.time_scale), self.clock, self._event)
+        self.pacer = Pacer(self.control_dt, self.clock.now, self.clock.sleep)
+        self.baseline = self._baseline()
+        y_hard_d = rig.y_hard_um / rig.y_um_per_d
+        self.soft_limit = rig.soft_limit_frac * y_hard_d
+        self.counters = {"steps_executed": 0, "steps_held": 0, "steps_logged": 0, "steps_lost": 0,
+                         "steps_orphaned": 0, "aborts": {}, "host_watchdog_stops": 0, "device_watchdog_trips": 0,
+                         "soft_limit_stops": 0, "hard_limit_stops": 0, "estops": 0, "encoder_faults": 0,
+                         "invalid_samples": 0, "obs_stale_steps": 0, "overruns": 0, "overrun_steps": 0,
+                         "recoveries": 0, "reconnects": 0, "disconnected_s": 0.0, "checkpoints_written": 0,
+                         "checkpoints_failed": 0, "resumes": 0, "physical_episodes": 0}
+        self.timing = {k: [] for k in ("lateness_ms", "period_ms", "obs_age_ms", "rtt_ms", "compute_ms",
+                                       "cmd_dev_dt_ms")}
+        self._loop_lock = threading.RLock()
+        self._armed = False
+        self._need_recover: str | None = None
+        self._wdt_tripped = False
+        self._busy = False
+        self._wake = self.clock.now()
+        self._last_wake = None
+        self._stale_run = 0
+        self._overrun_run = 0
+        self._invalid_run = [0, 0]
+        self._last_y = [0.0, 0.0]
+        self._last_valid_t = [None, None]
+        self._last_rpm = [0.0, 0.0]
+        self._last_dev_cmd = None
+        self._rec: dict | None = None
+        self._to_log: dict | None = None
+        self._ep_steps = 0
+        self._ep_overruns = 0
+        self._stop_requested = False
+        self._closed = False
+        self.global_step = self._last_logged_step() + 1 if self.run is not None else 0   # continuous across resumes
+        self.episode_index = first_episode if first_episode is not None else self._next_episode_index()
+        self.train_episode = 0
+        self._kind = "train"
+        self._open_episode("train")
+        self._super_stop = threading.Event()
+        self._super = threading.Thread(target=self._supervise, name="rig-supervisor", daemon=True)
+        self._super.start()
+        sys.setswitchinterval(0.001)   # the control, reader and hold threads must not wait 5 ms for the GIL
+        self._connect(first=True)
+        gc.collect()
+        gc.freeze()   # torch's and the trainer's objects leave the collector: a full collection took ~100+ ms
+
+    # ------------------------------------------------------------------------------------------------ setup
+    def _next_episode_index(self) -> int:
+        if self.run is None:
+            return 0
+        idx = [int(p.stem) for p in (self.run / "episodes").glob("*.jsonl") if p.stem.isdigit()]
+        return max(idx) + 1 if idx else 0
+
+    def _last_logged_step(self) -> int:
+        """The highest step number in this run's step logs (-1 for a new run)."""
+        from marl_viv.rig.steplog import read_jsonl
+
+        for p in sorted((self.run / "episodes").glob("*.jsonl"), reverse=True):
+            steps = [r["step"] for r in read_jsonl(p) if "step" in r]
+            if steps:
+                return max(steps)
+        return -1
+
+    def _preflight(self) -> None:
+        free = shutil.disk_usage(self.run).free / 2 ** 30
+        if free < self.cfg.min_free_gib:
+            raise DiskError(f"The run directory {str(self.run)!r} has {free:.2f} GiB free; a rig run needs at least "
+                            f"rig.min_free_gib = {self.cfg.min_free_gib} GiB for its step logs. Free space or "
+                            f"choose another --run-dir.")
+
+    def _baseline(self) -> torch.Tensor:
+        b = [float(v) for v in self.cfg.baseline_rms]
+        if min(b) > 0:
+            return torch.tensor([b], dtype=self.dtype)
+        if self.cfg.port != "emulator":
+            raise ConfigError(f"rig.baseline_rms = {b}: a physical rig needs its measured uncontrolled RMS of Y/D "
+                              f"(upstream, downstream) to report Delta. Measure it with the motors off and set "
+                              f"baseline_rms in rigs/<rig>.yaml.")
+        from marl_viv.plant.surrogate import SurrogatePlant
+
+        return SurrogatePlant(self.plant_cfg, num_envs=1).baseline_rms().to(self.dtype)
+
+    def _event(self, kind: str, **fields) -> None:
+        if self.log is not None:
+            self.log.event(kind, t=self.clock.now(), step=self.global_step, episode=self.episode_index, **fields)
+
+    def _open_episode(self, kind: str) -> None:
+        """Start a physical episode; its file is created with its first line (no empty files)."""
+        self._kind = kind
+        self._ep_steps = 0
+        self._ep_overruns = 0
+        self._ep_written = False
+        if kind == "train":
+            gc.disable()          # no collector pauses inside a controlled episode (rig-protocol.md §5.4)
+        else:
+            gc.enable()           # young generations only: everything older was frozen at connect
+
+    def _next_episode(self, kind: str) -> None:
+        if not self._ep_written:   # nothing was logged in this one: it simply changes its kind
+            self._open_episode(kind)
+            return
+        if self.log is not None:
+            self.log.end_episode()
+        self.episode_index += 1
+        self._open_episode(kind)
+
+    def _connect(self, first: bool = False) -> dict:
+        """Open the link and handshake (§2.5), leaving the device DISARMED. Reconnects with backoff."""
+        start = self.clock.now()
+        backoff = 0.5
+        allow = self._allowed_clear()
+        while True:
+            try:
+                self.link.open()
+                info = self.link.handshake(allow)
+                self._event("handshake", **info)
+                return info
+            except LinkDown as err:
+                self.link.close()
+                if first and self.clock.now() - start > self.cfg.handshake_timeout_s + 1.0:
+                    self._shutdown_threads()
+                    raise RigError(f"No device answered on {self.url!r} within {self.cfg.handshake_timeout_s} s "
+                                   f"({err}). Check the cable and rig.port in rigs/<rig>.yaml (and that no other "
+                                   f"program holds the port).") from None
+                if self.clock.now() - start > self.cfg.reconnect_give_up_s:
+                    raise RigLost(f"The rig at {self.url!r} did not come back within rig.reconnect_give_up_s = "
+                                  f"{self.cfg.reconnect_give_up_s} s ({err}); the last checkpoint is kept. "
+                                  f"Check the link and resume the run with --resume.") from None
+                self._event("reconnect_wait", why=str(err), backoff_s=backoff)
+                self.clock.sleep(backoff)
+                backoff = min(30.0, backoff * 2)
+            except RigError:
+                self.link.close()
+                self._shutdown_threads()
+                raise
+
+    # ------------------------------------------------------------------------------------------------ API
+    def baseline_rms(self, env_ids=None) -> torch.Tensor:
+        """The rig's uncontrolled RMS of Y/D (upstream, downstream), Shape (1, 2) (from the rig config)."""
+        return self.baseline.clone()
+
+    def set_params(self, env_ids=None, **values) -> None:
+        raise ConfigError(f"The rig's physics cannot be set ({', '.join(values)}): env.reset_plant must be 'never' "
+                          f"and no per-env plant parameters can be given on a rig.")
+
+    def reset(self, env_ids=None, seed=None, mode: str = "developed") -> PlantStep:
+        """A rig cannot be reset: the current measurement (waiting for a fresh telemetry frame)."""
+        if self._need_recover is not None:
+            self._recover()
+        self.link.wait_tlm(lambda f: True, 1, 1.0)
+        y, rpm, _ = self._measure(self.clock.now(), 0, check=False)
+        return PlantStep(torch.tensor([y], dtype=self.dtype), torch.tensor([rpm], dtype=self.dtype), self.control_dt)
+
+    def step(self, action) -> PlantStep:
+        """Send the command of this tick, wait for the next deadline, return the checked measurement.
+
+        Args:
+            action: PWM commands (upstream, downstream) in [-1, 1]. Shape (1, 2). Clipped and counted.
+
+        Returns:
+            PlantStep with ``abort`` (Shape (1,), bool) and ``abort_reason`` set when the episode must end.
+        Raises:
+            ActionError (shape, NaN); RigLost (link gone for good); DiskError (log write failed; DISARMed first).
+        """
+        a = torch.as_tensor(action, dtype=torch.float64)
+        if a.shape != (1, 2):
+            raise ActionError(f"Rig action has shape {tuple(a.shape)}, expected (1, 2): one PWM command per motor.")
+        if bool(torch.isnan(a).any()):
+            raise ActionError("Rig action contains NaN; PWM commands must be finite numbers in [-1, 1]. Check the "
+                              "policy output for a diverged network.")
+        self.clip_count += (a.abs() > 1.0).long()
+        a = a.clamp(-1.0, 1.0)[0].tolist()
+        with self._loop_lock:
+            return self._step(a, held=False)
+
+    def note(self, reward: float, done: bool) -> None:
+        """The core's reward for the last transition (and whether its episode ended): completes that log line."""
+        rec, self._to_log = self._to_log, None
+        if rec is not None:
+            rec["reward"] = float(reward)
+            self._write(rec)
+        if done:
+            self.train_episode += 1
+            self._next_episode("train")
+
+    def request_stop(self) -> None:
+        """Ctrl-C / SIGTERM: the next tick ends the episode with ``interrupted`` and DISARMs."""
+        self._stop_requested = True
+
+    @contextlib.contextmanager
+    def hold(self):
+        """Keep the rig controlled (safe action, logged as ``hold``, never trained on) while the learner updates."""
+        self._flush_pending()
+        self._next_episode("hold")
+        stop = threading.Event()
+        error: list[BaseException] = []
+
+        def loop():
+            try:
+                while not stop.is_set():
+                    with self._loop_lock:
+                        self._step([0.0, 0.0], held=True)
+            except BaseException as err:   # surfaced to the trainer's thread below
+                error.append(err)
+        th = threading.Thread(target=loop, name="rig-hold", daemon=True)
+        th.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            th.join()
+            self._flush_pending()
+            self._next_episode("train")
+            self._busy = True
+            self._wake = self.clock.now()   # the learner's first action is computed now
+        if error:
+            raise error[0]
+
+    # ------------------------------------------------------------------------------------------------ the tick
+    def _step(self, a: list[float], held: bool) -> PlantStep:
+        if self.log is not None and self.log.error is not None:
+            self._disk_failure(self.log.error)
+        abort = None
+        if self._stop_requested:
+            abort = "interrupted"            # stays DISARMed: no recovery, no command, until close()
+        else:
+            if self._need_recover is not None:
+                self._recover()
+            if not self._armed:
+                self._arm()
+        if self._rec is None:      # the first tick of this plant: the record of the observation it acts on
+            y0, rpm0, _ = self._measure(self.clock.now(), 0, check=False)
+            self._rec = {"step": self.global_step, "episode": self.episode_index, "kind": self._kind, "k": 0,
+                         "t_wake": self._wake, "y_over_d": y0, "rpm": rpm0, "flags": ["first"], "held": held}
+            self.counters["steps_executed"] += 1
+        rec = self._rec
+        if abort is not None:
+            pass
+        elif self._wdt_tripped:
+            abort = "host_wdt"
+        else:
+            pwm = [a[0] * self.cfg.pwm_scale[0], a[1] * self.cfg.pwm_scale[1]]
+            try:
+                seq, t_tx = self.link.send_cmd(*pwm)
+                rec.update(action=a, cmd_seq=seq, t_cmd_tx=t_tx)
+                self.timing["compute_ms"].append((t_tx - self._wake) * 1e3)
+            except LinkDown as err:
+                abort = "link_down"
+                self._event("link_down", why=str(err))
+        self._busy = False
+        tick = self.pacer.wait()
+        self._wake = tick.wake
+        self._busy = not held
+        self.counters["steps_executed"] += 1       # one per tick = one log line (the tick's record below)
+        self.counters["steps_held"] += int(held)
+        self.global_step += 1
+        self._ep_steps += 1
+        # complete the previous tick's record: the command's confirmation came with a TLM after it
+        if "cmd_seq" in rec:
+            ack = self.link.acks.get(rec["cmd_seq"])
+            if ack is not None:
+                rec["t_cmd_ack"], rec["t_cmd_dev_us"] = ack
+                self.timing["rtt_ms"].append((ack[0] - rec["t_cmd_tx"]) * 1e3)
+                if self._last_dev_cmd is not None:
+                    self.timing["cmd_dev_dt_ms"].append(((ack[1] - self._last_dev_cmd) & 0xFFFFFFFF) / 1e3)
+                self._last_dev_cmd = ack[1]
+        self._flush_pending()
+        if True:
+            if held:
+                self._write(rec)
+            else:
+                self._to_log = rec
+        lateness = (tick.wake - tick.deadline) * 1e3
+        self.timing["lateness_ms"].append(lateness)
+        if self._last_wake is not None:
+            self.timing["period_ms"].append((tick.wake - self._last_wake) * 1e3)
+        self._last_wake = tick.wake
+        flags = []
+        if tick.skipped:
+            self.counters["overruns"] += tick.skipped
+            self.counters["overrun_steps"] += 1
+            self._ep_overruns += 1
+            self._overrun_run += 1
+            flags.append("overrun")
+        else:
+            self._overrun_run = 0
+        y, rpm, info = self._measure(tick.wake, tick.skipped)
+        flags += info["flags"]
+        abort = abort or info["abort"]
+        if abort is None and (self._overrun_run >= 3 or self._ep_overruns > max(2, 0.02 * 256)):
+            abort = "overrun"
+        self._rec = {"step": self.global_step, "episode": self.episode_index, "kind": self._kind,
+                     "k": self._ep_steps, "t_deadline": tick.deadline, "t_wake": tick.wake, "skipped": tick.skipped,
+                     "t_obs_rx": info.get("t_obs_rx"), "tlm_seq": info.get("tlm_seq"),
+                     "t_dev_us": info.get("t_dev_us"), "y_over_d": y, "rpm": rpm, "obs_valid": info["valid"],
+                     "flags": flags, "held": held}
+        if abort is not None:
+            if self._armed or abort != "interrupted":
+                self._abort(abort)
+            self._rec["abort"] = abort
+        out = PlantStep(torch.tensor([y], dtype=self.dtype), torch.tensor([rpm], dtype=self.dtype), self.control_dt)
+        return out._replace(abort=torch.tensor([abort is not None]), abort_reason=[abort])
+
+    def _measure(self, wake: float, skipped: int, check: bool = True) -> tuple[list, list, dict]:
+        """Y/D and rpm of the newest TLM, with the checks of rig-protocol.md §2.7 and §3."""
+        cfg, link = self.cfg, self.link
+        info = {"flags": [], "abort": None, "valid": [1, 1]}
+        cur = link.newest
+        if link.down:
+            info["abort"] = "link_down"
+        elif cur is None or link.last_rx is None or (wake - link.last_rx) * 1e3 > cfg.link_stale_ms:
+            info["abort"] = "link_stale"
+        if cur is None:
+            return list(self._last_y), list(self._last_rpm), info
+        msg, t_rx = cur
+        f = msg.fields
+        info.update(t_obs_rx=t_rx, tlm_seq=msg.seq, t_dev_us=f["t_dev_us"])
+        age = (wake - t_rx) * 1e3
+        self.timing["obs_age_ms"].append(age)
+        if check and age > cfg.obs_stale_ms:
+            info["flags"].append("obs_stale")
+            self.counters["obs_stale_steps"] += 1
+            self._stale_run += 1
+            if self._stale_run >= 3 and info["abort"] is None:
+                info["abort"] = "obs_stale"
+        else:
+            self._stale_run = 0
+        y = list(self._last_y)
+        for i, (key, bit) in enumerate((("y_u", C.ST_SENSOR_U_INVALID), ("y_d", C.ST_SENSOR_D_INVALID))):
+            raw = f[key]
+            ok = raw != C.INVALID_Y and not f["status"] & bit
+            val = (raw - cfg.y_offset_um[i]) / cfg.y_um_per_d if ok else None
+            if ok and check and self._last_valid_t[i] is not None:
+                dt = max(wake - self._last_valid_t[i], self.control_dt)
+                if abs(val - self._last_y[i]) > cfg.v_max_d_per_s * dt:
+                    ok = False                                     # a spike: no fake values, hold the last
+            if ok:
+                y[i] = val
+                self._last_y[i] = val
+                self._last_valid_t[i] = wake
+                self._invalid_run[i] = 0
+            elif check:
+                info["valid"][i] = 0
+                self._invalid_run[i] += 1
+                self.counters["invalid_samples"] += 1
+                info["flags"].append(f"sensor_invalid_{'ud'[i]}")
+                if self._invalid_run[i] >= 3 and info["abort"] is None:
+                    info["abort"] = "sensor_invalid"
+        rpm = [f["rpm_u"] / 100.0, f["rpm_d"] / 100.0]
+        self._last_rpm = rpm
+        if not check:
+            return y, rpm, info
+        if info["abort"] is None:
+            if link.rebooted or f["status"] & C.ST_BOOT:
+                info["abort"] = "device_reboot"
+            elif f["state"] != C.ARMED:
+                names = C.status_names(f["status"] & C.ST_LATCHED)
+                info["abort"] = "device_fault" if f["state"] == C.FAULT else "device_disarmed"
+                info["status"] = names
+                self._count_fault(f["status"])
+            elif max(abs(y[0]), abs(y[1])) >= self.soft_limit:
+                info["abort"] = "safety_stop"
+                self.counters["soft_limit_stops"] += 1
+        return y, rpm, info
+
+    def _count_fault(self, status: int) -> None:
+        c = self.counters
+        c["device_watchdog_trips"] += int(bool(status & C.ST_WDT_TRIP))
+        c["hard_limit_stops"] += int(bool(status & (C.ST_LIMIT_U | C.ST_LIMIT_D)))
+        c["estops"] += int(bool(status & C.ST_ESTOP_HW))
+        c["encoder_faults"] += int(bool(status & (C.ST_ENC_U_FAULT | C.ST_ENC_D_FAULT)))
+
+    # ------------------------------------------------------------------------------------------------ logging
+    def _write(self, rec: dict) -> None:
+        """Hand one tick's record to the step log, in the physical episode whose command it carries."""
+        rec["episode"], rec["kind"] = self.episode_index, self._kind
+        if not self._ep_written:
+            self._ep_written = True
+            self.counters["physical_episodes"] += 1
+            if self.log is not None:
+                self.log.open_episode(self.episode_index, {"kind": self._kind, "train_episode": self.train_episode,
+                                                           "t_wall": time.time()})
+        if self.log is None:
+            self.counters["steps_logged"] += 1
+            return
+        try:
+            self.log.write(rec)
+        except OSError as err:
+            self._disk_failure(err)
+
+    def _flush_pending(self) -> None:
+        rec, self._to_log = self._to_log, None
+        if rec is not None:
+            self._write(rec)
+
+    def _disk_failure(self, err: OSError) -> None:
+        self.link.disarm()
+        self._armed = False
+        raise DiskError(f"The step log cannot be written ({err}); the rig was DISARMed and stepping stopped. The "
+                        f"last good checkpoint is kept: free disk space, then --resume the run.")
+
+    # ------------------------------------------------------------------------------------------------ safety
+    def _arm(self) -> None:
+        try:
+            self.link.arm()
+        except LinkDown:
+            self._need_recover = "link_down"
+            self._recover()
+            return
+        self._armed = True
+        self.pacer.restart()
+        self._last_wake = None
+        self._wake = self.clock.now()
+
+    def _abort(self, reason: str) -> None:
+        """End the episode: DISARM (under the write lock), count, log; the next step recovers."""
+        self.link.disarm()
+        self._armed = False
+        self.counters["aborts"][reason] = self.counters["aborts"].get(reason, 0) + 1
+        self._event("abort", reason=reason)
+        self._need_recover = reason
+
+    def _recover(self) -> None:
+        reason, self._need_recover = self._need_recover, None
+        t0 = self.clock.now()
+        needs_link = reason in ("link_down", "link_stale", "device_reboot", "obs_stale") or self.link.down
+        if needs_link:
+            self.link.close()
+            self.counters["reconnects"] += int(reason in ("link_down", "link_stale") or self.link.down)
+        if needs_link or self.link.transport is None:
+            self._connect()
+        else:
+            try:
+                self.link.handshake(self._allowed_clear())
+            except LinkDown:
+                self.link.close()
+                self._connect()
+        if reason == "safety_stop":
+            self._settle()
+        self._wdt_tripped = False
+        self._stale_run = self._overrun_run = 0
+        self._invalid_run = [0, 0]
+        self._last_valid_t = [None, None]
+        self.counters["recoveries"] += 1
+        self.counters["disconnected_s"] += self.clock.now() - t0
+        self._event("recovered", reason=reason, took_s=self.clock.now() - t0)
+        self._arm()
+
+    def _allowed_clear(self) -> set[str]:
+        allow = {"WDT_TRIP"}
+        if self.counters["hard_limit_stops"] < 3:
+            allow |= {"LIMIT_U", "LIMIT_D"}
+        if self.counters["encoder_faults"] < 3:
+            allow |= {"ENC_U_FAULT", "ENC_D_FAULT"}
+        return allow
+
+    def _settle(self, hold_s: float = 2.0, timeout_s: float = 120.0) -> None:
+        """After a soft-limit stop: wait DISARMED until |y| < 0.5 y_soft for 2 s before arming again."""
+        lim = 0.5 * self.soft_limit * self.cfg.y_um_per_d
+        end, since = self.clock.now() + timeout_s, None
+        while self.clock.now() < end:
+            cur = self.link.newest
+            if cur is not None:
+                f = cur[0].fields
+                ok = all(v != C.INVALID_Y and abs(v) < lim for v in (f["y_u"], f["y_d"]))
+                since = (since or self.clock.now()) if ok else None
+                if since is not None and self.clock.now() - since >= hold_s:
+                    return
+            self.clock.sleep(0.01)
+        raise RigError(f"After a soft-limit stop the displacement did not settle below {lim / self.cfg.y_um_per_d:.2f}"
+                       f" D for {hold_s} s within {timeout_s:.0f} s; the rig stays DISARMED. Check it.")
+
+    def _supervise(self) -> None:
+        """Host watchdog: a step still computing host_wdt_ms after its wake-up gets DISARMed (rig-protocol §2.7)."""
+        limit = self.cfg.host_wdt_ms / 1e3
+        while not self._super_stop.wait(max(0.002, 0.005 / self.clock.scale)):
+            if self._busy and self._armed and not self._wdt_tripped and self.clock.now() - self._wake > limit:
+                self._wdt_tripped = True
+                self.counters["host_watchdog_stops"] += 1
+                try:
+                    self.link.set_mode(C.MODE_DISARM)
+                except LinkDown:
+                    pass
+                self._event("host_wdt", late_s=self.clock.now() - self._wake)
+
+    # ------------------------------------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        """A physical plant cannot be restored: only its counters travel with a checkpoint."""
+        return {"rig": True, "episode_index": self.episode_index, "global_step": self.global_step}
+
+    def load_state_dict(self, d: dict) -> None:
+        pass
+
+    # ------------------------------------------------------------------------------------------------ shutdown
+    def summary(self) -> dict:
+        c = dict(self.counters)
+        lc = dataclasses.asdict(self.link.counters)
+        dc = self.link.decoder.counters
+        c["steps_logged"] = self.log.lines if self.log is not None else c["steps_logged"]
+        c["frames"] = {"tx": lc["tx_frames"], "tx_cmd": lc["tx_cmd"], "rx_tlm": lc["rx_tlm"], "rx_other": lc["rx_other"],
+                       "rx_bad_cobs": dc.bad_cobs, "rx_bad_len": dc.bad_len, "rx_bad_crc": dc.bad_crc,
+                       "rx_unknown": dc.unknown, "rx_bad_range": dc.bad_range, "rx_overflow": dc.overflow,
+                       "tlm_lost": lc["tlm_lost"], "tlm_stale": lc["tlm_stale"], "nacks": lc["nacks"],
+                       "device_rx_bad": lc["device_rx_bad"], "resyncs": dc.resyncs, "resync_bytes": dc.resync_bytes}
+        c["link"] = {"reconnects": c["reconnects"], "link_downs": lc["link_downs"],
+                     "handshake_failures": lc["handshake_failures"], "reboots": lc["reboots"],
+                     "disconnected_s": c["disconnected_s"]}
+        c["timing"] = timing_table(self.timing)
+        c["time_scale"] = self.cfg.time_scale
+        if self.log is not None and self.log.fsync_s:
+            c["fsync_p99_ms"] = _pct(self.log.fsync_s, 99) * 1e3
+        return c
+
+    def _shutdown_threads(self) -> None:
+        self._super_stop.set()
+        if self.log is not None:
+            self.log.close()
+        if self.emulator is not None and self._own_tmp is not None:
+            self.emulator.close()
+            shutil.rmtree(self._own_tmp, ignore_errors=True)
+
+    def close(self, interrupted: bool = False) -> dict:
+        """STOP + DISARM x3, wait <= 300 ms for pwm_out = 0, fsync the logs, write run_summary.json."""
+        if self._closed:
+            return self.summary()
+        self._closed = True
+        self._busy = False
+        gc.enable()
+        self._flush_pending()
+        if self._rec:
+            self._write(self._rec)
+            self._rec = None
+        for _ in range(3):
+            self.link.disarm()
+        stopped = self.link.wait_tlm(lambda f: f["pwm_u_out"] == 0 and f["pwm_d_out"] == 0, 1, 0.3)
+        self._event("close", motors_stopped=stopped, interrupted=interrupted)
+        if self.log is not None:
+            try:
+                self.log.flush()
+            except OSError:
+                pass
+        summary = self.summary()
+        summary["motors_stopped_at_close"] = stopped
+        summary["interrupted"] = interrupted
+        summary["steps_lost"] = max(0, summary["steps_executed"] - summary["steps_logged"]) if self.log else 0
+        self.link.close()
+        self._shutdown_threads()
+        if self.run is not None:
+            from marl_viv.run_dir import atomic_write_text
+
+            prev = self.run / "run_summary.json"
+            if prev.exists():   # a resumed run adds to the counters of the processes before it
+                summary["previous_processes"] = json.loads(prev.read_text()).get("previous_processes", []) + [
+                    {k: v for k, v in json.loads(prev.read_text()).items() if k != "previous_processes"}]
+            atomic_write_text(prev, json.dumps(summary, indent=2))
+        return summary
+
+
+__all__ = ["RigPlant", "EmulatorProcess", "RigLost", "DiskError", "timing_table"]

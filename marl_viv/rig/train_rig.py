@@ -1,0 +1,157 @@
+"""Training on a rig (``python -m marl_viv.train --rig NAME``): the trainers of marl_viv.algo over a RigPlant.
+
+What differs from the surrogate: one env; the plant never resets; every PPO update runs inside
+:meth:`RigPlant.hold` (the rig keeps its 10 Hz loop with the safe action, those ticks are logged as ``hold`` and
+never trained on); a crash-safe checkpoint follows every update, written while the hold still runs; Ctrl-C or
+SIGTERM ends the episode at the next tick and DISARMs (a second signal skips everything but the shutdown);
+``--resume`` after a SIGKILL keeps every logged step and marks what came after the last checkpoint as orphaned.
+
+Exit codes: 0 done; 130 / 143 after SIGINT / SIGTERM; 75 the link did not come back (RigLost); 74 the step log
+could not be written (DiskError).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+from marl_viv.rig.plant import DiskError, RigLost, RigPlant
+from marl_viv.rig.session import RunLock, orphaned_steps, prepare_resume, write_checkpoint
+
+
+def effective_plant_cfg(cfg):
+    """The surrogate config the emulator must run: cfg.plant with the offset of env.arrangement (as the core)."""
+    from marl_viv.envs.core import ARRANGEMENT_OFFSET
+
+    env = cfg.env
+    offset = cfg.plant.offset_over_d if env.arrangement == "custom" else ARRANGEMENT_OFFSET[env.arrangement]
+    return dataclasses.replace(cfg.plant, offset_over_d=offset)
+
+
+def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop, status=None) -> tuple[dict, int]:
+    """Train ``cfg.train.algo`` on the rig. Returns (summary, exit code)."""
+    from marl_viv.envs.core import TandemCore
+
+    lock = RunLock(run)
+    ck, orphans = prepare_resume(run) if resume else (None, [])
+    plant = RigPlant(rig_cfg, run=run, plant_cfg=effective_plant_cfg(cfg), seed=cfg.seed)
+    plant.counters["resumes"] = int(resume)
+    stop.on_signal = plant.request_stop
+    code, error = 0, None
+    t0 = time.time()
+    tr = None
+    try:
+        core = TandemCore(cfg, plant=plant)
+        if cfg.train.algo == "sb3_ppo":
+            tr = _train_sb3(cfg, run, core, plant, ck, stop, status, t0)
+        else:
+            tr = _train_rsl(cfg, run, core, plant, ck, stop, status, t0)
+    except RigLost as err:
+        code, error = err.exit_code, str(err)
+    except DiskError as err:
+        code, error = err.exit_code, str(err)
+    except KeyboardInterrupt:           # the second signal: shut down now, no checkpoint
+        code = 128 + (stop.signum or 2)
+    finally:
+        interrupted = stop.signum is not None
+        rig_summary = plant.close(interrupted=interrupted)
+        if tr is not None and hasattr(tr, "close"):
+            tr.close()
+        lock.release()
+    if code == 0 and stop.signum is not None:
+        code = 128 + stop.signum
+    rig_summary["steps_orphaned"] = orphaned_steps(run)
+    rig_summary["orphaned_episodes_at_resume"] = orphans
+    from marl_viv.run_dir import atomic_write_text
+
+    atomic_write_text(run / "run_summary.json", json.dumps(rig_summary, indent=2, default=float))
+    summary = {"rig": rig_cfg.port, "wall_s": round(time.time() - t0, 2), "exit_code": code,
+               "rig_summary": "run_summary.json"}
+    if tr is not None:
+        summary.update({"episodes": tr.episodes, "env_steps": tr.env_steps, "updates": _updates(tr),
+                        "last_log": tr.last_log})
+    if error:
+        summary["error"] = error
+        print(f"error: {error}", flush=True)
+    return summary, code
+
+
+def _updates(tr) -> int:
+    return int(tr.iteration)
+
+
+def _checkpoint(tr, run, plant, suffix):
+    try:
+        write_checkpoint(tr.save, run, _updates(tr), tr.episodes, plant.episode_index, suffix)
+        plant.counters["checkpoints_written"] += 1
+    except OSError:
+        plant.counters["checkpoints_failed"] += 1
+        raise
+
+
+def _train_sb3(cfg, run, core, plant, ck, stop, status, t0):
+    from torch.utils.tensorboard import SummaryWriter
+
+    from marl_viv.algo.sb3_trainer import SB3Trainer
+
+    tr = SB3Trainer(cfg, run, core=core)
+    if ck is not None:
+        tr.load(ck["path"])
+        tr.episodes = int(ck["episodes"])
+    else:
+        from marl_viv.train import hyperparameter_text
+
+        with SummaryWriter(str(run)) as w:
+            w.add_text("hyperparameters", hyperparameter_text(cfg))
+    total, start = cfg.train.episodes, tr.episodes
+    state = {"hold": None}
+
+    def on_episode(t):
+        if status is not None:
+            print(status(t.episodes, total, t, t0, start), flush=True)
+        if stop.signum is not None:
+            t.stop_requested = True
+
+    def on_rollout_end(t):
+        state["hold"] = plant.hold()
+        state["hold"].__enter__()
+
+    def on_rollout_start(t):
+        if state["hold"] is not None:
+            _checkpoint(t, run, plant, ".zip")
+            h, state["hold"] = state["hold"], None
+            h.__exit__(None, None, None)
+
+    tr.on_episode, tr.on_rollout_end, tr.on_rollout_start = on_episode, on_rollout_end, on_rollout_start
+    remaining = total - _updates(tr)
+    try:
+        if remaining > 0:
+            tr.learn(remaining)
+    finally:
+        if state["hold"] is not None:      # the last update: checkpoint it, then release the hold
+            try:
+                _checkpoint(tr, run, plant, ".zip")
+            finally:
+                state["hold"].__exit__(None, None, None)
+    return tr
+
+
+def _train_rsl(cfg, run, core, plant, ck, stop, status, t0):
+    from marl_viv.algo.rsl_trainer import RslTrainer
+
+    tr = RslTrainer(cfg, run, core=core)
+    if ck is not None:
+        loaded = tr.load(ck["path"])
+        tr.restore_counters(loaded)
+    tr.after_update = lambda t: _checkpoint(t, run, plant, ".pt")
+    total, start = cfg.train.iterations, tr.iteration
+    while tr.iteration < total and stop.signum is None:
+        tr.iterate()
+        if status is not None:
+            print(status(tr.iteration, total, tr, t0, start), flush=True)
+    return tr
+
+
+__all__ = ["train_rig", "effective_plant_cfg"]
