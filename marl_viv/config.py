@@ -338,6 +338,9 @@ class RigCfg:
     """No frame for this long (or an I/O error): LINK_DOWN, reconnect with backoff [s]."""
     reconnect_give_up_s: float = knob(300.0, 1.0, 86400.0)
     """Give up reconnecting after this long: checkpoint and exit 75 [s]."""
+    fault_clear_wait_s: float = knob(10.0, 0.0, 600.0)
+    """How long the host retries CLEAR_FAULT (allowed causes only) while the cause, e.g. a displacement past the
+    hard limit, is still present [s]."""
     handshake_timeout_s: float = knob(5.0, 0.5, 60.0)
     """HELLO is repeated every 250 ms for up to this long (bootloader time) [s]."""
     y_um_per_d: float = knob(17500.0, 1.0, 1e7)
@@ -353,7 +356,7 @@ class RigCfg:
     """Host soft limit as a fraction of y_hard: past it, abort with safety_stop and wait before re-arming."""
     pwm_max: float = knob(1.0, 0.0, 1.0)
     """The PWM clamp the device must report (the firmware's own; the host cannot raise it)."""
-    v_max_d_per_s: float = knob(20.0, 0.1, 1000.0)
+    v_max_d_per_s: float = knob(10.0, 0.1, 1000.0)
     """Largest plausible |dY/dt| [D/s]; a faster jump between samples is a sensor spike (obs_valid = 0)."""
     baseline_rms: list = knob(None, factory=lambda: [0.0, 0.0])
     """Uncontrolled RMS of Y/D (upstream, downstream) on this rig, the reference of Delta; 0 = measure it from

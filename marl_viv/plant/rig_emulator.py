@@ -20,10 +20,11 @@ Control (one JSON object per line on stdin; replies and events as JSON lines on 
     {"op": "reboot"}                                   new boot_id, seq from 1, BOOT state, outputs 0
     {"op": "stall", "s": 0.3}                          stop reading and writing for s (physical) seconds
     {"op": "garbage", "n": 40}                         a garbage burst now (zeros included)
-    {"op": "sensor", "cyl": 0, "kind": "dropout"|"spike"|"stuck"|"invalid", "ticks": 20}
+    {"op": "sensor", "cyl": 0, "kind": "dropout"|"spike"|"stuck"|"invalid", "ticks": 20, "magnitude": 5.0}
     {"op": "force_y", "cyl": 0, "y_over_d": 1.4, "s": 1.0}   add a displacement offset (past a limit)
     {"op": "encoder_stall", "cyl": 0, "s": 1.0}        the encoder reads 0 rpm
     {"op": "estop", "on": true}                        the hardware e-stop input
+    {"op": "faults", "flip_per_byte": 1e-3, ...}        change the fault rates (keys of FaultCfg)
     {"op": "device_id", "value": 123} / {"op": "proto_major", "value": 2}   identity faults (from the next boot)
     {"op": "quit"}
 """
@@ -239,7 +240,7 @@ class Emulator:
             if f["kind"] in ("dropout", "invalid"):
                 valid[i] = False
             elif f["kind"] == "spike":
-                y_um[i] += int(5 * self.y_um_per_d)
+                y_um[i] += int(f.get("magnitude", 5.0) * self.y_um_per_d)
             elif f["kind"] == "stuck":
                 self.stuck[i] = self.stuck[i] if self.stuck[i] is not None else y_um[i]
                 y_um[i] = self.stuck[i]
@@ -268,7 +269,7 @@ class Emulator:
         op = cmd.get("op")
         t = self.ticks * TICK_S
         if op == "stats":
-            self.emit({"event": "stats", "state": self.fw.state, "outputs": list(self.fw.outputs),
+            self.emit({"event": "stats", "id": cmd.get("id"), "state": self.fw.state, "outputs": list(self.fw.outputs),
                        "boot_id": self.fw.boot_id, "boots": self.boots, "fw_events": self.fw.events[-20:],
                        "decoder": vars(self.decoder.counters), "shim": self.shim.counts, **self.counters,
                        "rx_bad": self.fw.rx_bad, "applied": len(self.fw.applied), "t_phys": t,
@@ -289,7 +290,8 @@ class Emulator:
             self.write(self.shim.burst(int(cmd.get("n", 40))))
         elif op == "sensor":
             self.sensor_faults.append({"cyl": int(cmd.get("cyl", 0)), "kind": cmd.get("kind", "dropout"),
-                                       "ticks": int(cmd.get("ticks", 20))})
+                                       "ticks": int(cmd.get("ticks", 20)),
+                                       "magnitude": float(cmd.get("magnitude", 5.0))})
         elif op == "force_y":
             self.forced.append({"cyl": int(cmd.get("cyl", 0)), "y_over_d": float(cmd["y_over_d"]),
                                 "until": t + float(cmd.get("s", 1.0))})
@@ -301,12 +303,17 @@ class Emulator:
             self.device_id = int(cmd["value"])
         elif op == "proto_major":
             self.proto_major = int(cmd["value"])
+        elif op == "faults":
+            for key, attr in (("flip_per_byte", "flip"), ("drop_per_frame", "drop"), ("dup_per_frame", "dup"),
+                              ("garbage_per_s", "garbage")):
+                if key in cmd:
+                    setattr(self.shim, attr, float(cmd[key]))
         elif op == "quit":
             self.quit = True
         else:
             self.emit({"event": "error", "unknown_op": op})
             return
-        self.emit({"event": "ok", "op": op})
+        self.emit({"event": "ok", "op": op, "id": cmd.get("id")})
 
     # ------------------------------------------------------------------------------------------------ loop
     def run(self) -> None:

@@ -250,14 +250,14 @@ class RigLink:
                 raise LinkDown("the link is closed")
             self.tx_seq += 1
             seq = self.tx_seq
+            if msg_type == C.CMD:     # registered before the write: its confirming TLM may beat write()'s return
+                self._pending[seq] = self.clock.now()
+                if len(self._pending) > 64:
+                    del self._pending[min(self._pending)]
             self.transport.write(C.encode(msg_type, seq, **fields))
             t_tx = self.clock.now()
             self.counters.tx_frames += 1
-            if msg_type == C.CMD:
-                self.counters.tx_cmd += 1
-                self._pending[seq] = t_tx
-                if len(self._pending) > 64:
-                    del self._pending[min(self._pending)]
+            self.counters.tx_cmd += int(msg_type == C.CMD)
             return seq, t_tx
 
     def send_cmd(self, pwm_u: float, pwm_d: float, stop: bool = False) -> tuple[int, float]:
@@ -364,9 +364,13 @@ class RigLink:
                 raise RigError(f"The device is in FAULT with {', '.join(need)}, which needs the operator: remove "
                                f"the cause (e-stop, displacement past the hard limit, a stalled motor), then clear "
                                f"the fault on the rig and run again; marl_viv only clears {sorted(allow_clear)}.")
-            self.set_mode(C.MODE_CLEAR_FAULT)
             cleared = names
-            if not self.wait_tlm(lambda t: t["state"] != C.FAULT, 1, 1.0):
+            end_clear = self.clock.now() + self.cfg.fault_clear_wait_s
+            while True:     # the firmware leaves FAULT only once the cause is gone (a displacement settling)
+                self.set_mode(C.MODE_CLEAR_FAULT)
+                if self.wait_tlm(lambda t: t["state"] != C.FAULT, 1, 0.5) or self.clock.now() > end_clear:
+                    break
+            if self.newest[0].fields["state"] == C.FAULT:
                 raise RigError(f"The device stayed in FAULT ({', '.join(names)}) after CLEAR_FAULT: its cause is "
                                f"still present. Check the rig before running again.")
         ok = self.wait_tlm(lambda t: t["state"] == C.DISARMED and not t["status"] & (

@@ -80,6 +80,7 @@ class EmulatorProcess:
                                       str(self.spec_path)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.DEVNULL, text=True, env=env, start_new_session=True)
         self.lines: queue.Queue = queue.Queue()
+        self._id = 0
         self._t = threading.Thread(target=self._pump, daemon=True)
         self._t.start()
         self.wait_event("ready", timeout_s)
@@ -105,10 +106,22 @@ class EmulatorProcess:
                 raise RigError(f"The device emulator exited (code {self.proc.poll()}) before '{name}'.")
         raise RigError(f"The device emulator did not report '{name}' within {timeout_s:.0f} s.")
 
-    def control(self, op: str, **kw) -> dict:
+    def send(self, op: str, **kw) -> None:
+        """Send one control line without waiting for the reply (fault injection while a host is stepping)."""
         self.proc.stdin.write(json.dumps({"op": op, **kw}) + "\n")
         self.proc.stdin.flush()
-        return self.wait_event("stats" if op == "stats" else "ok")
+
+    def control(self, op: str, timeout_s: float = 10.0, **kw) -> dict:
+        """Send one control line and return the emulator's reply to it (matched by id)."""
+        self._id += 1
+        self.proc.stdin.write(json.dumps({"op": op, "id": self._id, **kw}) + "\n")
+        self.proc.stdin.flush()
+        name = "stats" if op == "stats" else "ok"
+        end = time.monotonic() + timeout_s
+        while True:
+            msg = self.wait_event(name, max(0.01, end - time.monotonic()))
+            if msg.get("id") == self._id:
+                return msg
 
     def close(self) -> None:
         if self.proc.poll() is None:
@@ -157,13 +170,16 @@ class RigPlant:
             rig.baseline_rms is 0.
         seed: emulator seed.
         emulator: an already running EmulatorProcess to talk to (tests), instead of starting one.
+        episode_steps: the task's episode length (the 2 % overrun budget of an episode).
     """
 
     num_envs = 1
 
     def __init__(self, rig: RigCfg, run: Path | None = None, plant_cfg: PlantCfg | None = None, seed: int = 0,
-                 emulator: EmulatorProcess | None = None, first_episode: int | None = None):
+                 emulator: EmulatorProcess | None = None, first_episode: int | None = None,
+                 episode_steps: int = 256):
         self.cfg = rig
+        self.episode_steps = episode_steps   # an episode with more than 2 % overrun steps is aborted
         self.plant_cfg = plant_cfg or PlantCfg()
         self.device = torch.device("cpu")
         self.dtype = torch.float32
@@ -207,13 +223,18 @@ class RigPlant:
         self._last_wake = None
         self._stale_run = 0
         self._overrun_run = 0
+        self._late_cmd = False
+        self._seen_latched = 0
+        self._last_cmd_t: float | None = None
+        self._cleared_limit = False
         self._invalid_run = [0, 0]
         self._last_y = [0.0, 0.0]
         self._last_valid_t = [None, None]
         self._last_rpm = [0.0, 0.0]
         self._last_dev_cmd = None
         self._rec: dict | None = None
-        self._to_log: dict | None = None
+        self._prev_reward: float | None = None
+        self._prev_cmd: tuple | None = None
         self._ep_steps = 0
         self._ep_overruns = 0
         self._stop_requested = False
@@ -259,7 +280,7 @@ class RigPlant:
         b = [float(v) for v in self.cfg.baseline_rms]
         if min(b) > 0:
             return torch.tensor([b], dtype=self.dtype)
-        if self.cfg.port != "emulator":
+        if self.cfg.port != "emulator" and self.emulator is None:
             raise ConfigError(f"rig.baseline_rms = {b}: a physical rig needs its measured uncontrolled RMS of Y/D "
                               f"(upstream, downstream) to report Delta. Measure it with the motors off and set "
                               f"baseline_rms in rigs/<rig>.yaml.")
@@ -268,6 +289,10 @@ class RigPlant:
         return SurrogatePlant(self.plant_cfg, num_envs=1).baseline_rms().to(self.dtype)
 
     def _event(self, kind: str, **fields) -> None:
+        if kind == "device_fault_at_connect":
+            self._count_fault(sum(bit for bit, name in C.STATUS_NAMES.items() if name in fields["status"]))
+        elif kind == "handshake":
+            self._seen_latched = 0           # the device is out of FAULT: a new latch is a new fault
         if self.log is not None:
             self.log.event(kind, t=self.clock.now(), step=self.global_step, episode=self.episode_index, **fields)
 
@@ -288,6 +313,11 @@ class RigPlant:
             return
         if self.log is not None:
             self.log.end_episode()
+            # the counters so far, so that a process killed later still leaves them (run_summary.json is
+            # written at a clean exit only)
+            c = {k: v for k, v in self.counters.items()}
+            c["frames"] = {**dataclasses.asdict(self.link.counters), **vars(self.link.decoder.counters)}
+            self._event("counters", **c)
         self.episode_index += 1
         self._open_episode(kind)
 
@@ -361,12 +391,13 @@ class RigPlant:
             return self._step(a, held=False)
 
     def note(self, reward: float, done: bool) -> None:
-        """The core's reward for the last transition (and whether its episode ended): completes that log line."""
-        rec, self._to_log = self._to_log, None
-        if rec is not None:
-            rec["reward"] = float(reward)
-            self._write(rec)
+        """The core's reward for the last transition (logged with the next tick's line), and its episode end."""
+        self._prev_reward = float(reward)
         if done:
+            if self.log is not None and self._ep_written:
+                self._log_line({"episode_end": self.episode_index, "end_step": self.global_step - 1,
+                                "last_reward": self._prev_reward})
+                self._prev_reward = None
             self.train_episode += 1
             self._next_episode("train")
 
@@ -377,7 +408,6 @@ class RigPlant:
     @contextlib.contextmanager
     def hold(self):
         """Keep the rig controlled (safe action, logged as ``hold``, never trained on) while the learner updates."""
-        self._flush_pending()
         self._next_episode("hold")
         stop = threading.Event()
         error: list[BaseException] = []
@@ -396,7 +426,6 @@ class RigPlant:
         finally:
             stop.set()
             th.join()
-            self._flush_pending()
             self._next_episode("train")
             self._busy = True
             self._wake = self.clock.now()   # the learner's first action is computed now
@@ -417,9 +446,8 @@ class RigPlant:
                 self._arm()
         if self._rec is None:      # the first tick of this plant: the record of the observation it acts on
             y0, rpm0, _ = self._measure(self.clock.now(), 0, check=False)
-            self._rec = {"step": self.global_step, "episode": self.episode_index, "kind": self._kind, "k": 0,
-                         "t_wake": self._wake, "y_over_d": y0, "rpm": rpm0, "flags": ["first"], "held": held}
-            self.counters["steps_executed"] += 1
+            self._rec = {"step": self.global_step, "k": 0, "t_wake": self._wake, "y_over_d": y0, "rpm": rpm0,
+                         "flags": ["first"], "held": held}
         rec = self._rec
         if abort is not None:
             pass
@@ -429,41 +457,33 @@ class RigPlant:
             pwm = [a[0] * self.cfg.pwm_scale[0], a[1] * self.cfg.pwm_scale[1]]
             try:
                 seq, t_tx = self.link.send_cmd(*pwm)
+                self._last_cmd_t = t_tx
                 rec.update(action=a, cmd_seq=seq, t_cmd_tx=t_tx)
-                self.timing["compute_ms"].append((t_tx - self._wake) * 1e3)
+                compute = t_tx - self._wake
+                self.timing["compute_ms"].append(compute * 1e3)
+                if compute > self.control_dt:      # the command went out after the next deadline: an overrun
+                    rec.setdefault("flags", []).append("overrun")
+                    self._late_cmd = True
             except LinkDown as err:
                 abort = "link_down"
                 self._event("link_down", why=str(err))
+        if abort is not None and "abort" not in rec:
+            rec["abort_before_cmd"] = abort
+        self._write(rec)          # this tick is executed: its line is on disk before the loop sleeps
         self._busy = False
         tick = self.pacer.wait()
         self._wake = tick.wake
         self._busy = not held
-        self.counters["steps_executed"] += 1       # one per tick = one log line (the tick's record below)
         self.counters["steps_held"] += int(held)
         self.global_step += 1
         self._ep_steps += 1
-        # complete the previous tick's record: the command's confirmation came with a TLM after it
-        if "cmd_seq" in rec:
-            ack = self.link.acks.get(rec["cmd_seq"])
-            if ack is not None:
-                rec["t_cmd_ack"], rec["t_cmd_dev_us"] = ack
-                self.timing["rtt_ms"].append((ack[0] - rec["t_cmd_tx"]) * 1e3)
-                if self._last_dev_cmd is not None:
-                    self.timing["cmd_dev_dt_ms"].append(((ack[1] - self._last_dev_cmd) & 0xFFFFFFFF) / 1e3)
-                self._last_dev_cmd = ack[1]
-        self._flush_pending()
-        if True:
-            if held:
-                self._write(rec)
-            else:
-                self._to_log = rec
         lateness = (tick.wake - tick.deadline) * 1e3
         self.timing["lateness_ms"].append(lateness)
         if self._last_wake is not None:
             self.timing["period_ms"].append((tick.wake - self._last_wake) * 1e3)
         self._last_wake = tick.wake
         flags = []
-        if tick.skipped:
+        if tick.skipped or self._late_cmd:
             self.counters["overruns"] += tick.skipped
             self.counters["overrun_steps"] += 1
             self._ep_overruns += 1
@@ -471,13 +491,13 @@ class RigPlant:
             flags.append("overrun")
         else:
             self._overrun_run = 0
+        self._late_cmd = False
         y, rpm, info = self._measure(tick.wake, tick.skipped)
         flags += info["flags"]
         abort = abort or info["abort"]
-        if abort is None and (self._overrun_run >= 3 or self._ep_overruns > max(2, 0.02 * 256)):
+        if abort is None and (self._overrun_run >= 3 or self._ep_overruns > max(2, 0.02 * self.episode_steps)):
             abort = "overrun"
-        self._rec = {"step": self.global_step, "episode": self.episode_index, "kind": self._kind,
-                     "k": self._ep_steps, "t_deadline": tick.deadline, "t_wake": tick.wake, "skipped": tick.skipped,
+        self._rec = {"step": self.global_step, "k": self._ep_steps, "t_deadline": tick.deadline, "t_wake": tick.wake, "skipped": tick.skipped,
                      "t_obs_rx": info.get("t_obs_rx"), "tlm_seq": info.get("tlm_seq"),
                      "t_dev_us": info.get("t_dev_us"), "y_over_d": y, "rpm": rpm, "obs_valid": info["valid"],
                      "flags": flags, "held": held}
@@ -551,38 +571,68 @@ class RigPlant:
         return y, rpm, info
 
     def _count_fault(self, status: int) -> None:
+        """Count each latched fault once, whether an episode's telemetry or a handshake sees it first."""
+        new = status & C.ST_LATCHED & ~self._seen_latched
+        self._seen_latched |= new
         c = self.counters
-        c["device_watchdog_trips"] += int(bool(status & C.ST_WDT_TRIP))
-        c["hard_limit_stops"] += int(bool(status & (C.ST_LIMIT_U | C.ST_LIMIT_D)))
-        c["estops"] += int(bool(status & C.ST_ESTOP_HW))
-        c["encoder_faults"] += int(bool(status & (C.ST_ENC_U_FAULT | C.ST_ENC_D_FAULT)))
+        c["device_watchdog_trips"] += int(bool(new & C.ST_WDT_TRIP))
+        c["hard_limit_stops"] += int(bool(new & (C.ST_LIMIT_U | C.ST_LIMIT_D)))
+        c["estops"] += int(bool(new & C.ST_ESTOP_HW))
+        c["encoder_faults"] += int(bool(new & (C.ST_ENC_U_FAULT | C.ST_ENC_D_FAULT)))
 
     # ------------------------------------------------------------------------------------------------ logging
+    def _prev_info(self) -> dict:
+        """What arrived for the previous line since it was written: its reward and its command's confirmation
+        (the first TLM with cmd_seq >= it), both carried by the next line so that no line waits."""
+        out = {}
+        if self._prev_reward is not None:
+            out["reward"] = self._prev_reward
+        seq = self._prev_cmd
+        if seq is not None:
+            ack = self.link.acks.get(seq[0])
+            if ack is not None:
+                out["t_cmd_ack"], out["t_cmd_dev_us"] = ack
+                self.timing["rtt_ms"].append((ack[0] - seq[1]) * 1e3)
+                if self._last_dev_cmd is not None:
+                    self.timing["cmd_dev_dt_ms"].append(((ack[1] - self._last_dev_cmd) & 0xFFFFFFFF) / 1e3)
+                self._last_dev_cmd = ack[1]
+        return out
+
     def _write(self, rec: dict) -> None:
-        """Hand one tick's record to the step log, in the physical episode whose command it carries."""
+        """Write one tick's line now, in the physical episode whose command it carries."""
         rec["episode"], rec["kind"] = self.episode_index, self._kind
+        prev = self._prev_info()
+        if prev:
+            rec["prev"] = prev
+        self._prev_reward = None
+        self._prev_cmd = (rec["cmd_seq"], rec["t_cmd_tx"]) if "cmd_seq" in rec else None
+        self.counters["steps_executed"] += 1
+        self._log_line(rec, step=True)
+
+    def _log_line(self, rec: dict, step: bool = False) -> None:
         if not self._ep_written:
             self._ep_written = True
             self.counters["physical_episodes"] += 1
             if self.log is not None:
-                self.log.open_episode(self.episode_index, {"kind": self._kind, "train_episode": self.train_episode,
-                                                           "t_wall": time.time()})
+                try:
+                    self.log.open_episode(self.episode_index, {"kind": self._kind,
+                                                               "train_episode": self.train_episode,
+                                                               "t_wall": time.time()})
+                except OSError as err:
+                    self._disk_failure(err)
         if self.log is None:
-            self.counters["steps_logged"] += 1
+            self.counters["steps_logged"] += int(step)
             return
         try:
-            self.log.write(rec)
+            self.log.write(rec) if step else self.log.write_meta(rec)
         except OSError as err:
             self._disk_failure(err)
-
-    def _flush_pending(self) -> None:
-        rec, self._to_log = self._to_log, None
-        if rec is not None:
-            self._write(rec)
 
     def _disk_failure(self, err: OSError) -> None:
         self.link.disarm()
         self._armed = False
+        self._need_recover = None
+        self._stop_requested = True          # no more commands from this process
         raise DiskError(f"The step log cannot be written ({err}); the rig was DISARMed and stepping stopped. The "
                         f"last good checkpoint is kept: free disk space, then --resume the run.")
 
@@ -595,6 +645,7 @@ class RigPlant:
             self._recover()
             return
         self._armed = True
+        self._last_cmd_t = self.clock.now()   # ARM starts the device watchdog as a command does
         self.pacer.restart()
         self._last_wake = None
         self._wake = self.clock.now()
@@ -615,15 +666,18 @@ class RigPlant:
             self.link.close()
             self.counters["reconnects"] += int(reason in ("link_down", "link_stale") or self.link.down)
         if needs_link or self.link.transport is None:
-            self._connect()
+            info = self._connect()
         else:
             try:
-                self.link.handshake(self._allowed_clear())
+                info = self.link.handshake(self._allowed_clear())
+                self._event("handshake", **info)
             except LinkDown:
                 self.link.close()
-                self._connect()
-        if reason == "safety_stop":
+                info = self._connect()
+        self._cleared_limit = bool({"LIMIT_U", "LIMIT_D"} & set(info.get("cleared", [])))
+        if reason == "safety_stop" or self._cleared_limit:
             self._settle()
+        self._cleared_limit = False
         self._wdt_tripped = False
         self._stale_run = self._overrun_run = 0
         self._invalid_run = [0, 0]
@@ -659,9 +713,15 @@ class RigPlant:
 
     def _supervise(self) -> None:
         """Host watchdog: a step still computing host_wdt_ms after its wake-up gets DISARMed (rig-protocol §2.7)."""
+        poll = max(0.001, 0.005 / self.clock.scale)
         limit = self.cfg.host_wdt_ms / 1e3
-        while not self._super_stop.wait(max(0.002, 0.005 / self.clock.scale)):
-            if self._busy and self._armed and not self._wdt_tripped and self.clock.now() - self._wake > limit:
+        # never later than shortly before the device watchdog: the command of the tick before the hang was sent
+        # up to a period before this wake-up, so "150 ms after the wake" alone could tie with the device's 250 ms
+        cmd_limit = self.cfg.wdt_ms / 1e3 - 3 * poll * self.clock.scale - 0.01
+        while not self._super_stop.wait(poll):
+            now = self.clock.now()
+            late = now - self._wake > limit or (self._last_cmd_t is not None and now - self._last_cmd_t > cmd_limit)
+            if self._busy and self._armed and not self._wdt_tripped and late:
                 self._wdt_tripped = True
                 self.counters["host_watchdog_stops"] += 1
                 try:
@@ -713,12 +773,15 @@ class RigPlant:
         self._closed = True
         self._busy = False
         gc.enable()
-        self._flush_pending()
-        if self._rec:
-            self._write(self._rec)
-            self._rec = None
-        for _ in range(3):
+        for _ in range(3):          # motors first, logs after
             self.link.disarm()
+        try:
+            if self._rec:           # the last wake-up: its observation, no command
+                self._rec.setdefault("flags", []).append("final")
+                self._write(self._rec)
+                self._rec = None
+        except DiskError:
+            pass                    # already reported; the lines that could not be written count as lost
         stopped = self.link.wait_tlm(lambda f: f["pwm_u_out"] == 0 and f["pwm_d_out"] == 0, 1, 0.3)
         self._event("close", motors_stopped=stopped, interrupted=interrupted)
         if self.log is not None:

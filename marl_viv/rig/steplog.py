@@ -2,11 +2,13 @@
 
 ``RUN/episodes/NNNNN.jsonl`` holds one JSON line per control tick of one physical episode (a training episode, or a
 ``hold`` segment while the learner updates); ``RUN/events.jsonl`` holds events (aborts, reconnects, reboots,
-resumes, orphans). Every line is written and flushed at once, from a writer thread (a process crash loses nothing
-the loop handed over); the file is fsynced every ``fsync_every`` lines and at each episode end (a power cut loses at
-most that much). A write error (ENOSPC, EIO) is kept and re-raised to the control loop, which DISARMs first.
+resumes, orphans). Every line is written and flushed by the control loop itself the moment its tick's command goes
+out (a few microseconds into the page cache: a process crash, SIGKILL included, loses no executed step); a
+background thread fsyncs every ``fsync_every`` lines and at each episode end, so the slow part never runs on the
+control thread (a power cut loses at most that much). A write error (ENOSPC, EIO) is raised to the control loop,
+which DISARMs first.
 
-:func:`repair` truncates a torn last line (what a SIGKILL in mid-write leaves) before a resumed run appends.
+:func:`repair` truncates a torn last line (what a crash in mid-write leaves) before a resumed run appends.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def read_jsonl(path: Path) -> list[dict]:
 
 
 class StepLog:
-    """The writer thread. ``open_episode(index, meta)``, ``write(record)``, ``end_episode()``, ``event(...)``.
+    """``open_episode(index, meta)``, ``write(record)``, ``end_episode()``, ``event(kind, ...)``, ``close()``.
 
     Args:
         run: the run directory; fsync_every: lines between fsyncs; opener: ``open`` (tests pass a failing one).
@@ -57,98 +59,125 @@ class StepLog:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.events_path = Path(run) / "events.jsonl"
         self.fsync_every, self.opener = fsync_every, opener
-        self.q: queue.Queue = queue.Queue()
+        self.lock = threading.Lock()
         self.error: OSError | None = None
         self.lines = 0            # step lines written and flushed
-        self.handed = 0           # step lines handed to the writer
         self.fsync_s: list[float] = []
         self._f = None
         self._since_sync = 0
-        self._t = threading.Thread(target=self._run, name="rig-steplog", daemon=True)
+        self._q: queue.Queue = queue.Queue()
+        self._t = threading.Thread(target=self._fsync_loop, name="rig-fsync", daemon=True)
         self._t.start()
 
     def path(self, index: int) -> Path:
         return self.dir / f"{index:05d}.jsonl"
 
-    # -- producer side (the control loop): never blocks on I/O -------------------------------------------------
+    def _line(self, f, obj: dict) -> None:
+        f.write(json.dumps(obj) + "\n")
+        f.flush()
+
     def open_episode(self, index: int, meta: dict) -> None:
-        self.q.put(("open", index, meta))
+        """Start the file of physical episode ``index`` (the previous one is fsynced and closed off-thread)."""
+        with self.lock:
+            self._raise()
+            old, self._f = self._f, None
+            if old is not None:
+                self._q.put(("close", old))
+            try:
+                self._f = self.opener(self.path(index), "a")
+                self._line(self._f, {"episode_start": index, **meta})
+            except OSError as err:
+                self.error = err
+                raise
 
     def write(self, record: dict) -> None:
-        if self.error is not None:
-            raise self.error
-        self.handed += 1
-        self.q.put(("step", record))
+        """Write and flush one step line now (raises the first write error, then on every call)."""
+        with self.lock:
+            self._raise()
+            if self._f is None:
+                raise OSError("step record with no open episode file")
+            try:
+                self._line(self._f, record)
+            except OSError as err:
+                self.error = err
+                raise
+            self.lines += 1
+            self._since_sync += 1
+            if self._since_sync >= self.fsync_every:
+                self._since_sync = 0
+                self._q.put(("sync", self._f))
+
+    def write_meta(self, record: dict) -> None:
+        """A non-step line (an episode end) in the current file, written and flushed now."""
+        with self.lock:
+            self._raise()
+            if self._f is not None:
+                try:
+                    self._line(self._f, record)
+                except OSError as err:
+                    self.error = err
+                    raise
 
     def end_episode(self) -> None:
-        self.q.put(("end",))
+        with self.lock:
+            if self._f is not None:
+                self._since_sync = 0
+                self._q.put(("sync", self._f))
 
     def event(self, kind: str, **fields) -> None:
-        self.q.put(("event", {"event": kind, "t_wall": time.time(), **fields}))
+        """Append one event line to events.jsonl (flushed now, fsynced off-thread)."""
+        with self.lock:
+            try:
+                with self.opener(self.events_path, "a") as f:
+                    self._line(f, {"event": kind, "t_wall": time.time(), **fields})
+            except OSError as err:
+                self.error = self.error or err
 
-    def flush(self, timeout: float = 5.0) -> None:
-        """Wait until everything handed over is written (and fsynced)."""
+    def flush(self, timeout: float = 10.0) -> None:
+        """fsync everything written so far (waits for the fsync thread)."""
         done = threading.Event()
-        self.q.put(("sync", done))
+        with self.lock:
+            if self._f is not None:
+                self._q.put(("sync", self._f))
+        self._q.put(("mark", done))
         done.wait(timeout)
+        self._raise()
+
+    def close(self) -> None:
+        with self.lock:
+            if self._f is not None:
+                self._q.put(("close", self._f))
+                self._f = None
+        self._q.put(("stop", None))
+        self._t.join(timeout=10.0)
+
+    def _raise(self) -> None:
         if self.error is not None:
             raise self.error
 
-    def close(self) -> None:
-        self.q.put(("close",))
-        self._t.join(timeout=10.0)
-
-    # -- the writer thread ---------------------------------------------------------------------------------
-    def _sync(self) -> None:
-        if self._f is not None and self._since_sync:
-            t = time.perf_counter()
-            os.fsync(self._f.fileno())
-            self.fsync_s.append(time.perf_counter() - t)
-            self._since_sync = 0
-
-    def _run(self) -> None:
+    def _fsync_loop(self) -> None:
         while True:
-            item = self.q.get()
+            kind, obj = self._q.get()
             try:
-                kind = item[0]
-                if kind == "open":
-                    self._sync()
-                    if self._f is not None:
-                        self._f.close()
-                    self._f = self.opener(self.path(item[1]), "a")
-                    self._f.write(json.dumps({"episode_start": item[1], **item[2]}) + "\n")
-                    self._f.flush()
-                    self._since_sync += 1
-                elif kind == "step":
-                    if self._f is None:
-                        raise OSError("step record with no open episode file")
-                    self._f.write(json.dumps(item[1]) + "\n")
-                    self._f.flush()
-                    self.lines += 1
-                    self._since_sync += 1
-                    if self._since_sync >= self.fsync_every:
-                        self._sync()
-                elif kind == "end":
-                    self._sync()
-                elif kind == "event":
-                    with self.opener(self.events_path, "a") as f:
-                        f.write(json.dumps(item[1]) + "\n")
-                        f.flush()
-                        os.fsync(f.fileno())
-                elif kind == "sync":
-                    self._sync()
-                    item[1].set()
-                elif kind == "close":
-                    self._sync()
-                    if self._f is not None:
-                        self._f.close()
+                if kind in ("sync", "close"):
+                    t = time.perf_counter()
+                    os.fsync(obj.fileno())
+                    self.fsync_s.append(time.perf_counter() - t)
+                    if kind == "close":
+                        obj.close()
+                elif kind == "mark":
+                    try:
+                        if self.events_path.exists():
+                            fd = os.open(self.events_path, os.O_RDONLY)
+                            os.fsync(fd)
+                            os.close(fd)
+                    finally:
+                        obj.set()
+                elif kind == "stop":
                     return
-            except OSError as err:          # ENOSPC, EIO: keep it for the control loop, keep draining
-                self.error = self.error or err
-                if kind == "sync":
-                    item[1].set()
-                if kind == "close":
-                    return
+            except (OSError, ValueError) as err:      # ValueError: a file closed under us at shutdown
+                if isinstance(err, OSError):
+                    self.error = self.error or err
 
 
 __all__ = ["StepLog", "repair", "read_jsonl"]

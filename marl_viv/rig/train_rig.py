@@ -36,7 +36,8 @@ def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop, status=None) -> tuple
 
     lock = RunLock(run)
     ck, orphans = prepare_resume(run) if resume else (None, [])
-    plant = RigPlant(rig_cfg, run=run, plant_cfg=effective_plant_cfg(cfg), seed=cfg.seed)
+    plant = RigPlant(rig_cfg, run=run, plant_cfg=effective_plant_cfg(cfg), seed=cfg.seed,
+                     episode_steps=cfg.env.episode_steps)
     plant.counters["resumes"] = int(resume)
     stop.on_signal = plant.request_stop
     code, error = 0, None
