@@ -108,7 +108,7 @@ def test_soak_link_drop_reboot_sigkill_resume(tmp_path):
                str(run), "train.episodes=10", "seed=1"]
         log = open(tmp_path / "first.log", "w")
         proc = subprocess.Popen(cmd, env=ENV, stdout=log, stderr=subprocess.STDOUT)
-        ckpts = lambda: len(read_manifest(run))            # noqa: E731
+        ckpts = lambda: max([e["update"] for e in read_manifest(run)], default=0)   # noqa: E731
         wait_for(lambda: ckpts() >= 1, 300, "checkpoint 1")
         emu.send("link_drop", down_s=1.0)
         wait_for(lambda: ckpts() >= 3, 300, "checkpoint 3")
