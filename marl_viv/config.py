@@ -354,6 +354,8 @@ class RigCfg:
     the settling threshold after a soft stop half of that, 0.8 D, sits above the uncontrolled amplitude 0.7 D)."""
     soft_limit_frac: float = knob(0.8, 0.1, 1.0)
     """Host soft limit as a fraction of y_hard: past it, abort with safety_stop and wait before re-arming."""
+    firmware_min: list = knob(None, factory=lambda: [1, 0, 0])
+    """The oldest firmware version (major, minor, patch) the host accepts in HELLO_ACK."""
     pwm_max: float = knob(1.0, 0.0, 1.0)
     """The PWM clamp the device must report (the firmware's own; the host cannot raise it)."""
     v_max_d_per_s: float = knob(10.0, 0.1, 1000.0)

@@ -78,6 +78,13 @@ def resolve_rig(args, cfg: Cfg, run: Path | None):
                               f"--rig NAME (a file in rigs/, e.g. emulator) or drop the override.")
         return None
     else:
+        from marl_viv.config import RIG_DIR, resolve_config_path
+
+        try:
+            resolve_config_path(args.rig, RIG_DIR)
+        except ConfigError as err:
+            raise ConfigError(f"--rig {args.rig!r}: {err} Use 'surrogate' for the embedded model or 'emulator' "
+                              f"for the device emulator.") from None
         rig = load_rig_config(args.rig, rig_o)
     if cfg.env.num_envs != 1:
         raise ConfigError(f"env.num_envs = {cfg.env.num_envs}, but a rig is one physical plant: training on --rig "

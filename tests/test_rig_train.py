@@ -65,6 +65,11 @@ def test_train_on_the_emulator_through_the_cli(tmp_path, algo, budget):
     kinds = {read_jsonl(p)[0]["kind"] for p in (run / "episodes").glob("*.jsonl")}
     assert kinds == {"train", "hold"}                  # the updates ran while the rig held the safe action
     assert (run / "rig.yaml").exists() and list(run.glob("**/events.out.tfevents.*"))
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run / "rig"))
+    acc.Reload()
+    assert {"Rig/aborts", "Rig/lateness_p99_ms", "Rig/steps_held", "Rig/tlm_lost"} <= set(acc.Tags()["scalars"])
 
 
 def _rig_yaml(tmp_path: Path, emu: EmulatorProcess, scale: float) -> Path:

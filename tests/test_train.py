@@ -132,6 +132,7 @@ def test_unknown_algo_and_rig_are_clear_errors(tmp_path):
     res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--rig", "channel_a", "--run-dir",
                           str(tmp_path / "x")], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "--rig 'channel_a'" in res.stderr and "Traceback" not in res.stderr
+    assert "emulator" in res.stderr              # the rigs there are listed
     assert not (tmp_path / "x").exists()      # nothing half-written
     res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--config", "fully_actuatd"],
                          capture_output=True, text=True, timeout=120)

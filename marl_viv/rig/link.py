@@ -335,6 +335,10 @@ class RigLink:
             problems.append(f"protocol {f['proto_major']}.{f['proto_minor']} (marl_viv speaks {C.PROTO_MAJOR}.x)")
         if f["device_id"] != cfg.device_id:
             problems.append(f"device_id 0x{f['device_id']:08X} (the rig config expects 0x{cfg.device_id:08X})")
+        fw = (f["fw_major"], f["fw_minor"], f["fw_patch"])
+        if fw < tuple(int(v) for v in cfg.firmware_min):
+            problems.append(f"firmware {'.'.join(map(str, fw))} (the rig config needs at least "
+                            f"{'.'.join(str(int(v)) for v in cfg.firmware_min)})")
         if f["session"] != self.session:
             problems.append("a session echo that does not match this host's HELLO")
         if f["y_hard_um"] != cfg.y_hard_um:

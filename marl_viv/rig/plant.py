@@ -211,7 +211,7 @@ class RigPlant:
                          "soft_limit_stops": 0, "hard_limit_stops": 0, "estops": 0, "encoder_faults": 0,
                          "invalid_samples": 0, "obs_stale_steps": 0, "overruns": 0, "overrun_steps": 0,
                          "recoveries": 0, "reconnects": 0, "disconnected_s": 0.0, "checkpoints_written": 0,
-                         "checkpoints_failed": 0, "resumes": 0, "physical_episodes": 0}
+                         "checkpoints_failed": 0, "resumes": 0, "physical_episodes": 0, "disk_errors": 0}
         self.timing = {k: [] for k in ("lateness_ms", "period_ms", "obs_age_ms", "rtt_ms", "compute_ms",
                                        "cmd_dev_dt_ms")}
         self._loop_lock = threading.RLock()
@@ -313,6 +313,8 @@ class RigPlant:
             return
         if self.log is not None:
             self.log.end_episode()
+            if self.run is not None and shutil.disk_usage(self.run).free / 2 ** 30 < self.cfg.min_free_gib:
+                self._disk_failure(OSError(f"less than rig.min_free_gib = {self.cfg.min_free_gib} GiB free"))
             # the counters so far, so that a process killed later still leaves them (run_summary.json is
             # written at a clean exit only)
             c = {k: v for k, v in self.counters.items()}
@@ -326,13 +328,17 @@ class RigPlant:
         start = self.clock.now()
         backoff = 0.5
         allow = self._allowed_clear()
+        failed = False
         while True:
             try:
                 self.link.open()
                 info = self.link.handshake(allow)
                 self._event("handshake", **info)
+                if failed and not first:
+                    self.counters["reconnects"] += 1
                 return info
             except LinkDown as err:
+                failed = True
                 self.link.close()
                 if first and self.clock.now() - start > self.cfg.handshake_timeout_s + 1.0:
                     self._shutdown_threads()
@@ -538,13 +544,14 @@ class RigPlant:
             ok = raw != C.INVALID_Y and not f["status"] & bit
             val = (raw - cfg.y_offset_um[i]) / cfg.y_um_per_d if ok else None
             if ok and check and self._last_valid_t[i] is not None:
-                dt = max(wake - self._last_valid_t[i], self.control_dt)
+                # the time between the two samples, on the device's clock (a stale previous sample is older)
+                dt = max(((f["t_dev_us"] - self._last_valid_t[i]) & 0xFFFFFFFF) / 1e6, 0.02)
                 if abs(val - self._last_y[i]) > cfg.v_max_d_per_s * dt:
                     ok = False                                     # a spike: no fake values, hold the last
             if ok:
                 y[i] = val
                 self._last_y[i] = val
-                self._last_valid_t[i] = wake
+                self._last_valid_t[i] = f["t_dev_us"]
                 self._invalid_run[i] = 0
             elif check:
                 info["valid"][i] = 0
@@ -629,6 +636,7 @@ class RigPlant:
             self._disk_failure(err)
 
     def _disk_failure(self, err: OSError) -> None:
+        self.counters["disk_errors"] += 1
         self.link.disarm()
         self._armed = False
         self._need_recover = None
@@ -664,7 +672,7 @@ class RigPlant:
         needs_link = reason in ("link_down", "link_stale", "device_reboot", "obs_stale") or self.link.down
         if needs_link:
             self.link.close()
-            self.counters["reconnects"] += int(reason in ("link_down", "link_stale") or self.link.down)
+            self.counters["reconnects"] += 1
         if needs_link or self.link.transport is None:
             info = self._connect()
         else:

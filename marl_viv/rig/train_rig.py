@@ -60,6 +60,9 @@ def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop, status=None) -> tuple
         rig_summary = plant.close(interrupted=interrupted)
         if tr is not None and hasattr(tr, "close"):
             tr.close()
+        w = _WRITERS.pop(str(run), None)
+        if w is not None:
+            w.close()
         lock.release()
     if code == 0 and stop.signum is not None:
         code = 128 + stop.signum
@@ -90,6 +93,36 @@ def _checkpoint(tr, run, plant, suffix):
     except OSError:
         plant.counters["checkpoints_failed"] += 1
         raise
+    _board(run, plant, _updates(tr))
+
+
+_WRITERS: dict = {}
+
+
+def _board(run, plant, update: int) -> None:
+    """TensorBoard Rig/* after each update (the counters of rig-protocol.md §4.4 and the recent timing)."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    from marl_viv.rig.plant import timing_table
+
+    w = _WRITERS.get(str(run))
+    if w is None:
+        w = _WRITERS[str(run)] = SummaryWriter(str(Path(run) / "rig"))
+    c = plant.counters
+    lc, dc = plant.link.counters, plant.link.decoder.counters
+    recent = {k: v[-300:] for k, v in plant.timing.items()}
+    t = timing_table(recent)
+    scalars = {"aborts": sum(c["aborts"].values()), "host_watchdog_stops": c["host_watchdog_stops"],
+               "device_watchdog_trips": c["device_watchdog_trips"], "reconnects": c["reconnects"],
+               "soft_limit_stops": c["soft_limit_stops"], "hard_limit_stops": c["hard_limit_stops"],
+               "invalid_samples": c["invalid_samples"], "overruns": c["overruns"], "steps_held": c["steps_held"],
+               "steps_executed": c["steps_executed"], "tlm_lost": lc.tlm_lost, "rx_rejected": dc.rejected(),
+               "nacks": lc.nacks, "lateness_p99_ms": t["lateness_ms"]["p99"], "obs_age_p99_ms": t["obs_age_ms"]["p99"],
+               "period_sd_ms": t["period_ms"]["sd"]}
+    for k, v in scalars.items():
+        if v == v:   # not NaN
+            w.add_scalar(f"Rig/{k}", v, update)
+    w.flush()
 
 
 def _train_sb3(cfg, run, core, plant, ck, stop, status, t0):
