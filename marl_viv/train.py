@@ -28,13 +28,19 @@ from marl_viv.errors import ConfigError
 
 
 def config_help() -> str:
-    """Every config key with its default and docstring (for --help)."""
-    lines = ["config keys (override any with KEY=VALUE):"]
-    for key, f, owner in iter_fields(Cfg):
-        doc = field_docs(owner).get(f.name, "")
-        default = f.default_factory() if callable(getattr(f, "default_factory", None)) and \
-            f.default_factory is not __import__("dataclasses").MISSING else f.default
-        lines.append(f"  {key} = {default!r}\n      {doc}")
+    """Every config key with its default and docstring (for --help), then the rig keys."""
+    from marl_viv.config import RigCfg
+
+    lines = []
+    for title, cls, prefix in (("config keys (override any with KEY=VALUE):", Cfg, ""),
+                               ("rig keys (rigs/<rig>.yaml; with --rig, override with rig.KEY=VALUE):", RigCfg,
+                                "rig.")):
+        lines.append(title)
+        for key, f, owner in iter_fields(cls):
+            doc = field_docs(owner).get(f.name, "")
+            default = f.default_factory() if callable(getattr(f, "default_factory", None)) and \
+                f.default_factory is not __import__("dataclasses").MISSING else f.default
+            lines.append(f"  {prefix}{key} = {default!r}\n      {doc}")
     return "\n".join(lines)
 
 
@@ -85,7 +91,15 @@ def resolve_rig(args, cfg: Cfg, run: Path | None):
         except ConfigError as err:
             raise ConfigError(f"--rig {args.rig!r}: {err} Use 'surrogate' for the embedded model or 'emulator' "
                               f"for the device emulator.") from None
-        rig = load_rig_config(args.rig, rig_o)
+        try:
+            rig = load_rig_config(args.rig, rig_o)
+        except ConfigError as err:   # the overrides were given as rig.KEY: name them so
+            msg = str(err)
+            for a, b in (("config key '", "config key 'rig."), ("Config key '", "Config key 'rig."),
+                         ("Did you mean '", "Did you mean 'rig."), ("override '", "override 'rig."),
+                         ("or the '", "or the 'rig.")):
+                msg = msg.replace(a, b)
+            raise ConfigError(msg) from None
     if cfg.env.num_envs != 1:
         raise ConfigError(f"env.num_envs = {cfg.env.num_envs}, but a rig is one physical plant: training on --rig "
                           f"needs env.num_envs=1 (drop the override).")

@@ -156,3 +156,17 @@ def test_soak_link_drop_reboot_sigkill_resume(tmp_path):
         assert host_bad > 0 or st["decoder"]["bad_crc"] + st["decoder"]["bad_cobs"] > 0
     finally:
         emu.close()
+
+
+@pytest.mark.parametrize("args,expect", [
+    (["--rig", "emulator", "rig.time_scal=3"], "Did you mean 'rig.time_scale'"),
+    (["--rig", "emulator", "rig.time_scale=300"], "'rig.time_scale' has the value 300.0"),
+    (["--rig", "emulator", "env.num_envs=4"], "env.num_envs=1"),
+    (["--rig", "emulator", "env.reset_plant=uncontrolled"], "env.reset_plant=never"),
+    (["--rig", "emulator", "--curriculum", "staggered_2stage"], "curricula run on the surrogate only"),
+    (["rig.port=/dev/ttyACM0"], "but --rig is 'surrogate'"),
+])
+def test_rig_user_errors_are_one_paragraph_and_write_nothing(tmp_path, args, expect):
+    res = train(*args, "--run-dir", str(tmp_path / "x"), timeout=120)
+    assert res.returncode == 2 and expect in res.stderr and "Traceback" not in res.stderr, res.stderr[-1500:]
+    assert not (tmp_path / "x").exists()

@@ -238,6 +238,7 @@ class RigPlant:
         self._ep_steps = 0
         self._ep_overruns = 0
         self._stop_requested = False
+        self._stop_counted = False
         self._closed = False
         self.global_step = self._last_logged_step() + 1 if self.run is not None else 0   # continuous across resumes
         self.episode_index = first_episode if first_episode is not None else self._next_episode_index()
@@ -508,8 +509,9 @@ class RigPlant:
                      "t_dev_us": info.get("t_dev_us"), "y_over_d": y, "rpm": rpm, "obs_valid": info["valid"],
                      "flags": flags, "held": held}
         if abort is not None:
-            if self._armed or abort != "interrupted":
-                self._abort(abort)
+            if abort != "interrupted" or not self._stop_counted:
+                self._stop_counted = self._stop_counted or abort == "interrupted"
+                self._abort(abort)         # DISARM (again, if a fault already did), count once, log
             self._rec["abort"] = abort
         out = PlantStep(torch.tensor([y], dtype=self.dtype), torch.tensor([rpm], dtype=self.dtype), self.control_dt)
         return out._replace(abort=torch.tensor([abort is not None]), abort_reason=[abort])
