@@ -286,32 +286,21 @@ def test_sensor_spike_is_not_passed_on(emu, tmp_path):
     assert held and all(recs[i]["y_over_d"][0] == recs[i - 1]["y_over_d"][0] for i in held)   # held, not faked
 
 
-def test_encoder_stall_faults_and_is_cleared(emu, tmp_path):
+@pytest.mark.parametrize("op,kw,action,expect,counter", [
+    ("encoder_stall", {"cyl": 0, "s": 1.5}, (0.8, 0.0), {"device_fault"}, "encoder_faults"),
+    ("force_y", {"cyl": 0, "y_over_d": 1.25, "s": 1.0}, (0.0, 0.0), {"safety_stop"}, "soft_limit_stops"),
+    ("force_y", {"cyl": 1, "y_over_d": 2.8, "s": 0.5}, (0.0, 0.0), {"device_fault"}, "hard_limit_stops"),
+], ids=["encoder_stall", "soft_limit", "hard_limit"])
+def test_device_and_limit_faults_abort_count_and_recover(emu, tmp_path, op, kw, action, expect, counter):
+    """Encoder stall (firmware FAULT), soft limit (host stop, settling wait), hard limit (firmware FAULT, cleared by
+    the host once the displacement is back, then the same settling wait)."""
     p = make(emu, tmp_path)
-    steps(p, 3, (0.8, 0.0))
-    emu.send("encoder_stall", cyl=0, s=1.5)
-    outs = steps(p, 20, (0.8, 0.0))
+    steps(p, 3, action)
+    emu.send(op, **kw)
+    outs = steps(p, 20, action)
     s = p.close()
-    assert "device_fault" in aborts(outs) and s["encoder_faults"] >= 1
-
-
-def test_soft_limit_stops_and_waits_to_settle(emu, tmp_path):
-    p = make(emu, tmp_path)
-    steps(p, 3)
-    emu.send("force_y", cyl=0, y_over_d=1.25, s=1.0)
-    outs = steps(p, 12)
-    s = p.close()
-    assert "safety_stop" in aborts(outs) and s["soft_limit_stops"] >= 1
-
-
-def test_hard_limit_latches_in_firmware(emu, tmp_path):
-    p = make(emu, tmp_path)
-    steps(p, 3)
-    emu.send("force_y", cyl=1, y_over_d=2.8, s=0.5)
-    outs = steps(p, 12)
-    s = p.close()
-    assert "device_fault" in aborts(outs) or "safety_stop" in aborts(outs)
-    assert any("hard_limit" in e[1] for e in emu.control("stats")["fw_events"]) or s["hard_limit_stops"] >= 1
+    assert expect & set(aborts(outs)) and s[counter] >= 1, (aborts(outs), s["aborts"])
+    assert s["recoveries"] >= 1 and s["steps_lost"] == 0
 
 
 def test_estop_needs_the_operator(emu, tmp_path):

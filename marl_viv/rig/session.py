@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from marl_viv.errors import ConfigError
+from marl_viv.run_dir import _fsync_dir
 from marl_viv.rig.steplog import read_jsonl, repair
 
 KEEP_LAST, KEEP_EVERY = 3, 25
@@ -42,14 +43,6 @@ class RunLock:
             fcntl.flock(self.fd, fcntl.LOCK_UN)
             os.close(self.fd)
             self.fd = None
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def sha256(path: Path) -> str:
