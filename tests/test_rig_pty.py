@@ -15,8 +15,9 @@ import torch
 from marl_viv.config import PlantCfg, load_rig_config
 from marl_viv.errors import ConfigError, RigError
 from marl_viv.rig import codec as C
+from marl_viv.rig.emulator import EmulatorProcess
 from marl_viv.rig.link import Clock, RigLink, SerialTransport
-from marl_viv.rig.plant import DiskError, EmulatorProcess, RigPlant
+from marl_viv.rig.plant import DiskError, RigPlant
 from marl_viv.rig.session import RunLock
 from marl_viv.rig.steplog import read_jsonl
 
@@ -110,6 +111,12 @@ def test_protocol_major_mismatch_is_refused(emu, tmp_path):
     finally:
         emu.control("proto_major", value=1)
         emu.control("reboot")
+    assert emu.control("stats")["state"] != C.ARMED
+
+
+def test_old_firmware_is_refused(emu, tmp_path):
+    with pytest.raises(RigError, match="firmware 1.0.0"):
+        make(emu, tmp_path, "firmware_min=[2,0,0]")
     assert emu.control("stats")["state"] != C.ARMED
 
 

@@ -1,7 +1,7 @@
 """Training through the whole real-time rig path, via the CLI in subprocesses (rig-protocol.md §3, §4.3).
 
 - ``--rig emulator``: the CLI starts the device emulator itself (a dry run of a rig session), sb3_ppo and ppo.
-- SIGINT mid-run: the episode ends at the next tick, the motors stop, exit 130, nothing lost.
+- SIGINT / SIGTERM mid-run: the episode ends at the next tick, the motors stop, exit 130 / 143, nothing lost.
 - The soak: 10 episodes at time scale 5 with realistic fault rates (1e-5 bit flips per byte, 1e-4 dropped frames),
   one link drop, one device reboot, and one SIGKILL + ``--resume`` against an emulator that outlives the host:
   every step of the log kept and numbered without a gap, the steps after the last checkpoint marked orphaned,
@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from marl_viv.config import PlantCfg, load_rig_config
-from marl_viv.rig.plant import EmulatorProcess
+from marl_viv.rig.emulator import EmulatorProcess
 from marl_viv.rig.session import read_manifest
 from marl_viv.rig.steplog import read_jsonl
 
@@ -79,7 +79,8 @@ def _rig_yaml(tmp_path: Path, emu: EmulatorProcess, scale: float) -> Path:
 
 
 @pytest.mark.timeout(600)
-def test_sigint_stops_the_motors_and_exits_130(tmp_path):
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"])
+def test_signal_stops_the_motors_and_exits(tmp_path, sig, code):
     emu = EmulatorProcess(tmp_path / "pty", PlantCfg(), load_rig_config("emulator", ["time_scale=5"]), seed=2)
     try:
         run = tmp_path / "run"
@@ -89,9 +90,9 @@ def test_sigint_stops_the_motors_and_exits_130(tmp_path):
                                 text=True)
         wait_for(lambda: len(read_manifest(run)) >= 1, 300, "the first checkpoint")
         time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         out, _ = proc.communicate(timeout=120)
-        assert proc.returncode == 130, out[-3000:]
+        assert proc.returncode == code, out[-3000:]
         rig = json.loads((run / "run_summary.json").read_text())
         assert rig["interrupted"] and rig["motors_stopped_at_close"] and rig["steps_lost"] == 0
         assert rig["aborts"].get("interrupted", 0) >= 1

@@ -26,10 +26,7 @@ import contextlib
 import dataclasses
 import gc
 import json
-import os
-import queue
 import shutil
-import subprocess
 import sys
 import tempfile
 import threading
@@ -39,128 +36,18 @@ from pathlib import Path
 import torch
 
 from marl_viv.config import PlantCfg, RigCfg
-from marl_viv.errors import ActionError, ConfigError, RigError
+from marl_viv.errors import ActionError, ConfigError
 from marl_viv.plant.surrogate import PlantStep
 from marl_viv.rig import codec as C
+from marl_viv.rig.emulator import EmulatorProcess
 from marl_viv.rig.link import Clock, LinkDown, RigLink, SerialTransport
 from marl_viv.rig.pacer import Pacer
+from marl_viv.rig.safety import DiskError, RigLost, RigSafety
 from marl_viv.rig.steplog import StepLog
-
-EXIT_LINK_LOST = 75
-EXIT_DISK = 74
+from marl_viv.rig.timing import pct, timing_table
 
 
-class RigLost(RigError):
-    """Reconnecting failed for ``reconnect_give_up_s``: the run checkpoints and exits 75."""
-
-    exit_code = EXIT_LINK_LOST
-
-
-class DiskError(RigError):
-    """The step log cannot be written (ENOSPC, EIO): the rig was DISARMed first; exit 74."""
-
-    exit_code = EXIT_DISK
-
-
-class EmulatorProcess:
-    """The device emulator (marl_viv.plant.rig_emulator) in its own process, on a pty under the symlink ``link``.
-
-    ``control(op, **kw)`` sends one control line and returns the emulator's reply (see the emulator's docstring).
-    """
-
-    def __init__(self, link: Path, plant_cfg: PlantCfg, rig: RigCfg, seed: int = 0, extra: dict | None = None,
-                 timeout_s: float = 300.0):
-        self.link = Path(link)
-        spec = {"link": str(self.link), "plant": dataclasses.asdict(plant_cfg), "rig": dataclasses.asdict(rig),
-                "seed": seed, **(extra or {})}
-        self.spec_path = self.link.with_name(self.link.name + ".spec.json")
-        self.spec_path.write_text(json.dumps(spec))
-        env = {**os.environ, "OMP_NUM_THREADS": "1"}
-        self.proc = subprocess.Popen([sys.executable, "-m", "marl_viv.plant.rig_emulator", "--spec",
-                                      str(self.spec_path)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.DEVNULL, text=True, env=env, start_new_session=True)
-        self.lines: queue.Queue = queue.Queue()
-        self._id = 0
-        self._t = threading.Thread(target=self._pump, daemon=True)
-        self._t.start()
-        self.wait_event("ready", timeout_s)
-
-    def _pump(self) -> None:
-        for line in self.proc.stdout:
-            try:
-                self.lines.put(json.loads(line))
-            except json.JSONDecodeError:
-                pass
-        self.lines.put({"event": "exit"})
-
-    def wait_event(self, name: str, timeout_s: float = 10.0) -> dict:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            try:
-                msg = self.lines.get(timeout=max(0.01, end - time.monotonic()))
-            except queue.Empty:
-                break
-            if msg.get("event") == name:
-                return msg
-            if msg.get("event") == "exit":
-                raise RigError(f"The device emulator exited (code {self.proc.poll()}) before '{name}'.")
-        raise RigError(f"The device emulator did not report '{name}' within {timeout_s:.0f} s.")
-
-    def send(self, op: str, **kw) -> None:
-        """Send one control line without waiting for the reply (fault injection while a host is stepping)."""
-        self.proc.stdin.write(json.dumps({"op": op, **kw}) + "\n")
-        self.proc.stdin.flush()
-
-    def control(self, op: str, timeout_s: float = 10.0, **kw) -> dict:
-        """Send one control line and return the emulator's reply to it (matched by id)."""
-        self._id += 1
-        self.proc.stdin.write(json.dumps({"op": op, "id": self._id, **kw}) + "\n")
-        self.proc.stdin.flush()
-        name = "stats" if op == "stats" else "ok"
-        end = time.monotonic() + timeout_s
-        while True:
-            msg = self.wait_event(name, max(0.01, end - time.monotonic()))
-            if msg.get("id") == self._id:
-                return msg
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            try:
-                self.proc.stdin.write('{"op": "quit"}\n')
-                self.proc.stdin.flush()
-                self.proc.wait(timeout=5)
-            except (OSError, subprocess.TimeoutExpired, ValueError):
-                self.proc.kill()
-                self.proc.wait()
-
-
-def _pct(xs: list[float], q: float) -> float:
-    if not xs:
-        return float("nan")
-    s = sorted(xs)
-    return s[min(len(s) - 1, int(round(q / 100.0 * (len(s) - 1))))]
-
-
-def timing_table(t: dict) -> dict:
-    """The timing figures of rig-protocol.md §4.4/§5.3 from per-step samples [ms, physical time]."""
-    def stats(xs):
-        return {"p50": _pct(xs, 50), "p95": _pct(xs, 95), "p99": _pct(xs, 99), "max": max(xs) if xs else float("nan")}
-    period = t["period_ms"]
-    mean = sum(period) / len(period) if period else float("nan")
-    sd = (sum((p - mean) ** 2 for p in period) / len(period)) ** 0.5 if period else float("nan")
-    dev = t["cmd_dev_dt_ms"]
-    dmean = sum(dev) / len(dev) if dev else float("nan")
-    return {"ticks": len(t["lateness_ms"]), "lateness_ms": stats(t["lateness_ms"]),
-            "period_ms": {"mean": mean, "sd": sd, "min": min(period) if period else float("nan"),
-                          "max": max(period) if period else float("nan")},
-            "obs_age_ms": stats(t["obs_age_ms"]), "cmd_rtt_ms": stats(t["rtt_ms"]),
-            "compute_ms": stats(t["compute_ms"]),
-            "device_cmd_interarrival_sd_ms": (sum((d - dmean) ** 2 for d in dev) / len(dev)) ** 0.5 if dev else
-            float("nan"),
-            "deadline_misses": sum(1 for x in t["lateness_ms"] if x > 10.0)}
-
-
-class RigPlant:
+class RigPlant(RigSafety):
     """The rig behind the plant API. See the module docstring.
 
     Args:
@@ -323,40 +210,6 @@ class RigPlant:
             self._event("counters", **c)
         self.episode_index += 1
         self._open_episode(kind)
-
-    def _connect(self, first: bool = False) -> dict:
-        """Open the link and handshake (§2.5), leaving the device DISARMED. Reconnects with backoff."""
-        start = self.clock.now()
-        backoff = 0.5
-        allow = self._allowed_clear()
-        failed = False
-        while True:
-            try:
-                self.link.open()
-                info = self.link.handshake(allow)
-                self._event("handshake", **info)
-                if failed and not first:
-                    self.counters["reconnects"] += 1
-                return info
-            except LinkDown as err:
-                failed = True
-                self.link.close()
-                if first and self.clock.now() - start > self.cfg.handshake_timeout_s + 1.0:
-                    self._shutdown_threads()
-                    raise RigError(f"No device answered on {self.url!r} within {self.cfg.handshake_timeout_s} s "
-                                   f"({err}). Check the cable and rig.port in rigs/<rig>.yaml (and that no other "
-                                   f"program holds the port).") from None
-                if self.clock.now() - start > self.cfg.reconnect_give_up_s:
-                    raise RigLost(f"The rig at {self.url!r} did not come back within rig.reconnect_give_up_s = "
-                                  f"{self.cfg.reconnect_give_up_s} s ({err}); the last checkpoint is kept. "
-                                  f"Check the link and resume the run with --resume.") from None
-                self._event("reconnect_wait", why=str(err), backoff_s=backoff)
-                self.clock.sleep(backoff)
-                backoff = min(30.0, backoff * 2)
-            except RigError:
-                self.link.close()
-                self._shutdown_threads()
-                raise
 
     # ------------------------------------------------------------------------------------------------ API
     def baseline_rms(self, env_ids=None) -> torch.Tensor:
@@ -579,16 +432,6 @@ class RigPlant:
                 self.counters["soft_limit_stops"] += 1
         return y, rpm, info
 
-    def _count_fault(self, status: int) -> None:
-        """Count each latched fault once, whether an episode's telemetry or a handshake sees it first."""
-        new = status & C.ST_LATCHED & ~self._seen_latched
-        self._seen_latched |= new
-        c = self.counters
-        c["device_watchdog_trips"] += int(bool(new & C.ST_WDT_TRIP))
-        c["hard_limit_stops"] += int(bool(new & (C.ST_LIMIT_U | C.ST_LIMIT_D)))
-        c["estops"] += int(bool(new & C.ST_ESTOP_HW))
-        c["encoder_faults"] += int(bool(new & (C.ST_ENC_U_FAULT | C.ST_ENC_D_FAULT)))
-
     # ------------------------------------------------------------------------------------------------ logging
     def _prev_info(self) -> dict:
         """What arrived for the previous line since it was written: its reward and its command's confirmation
@@ -646,100 +489,6 @@ class RigPlant:
         raise DiskError(f"The step log cannot be written ({err}); the rig was DISARMed and stepping stopped. The "
                         f"last good checkpoint is kept: free disk space, then --resume the run.")
 
-    # ------------------------------------------------------------------------------------------------ safety
-    def _arm(self) -> None:
-        try:
-            self.link.arm()
-        except LinkDown:
-            self._need_recover = "link_down"
-            self._recover()
-            return
-        self._armed = True
-        self._last_cmd_t = self.clock.now()   # ARM starts the device watchdog as a command does
-        self.pacer.restart()
-        self._last_wake = None
-        self._wake = self.clock.now()
-
-    def _abort(self, reason: str) -> None:
-        """End the episode: DISARM (under the write lock), count, log; the next step recovers."""
-        self.link.disarm()
-        self._armed = False
-        self.counters["aborts"][reason] = self.counters["aborts"].get(reason, 0) + 1
-        self._event("abort", reason=reason)
-        self._need_recover = reason
-
-    def _recover(self) -> None:
-        reason, self._need_recover = self._need_recover, None
-        t0 = self.clock.now()
-        needs_link = reason in ("link_down", "link_stale", "device_reboot", "obs_stale") or self.link.down
-        if needs_link:
-            self.link.close()
-            self.counters["reconnects"] += 1
-        if needs_link or self.link.transport is None:
-            info = self._connect()
-        else:
-            try:
-                info = self.link.handshake(self._allowed_clear())
-                self._event("handshake", **info)
-            except LinkDown:
-                self.link.close()
-                info = self._connect()
-        self._cleared_limit = bool({"LIMIT_U", "LIMIT_D"} & set(info.get("cleared", [])))
-        if reason == "safety_stop" or self._cleared_limit:
-            self._settle()
-        self._cleared_limit = False
-        self._wdt_tripped = False
-        self._stale_run = self._overrun_run = 0
-        self._invalid_run = [0, 0]
-        self._last_valid_t = [None, None]
-        self.counters["recoveries"] += 1
-        self.counters["disconnected_s"] += self.clock.now() - t0
-        self._event("recovered", reason=reason, took_s=self.clock.now() - t0)
-        self._arm()
-
-    def _allowed_clear(self) -> set[str]:
-        allow = {"WDT_TRIP"}
-        if self.counters["hard_limit_stops"] < 3:
-            allow |= {"LIMIT_U", "LIMIT_D"}
-        if self.counters["encoder_faults"] < 3:
-            allow |= {"ENC_U_FAULT", "ENC_D_FAULT"}
-        return allow
-
-    def _settle(self, hold_s: float = 2.0, timeout_s: float = 120.0) -> None:
-        """After a soft-limit stop: wait DISARMED until |y| < 0.5 y_soft for 2 s before arming again."""
-        lim = 0.5 * self.soft_limit * self.cfg.y_um_per_d
-        end, since = self.clock.now() + timeout_s, None
-        while self.clock.now() < end:
-            cur = self.link.newest
-            if cur is not None:
-                f = cur[0].fields
-                ok = all(v != C.INVALID_Y and abs(v) < lim for v in (f["y_u"], f["y_d"]))
-                since = (since or self.clock.now()) if ok else None
-                if since is not None and self.clock.now() - since >= hold_s:
-                    return
-            self.clock.sleep(0.01)
-        raise RigError(f"After a soft-limit stop the displacement did not settle below {lim / self.cfg.y_um_per_d:.2f}"
-                       f" D for {hold_s} s within {timeout_s:.0f} s; the rig stays DISARMED. Check it.")
-
-    def _supervise(self) -> None:
-        """Host watchdog: a step still computing host_wdt_ms after its wake-up gets DISARMed (rig-protocol §2.7)."""
-        poll = max(0.001, 0.005 / self.clock.scale)
-        limit = self.cfg.host_wdt_ms / 1e3
-        # never later than shortly before the device watchdog: the command of the tick before the hang was sent
-        # up to a period before this wake-up, so "150 ms after the wake" alone could tie with the device's 250 ms
-        cmd_limit = self.cfg.wdt_ms / 1e3 - 3 * poll * self.clock.scale - 0.01
-        while not self._super_stop.wait(poll):
-            now = self.clock.now()
-            late = now - self._wake > limit or (self._last_cmd_t is not None and now - self._last_cmd_t > cmd_limit)
-            if self._busy and self._armed and not self._wdt_tripped and late:
-                self._wdt_tripped = True
-                self.counters["host_watchdog_stops"] += 1
-                try:
-                    self.link.set_mode(C.MODE_DISARM)
-                except LinkDown:
-                    pass
-                self._event("host_wdt", late_s=self.clock.now() - self._wake)
-
     # ------------------------------------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """A physical plant cannot be restored: only its counters travel with a checkpoint."""
@@ -765,7 +514,7 @@ class RigPlant:
         c["timing"] = timing_table(self.timing)
         c["time_scale"] = self.cfg.time_scale
         if self.log is not None and self.log.fsync_s:
-            c["fsync_p99_ms"] = _pct(self.log.fsync_s, 99) * 1e3
+            c["fsync_p99_ms"] = pct(self.log.fsync_s, 99) * 1e3
         return c
 
     def _shutdown_threads(self) -> None:
@@ -816,4 +565,4 @@ class RigPlant:
         return summary
 
 
-__all__ = ["RigPlant", "EmulatorProcess", "RigLost", "DiskError", "timing_table"]
+__all__ = ["RigPlant", "RigLost", "DiskError"]

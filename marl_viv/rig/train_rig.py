@@ -103,7 +103,7 @@ def _board(run, plant, update: int) -> None:
     """TensorBoard Rig/* after each update (the counters of rig-protocol.md §4.4 and the recent timing)."""
     from torch.utils.tensorboard import SummaryWriter
 
-    from marl_viv.rig.plant import timing_table
+    from marl_viv.rig.timing import timing_table
 
     w = _WRITERS.get(str(run))
     if w is None:

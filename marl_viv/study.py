@@ -1,0 +1,322 @@
+"""``python -m marl_viv.study NAME``: the reference paper's experiments on the surrogate, as independent trials.
+
+    python -m marl_viv.study sensitivity            # lr x N_w table, fully actuated, the paper's sb3_ppo protocol
+    python -m marl_viv.study fully_actuated         # sb3_ppo (paper) and ppo / mappo (batched)
+    python -m marl_viv.study underactuated_inline   # equal vs asymmetric weights
+    python -m marl_viv.study staggered              # direct vs the staggered_2stage curriculum
+    python -m marl_viv.study all --seeds 0,1 --out benchmarks/results/study
+    python -m marl_viv.study all --quick            # tiny budgets: the pipeline and its files, not the science
+
+Each trial (config x algorithm x overrides x seed) is one ``python -m marl_viv.train`` run in its own directory
+``OUT/trials/<study>/<trial>``; a finished trial (summary.json, not interrupted) is skipped, a started one is
+resumed, so an interrupted study picks up where it stopped. With the optional Ray extra (``pip install
+marl_viv[sweep]``) the trials run through Ray Tune (local, ``--workers`` at a time, or a cluster with
+``--address``); without it they run one after another, and the command says how to get Ray. At the end
+``OUT/results.md`` is regenerated from every finished trial: each of the paper's tables beside our figures (mean +-
+sd over seeds), the discovered control (dominant frequency, phase, mean rpm) beside the paper's, wall times per
+protocol, and training curves as PNGs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from marl_viv.cli import run_cli
+from marl_viv.errors import ConfigError
+
+STUDIES = ("sensitivity", "fully_actuated", "underactuated_inline", "staggered")
+CONVERGED = 0.5   # (Delta_u + Delta_d) / 2 over the last 20 % of training below this: "did not converge"
+
+
+@dataclasses.dataclass
+class Trial:
+    """One training run of a study: the train CLI arguments, the table row it belongs to, the paper's numbers."""
+
+    study: str
+    row: str                 # the table row (e.g. "lr=2e-4 N_w=5" or "sb3_ppo")
+    protocol: str            # "paper" (sb3_ppo, one env, 200 episodes) or "fast" (batched ppo / mappo)
+    args: list
+    seed: int
+    paper: str               # what the paper reports for the row
+
+    @property
+    def name(self) -> str:
+        slug = self.row.replace(" ", "_").replace("=", "").replace("/", "-")
+        return f"{slug}-{self.protocol}-s{self.seed}"
+
+
+def _budget(algo: str, quick: bool) -> list[str]:
+    if not quick:
+        return ["train.episodes=200"] if algo == "sb3_ppo" else ["train.iterations=200"]
+    if algo == "sb3_ppo":
+        return ["train.episodes=2", "env.episode_steps=32", "train.batch_size=32", "train.eval_steps=20"]
+    return ["train.iterations=2", "env.num_envs=8", "train.num_steps_per_env=16", "train.eval_steps=20"]
+
+
+def trials(study: str, seeds: list[int], quick: bool, out: Path) -> list[Trial]:
+    """The trials of a named study (``all``: every study)."""
+    if study == "all":
+        return [t for s in STUDIES for t in trials(s, seeds, quick, out)]
+    rows: list[tuple[str, str, list[str], str]] = []
+    if study == "sensitivity":
+        table = [(1e-3, 1, "did not converge"), (5e-4, 1, "85 %"), (2e-4, 1, "85 %"), (2e-4, 5, "95 %"),
+                 (2e-4, 10, "85 %"), (2e-4, 20, "85 %"), (2e-4, 30, "did not converge")]
+        for lr, nw, ref in table:
+            rows.append((f"lr={lr:g} N_w={nw}", "paper", ["--config", "fully_actuated", "--algo", "sb3_ppo",
+                                                          f"train.learning_rate={lr}", f"reward.window={nw}",
+                                                          "--no-eval", *_budget("sb3_ppo", quick)], ref))
+    elif study == "fully_actuated":
+        ref = "96.2 / 94.4 %, bang-bang at ~2.27 Hz, phase-locked, mean rpm -> 0"
+        for algo, proto in (("sb3_ppo", "paper"), ("ppo", "fast"), ("mappo", "fast")):
+            rows.append((algo, proto, ["--config", "fully_actuated", "--algo", algo, *_budget(algo, quick)], ref))
+    elif study == "underactuated_inline":
+        refs = {"equal": "upstream large, downstream negative / small (~2.0 Hz)",
+                "asym": "~70 / ~90 %, sinusoid +-600 rpm at ~0.7 Hz"}
+        for weights in ("equal", "asym"):
+            for algo, proto in (("sb3_ppo", "paper"), ("ppo", "fast")):
+                rows.append((f"{weights} {algo}", proto, ["--config", f"underactuated_inline_{weights}", "--algo",
+                                                          algo, *_budget(algo, quick)], refs[weights]))
+    elif study == "staggered":
+        for algo, proto in (("sb3_ppo", "paper"), ("ppo", "fast")):
+            rows.append((f"direct {algo}", proto, ["--config", "underactuated_staggered", "--algo", algo,
+                                                   *_budget(algo, quick)], "does not converge"))
+            cur = "staggered_2stage" if not quick else str(_quick_curriculum(out))
+            extra = ["env.num_envs=8", "train.num_steps_per_env=16", "train.eval_steps=20"] if quick and \
+                algo != "sb3_ppo" else (["env.episode_steps=32", "train.batch_size=32", "train.eval_steps=20"]
+                                        if quick else [])
+            rows.append((f"curriculum {algo}", proto, ["--curriculum", cur, "--algo", algo, *extra],
+                         "~70 / ~89 % (stage 2), bias + bi-harmonic 0.35 and ~1.5 Hz"))
+    else:
+        import difflib
+
+        close = difflib.get_close_matches(study, STUDIES + ("all",), n=1)
+        raise ConfigError(f"Unknown study {study!r}. Available: {', '.join(STUDIES + ('all',))}."
+                          + (f" Did you mean {close[0]!r}?" if close else ""))
+    return [Trial(study, row, proto, args, seed, ref) for row, proto, args, ref in rows for seed in seeds]
+
+
+def _quick_curriculum(out: Path) -> Path:
+    """staggered_2stage with one episode per env and stage (for --quick)."""
+    from marl_viv.curriculum import source_path
+
+    text = source_path("staggered_2stage").read_text().replace("advance: {episodes: 200}", "advance: {episodes: 1}")
+    path = Path(out) / "staggered_2stage_quick.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------------- one trial
+def trial_dir(out: Path, t: Trial) -> Path:
+    return Path(out) / "trials" / t.study / t.name
+
+
+def finished(run: Path) -> bool:
+    p = run / "summary.json"
+    return p.exists() and not json.loads(p.read_text()).get("interrupted", False)
+
+
+def run_trial(spec: dict) -> dict:
+    """Run (or resume, or skip) one trial given as a dict (picklable for Ray). Returns its metrics."""
+    t, out = Trial(**spec["trial"]), Path(spec["out"])
+    run = trial_dir(out, t)
+    if not finished(run):
+        run.parent.mkdir(parents=True, exist_ok=True)
+        args = ["--resume", str(run)] if (run / "config.yaml").exists() else [*t.args, "--seed", str(t.seed),
+                                                                              "--run-dir", str(run)]
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        with open(run.parent / f"{t.name}.log", "a") as log:
+            res = subprocess.run([sys.executable, "-m", "marl_viv.train", *args], stdout=log,
+                                 stderr=subprocess.STDOUT, env=env)
+        if res.returncode != 0:
+            return {"trial": t.name, "ok": False, "returncode": res.returncode}
+    return {"trial": t.name, "ok": True, **metrics(run)}
+
+
+def _scalars(run: Path) -> dict[str, list[float]]:
+    """Every TensorBoard scalar series of a run (all its event files), by tag."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    series: dict[str, list[tuple[float, float]]] = {}
+    for ev in sorted(run.glob("**/events.out.tfevents.*")):
+        if "rig" in ev.parts:
+            continue
+        acc = EventAccumulator(str(ev.parent), size_guidance={"scalars": 0})
+        acc.Reload()
+        for tag in acc.Tags()["scalars"]:
+            series.setdefault(tag, []).extend((e.step, e.value) for e in acc.Scalars(tag))
+    return {k: [v for _, v in sorted(set(xs))] for k, xs in series.items()}
+
+
+def metrics(run: Path) -> dict:
+    """What a finished trial reached: training (last 20 % of episodes) and deployment figures, wall time."""
+    summary = json.loads((run / "summary.json").read_text())
+    s = _scalars(run)
+    out = {"wall_s": summary.get("wall_s"), "env_steps": summary.get("env_steps")}
+    du, dd = s.get("VIV/delta_upstream", []), s.get("VIV/delta_downstream", [])
+    if du and dd:
+        k = max(1, len(du) // 5)
+        out["train_delta_u"] = statistics.fmean(du[-k:])
+        out["train_delta_d"] = statistics.fmean(dd[-k:])
+    ev = summary.get("eval")
+    if isinstance(ev, dict):
+        out.update({f"eval_{k}": ev.get(k) for k in ("delta_u", "delta_d", "dominant_freq_hz", "phase_deg",
+                                                      "mean_rpm")})
+    out["curves"] = {k: s.get(k, []) for k in ("VIV/reward", "VIV/delta_upstream", "VIV/delta_downstream",
+                                               "VIV/freq_hz_upstream", "VIV/phase_deg")}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------- runners
+def run_sequential(specs: list[dict]) -> list[dict]:
+    results = []
+    for i, spec in enumerate(specs):
+        t0 = time.time()
+        r = run_trial(spec)
+        print(f"[{i + 1}/{len(specs)}] {spec['trial']['study']}/{r['trial']}: "
+              f"{'ok' if r['ok'] else 'FAILED'} ({time.time() - t0:.0f} s)", flush=True)
+        results.append(r)
+    return results
+
+
+def _ray_trainable(config: dict) -> dict:
+    """Ray Tune function trainable: one trial (its result is the trial's final metrics)."""
+    r = run_trial(config["spec"])
+    return {k: v for k, v in r.items() if isinstance(v, (int, float, bool))}
+
+
+def run_ray(specs: list[dict], out: Path, workers: int, address: str | None) -> list[dict]:
+    """The trials through Ray Tune (one CPU each, ``workers`` at a time locally); results read back from disk."""
+    import ray
+    from ray import tune
+
+    ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+             log_to_driver=False, ignore_reinit_error=True)
+    try:
+        RunConfig = getattr(tune, "RunConfig", None)
+        if RunConfig is None:          # Ray < 2.40 kept it in ray.train
+            from ray.train import RunConfig
+        tuner = tune.Tuner(tune.with_resources(_ray_trainable, {"cpu": 1}),
+                           param_space={"spec": tune.grid_search(specs)},
+                           tune_config=tune.TuneConfig(max_concurrent_trials=workers),
+                           run_config=RunConfig(name="study", storage_path=str((out / "ray").resolve()),
+                                                verbose=0))
+        tuner.fit()
+    finally:
+        ray.shutdown()
+    results = []
+    for spec in specs:       # a failed trial has no summary: report it as failed rather than guessing
+        run = trial_dir(out, Trial(**spec["trial"]))
+        ok = finished(run)
+        results.append({"trial": Trial(**spec["trial"]).name, "ok": ok, **(metrics(run) if ok else {})})
+    return results
+
+
+# ---------------------------------------------------------------------------------------------------- report
+def _pm(xs: list[float], scale: float = 100.0, unit: str = " %") -> str:
+    xs = [x for x in xs if x is not None]
+    if not xs:
+        return "-"
+    m = statistics.fmean(xs) * scale
+    sd = statistics.stdev(xs) * scale if len(xs) > 1 else 0.0
+    return f"{m:.1f} +- {sd:.1f}{unit}"
+
+
+def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: list[str], quick: bool) -> Path:
+    """Regenerate OUT/results.md (and the curve PNGs) from every finished trial."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = ["# The paper's study on the surrogate", "",
+             f"Generated by `python -m marl_viv.study {' '.join(argv)}` on {platform.node()} ({platform.machine()}, "
+             f"{os.cpu_count()} CPUs, Python {platform.python_version()}), {time.strftime('%Y-%m-%d %H:%M')}."
+             + (" **--quick: tiny budgets; these numbers test the pipeline, not the science.**" if quick else ""),
+             ""]
+    for study in dict.fromkeys(t.study for t in all_trials):
+        ts = [t for t in all_trials if t.study == study]
+        lines += [f"## {study}", "", "| row | protocol | seeds | paper | train (Delta_u + Delta_d)/2, last 20 % | "
+                  "deploy Delta_u | deploy Delta_d | freq [Hz] | phase [deg] | wall [s] |", "|-|-|-|-|-|-|-|-|-|-|"]
+        fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
+        for row in dict.fromkeys((t.row, t.protocol) for t in ts):
+            rs = [results.get(t.name) for t in ts if (t.row, t.protocol) == row]
+            rs = [r for r in rs if r and r.get("ok")]
+            train = [(r["train_delta_u"] + r["train_delta_d"]) / 2 for r in rs if "train_delta_u" in r]
+            cell = _pm(train)
+            if train and statistics.fmean(train) < CONVERGED:
+                cell = f"did not converge ({cell})"
+            paper = next(t.paper for t in ts if (t.row, t.protocol) == row)
+            lines.append(f"| {row[0]} | {row[1]} | {len(rs)} | {paper} | {cell} | "
+                         f"{_pm([r.get('eval_delta_u') for r in rs])} | {_pm([r.get('eval_delta_d') for r in rs])} | "
+                         f"{_pm([r.get('eval_dominant_freq_hz') for r in rs], 1.0, '')} | "
+                         f"{_pm([r.get('eval_phase_deg') for r in rs], 1.0, '')} | "
+                         f"{_pm([r.get('wall_s') for r in rs], 1.0, '')} |")
+            for ax, tag in zip(axes, ("VIV/reward", "VIV/delta_upstream", "VIV/delta_downstream")):
+                for r in rs[:1]:
+                    ys = r["curves"].get(tag, [])
+                    ax.plot(range(len(ys)), ys, label=f"{row[0]} ({row[1]})")
+                ax.set_title(tag)
+                ax.set_xlabel("logged episode / iteration")
+        axes[0].legend(fontsize=6)
+        fig.tight_layout()
+        png = out / f"{study}_curves.png"
+        fig.savefig(png, dpi=110)
+        plt.close(fig)
+        lines += ["", f"![training curves]({png.name})", ""]
+    path = out / "results.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    ap = argparse.ArgumentParser(prog="python -m marl_viv.study", description=__doc__.split("\n\n")[0])
+    ap.add_argument("name", help=f"one of {', '.join(STUDIES)}, all")
+    ap.add_argument("--seeds", default="0,1", help="comma-separated seeds (default 0,1)")
+    ap.add_argument("--out", default="benchmarks/results/study", help="study directory (trials, results.md)")
+    ap.add_argument("--quick", action="store_true", help="tiny budgets (CI): the pipeline, not the science")
+    ap.add_argument("--workers", type=int, default=2, help="Ray: trials at a time on this machine")
+    ap.add_argument("--address", default=None, help="Ray: the address of a running cluster")
+    ap.add_argument("--no-ray", action="store_true", help="run the trials one after another even with Ray")
+    ap.add_argument("--limit", type=int, default=None, help="only the first N trials (tests, dry runs)")
+    args = ap.parse_args(argv)
+    try:
+        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    except ValueError:
+        raise ConfigError(f"--seeds {args.seeds!r}: give comma-separated integers, e.g. --seeds 0,1,2.") from None
+    out = Path(args.out)
+    ts = trials(args.name, seeds, args.quick, out)[: args.limit]
+    out.mkdir(parents=True, exist_ok=True)
+    specs = [{"trial": dataclasses.asdict(t), "out": str(out.resolve())} for t in ts]
+    use_ray = not args.no_ray
+    if use_ray:
+        try:
+            import ray  # noqa: F401  (only whether it is there)
+        except ImportError:
+            use_ray = False
+            print("Ray is not installed: running the trials one after another. For parallel trials (or a cluster "
+                  "with --address): pip install 'marl_viv[sweep]'", flush=True)
+    if args.address and not use_ray:
+        raise ConfigError("--address needs Ray: pip install 'marl_viv[sweep]' (or drop --address / --no-ray).")
+    t0 = time.time()
+    res = run_ray(specs, out, args.workers, args.address) if use_ray else run_sequential(specs)
+    by_name = {r["trial"]: r for r in res}
+    path = report(ts, by_name, out, argv, args.quick)
+    failed = [r["trial"] for r in res if not r["ok"]]
+    print(f"{len(res) - len(failed)}/{len(res)} trials finished in {time.time() - t0:.0f} s; wrote {path}"
+          + (f"; failed: {', '.join(failed)} (see their .log files)" if failed else ""), flush=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -1,0 +1,49 @@
+"""python -m marl_viv.study: the pipeline with tiny budgets (--quick), resume-by-skipping, Ray when installed."""
+
+import subprocess
+import sys
+
+import pytest
+
+ENV_CMD = [sys.executable, "-m", "marl_viv.study"]
+
+
+def study(*args, timeout=900):
+    import os
+
+    return subprocess.run([*ENV_CMD, *args], capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+@pytest.mark.timeout(1200)
+def test_quick_study_runs_reports_and_skips_finished_trials(tmp_path):
+    out = tmp_path / "study"
+    res = study("fully_actuated", "--quick", "--seeds", "0", "--out", str(out), "--no-ray")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    md = (out / "results.md").read_text()
+    assert "## fully_actuated" in md and "--quick" in md
+    for row in ("| sb3_ppo | paper |", "| ppo | fast |", "| mappo | fast |"):
+        assert row in md
+    assert (out / "fully_actuated_curves.png").stat().st_size > 1000
+    runs = sorted((out / "trials" / "fully_actuated").glob("*-s0"))
+    assert len(runs) == 3 and all((r / "summary.json").exists() and (r / "eval.json").exists() for r in runs)
+    mtimes = [(r / "summary.json").stat().st_mtime for r in runs]
+    again = study("fully_actuated", "--quick", "--seeds", "0", "--out", str(out), "--no-ray")
+    assert again.returncode == 0 and "3/3 trials finished" in again.stdout
+    assert [(r / "summary.json").stat().st_mtime for r in runs] == mtimes     # finished trials were skipped
+
+
+def test_unknown_study_is_a_clear_error():
+    res = study("sensitivty", "--quick")
+    assert res.returncode == 2 and "Did you mean 'sensitivity'" in res.stderr and "Traceback" not in res.stderr
+
+
+@pytest.mark.timeout(1200)
+def test_two_trial_study_through_ray(tmp_path):
+    pytest.importorskip("ray", reason="the optional sweep extra (pip install 'marl_viv[sweep]') is not installed")
+    out = tmp_path / "study"
+    res = study("sensitivity", "--quick", "--seeds", "0", "--limit", "2", "--workers", "2", "--out", str(out))
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert "2/2 trials finished" in res.stdout and (out / "ray").exists()
+    md = (out / "results.md").read_text()
+    assert "lr=0.001 N_w=1" in md and "lr=0.0005 N_w=1" in md
