@@ -222,10 +222,13 @@ def run_ray(specs: list[dict], out: Path, workers: int, address: str | None) -> 
 
 
 # ---------------------------------------------------------------------------------------------------- report
-def _pm(xs: list[float], scale: float = 100.0, unit: str = " %") -> str:
+def _pm(xs: list, scale: float = 100.0, unit: str = " %") -> str:
+    """mean +- sd over seeds; per-cylinder pairs (lists) as 'upstream / downstream'."""
     xs = [x for x in xs if x is not None]
     if not xs:
         return "-"
+    if isinstance(xs[0], (list, tuple)):
+        return " / ".join(_pm([x[i] for x in xs], scale, unit) for i in range(len(xs[0])))
     m = statistics.fmean(xs) * scale
     sd = statistics.stdev(xs) * scale if len(xs) > 1 else 0.0
     return f"{m:.1f} +- {sd:.1f}{unit}"
@@ -246,7 +249,7 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
     for study in dict.fromkeys(t.study for t in all_trials):
         ts = [t for t in all_trials if t.study == study]
         lines += [f"## {study}", "", "| row | protocol | seeds | paper | train (Delta_u + Delta_d)/2, last 20 % | "
-                  "deploy Delta_u | deploy Delta_d | freq [Hz] | phase [deg] | wall [s] |", "|-|-|-|-|-|-|-|-|-|-|"]
+                  "deploy Delta_u | deploy Delta_d | freq up / down [Hz] | phase [deg] | wall [s] |", "|-|-|-|-|-|-|-|-|-|-|"]
         fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
         for row in dict.fromkeys((t.row, t.protocol) for t in ts):
             rs = [results.get(t.name) for t in ts if (t.row, t.protocol) == row]

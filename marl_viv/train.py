@@ -62,7 +62,7 @@ def parse(argv):
     ap.add_argument("--init", default=None, metavar="CHECKPOINT",
                     help="warm-start the first trained stage from this checkpoint (with --stage)")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE config overrides")
-    return ap.parse_args(argv)
+    return ap.parse_intermixed_args(argv)   # KEY=VALUE overrides may come before or after the flags
 
 
 def split_rig_overrides(overrides) -> tuple[list[str], list[str]]:
