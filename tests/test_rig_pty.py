@@ -129,6 +129,14 @@ def test_second_host_on_the_same_port_is_refused(emu, tmp_path):
         p.close()
 
 
+def test_wrong_port_is_a_clear_error(tmp_path):
+    cfg = load_rig_config("emulator", [f"port={tmp_path / 'no_such_tty'}", "handshake_timeout_s=0.5",
+                                       "baseline_rms=[0.46,0.49]"])
+    with pytest.raises(RigError, match="No device answered") as err:
+        RigPlant(cfg, run=tmp_path / "run", plant_cfg=PlantCfg())
+    assert "rig.port" in str(err.value) and "no_such_tty" in str(err.value)
+
+
 def test_run_directory_lock(tmp_path):
     lock = RunLock(tmp_path)
     with pytest.raises(ConfigError, match="in use"):
