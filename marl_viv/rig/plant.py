@@ -135,6 +135,7 @@ class RigPlant(RigSafety):
         self._super_stop = threading.Event()
         self._super = threading.Thread(target=self._supervise, name="rig-supervisor", daemon=True)
         self._super.start()
+        self._switch = sys.getswitchinterval()
         sys.setswitchinterval(0.001)   # the control, reader and hold threads must not wait 5 ms for the GIL
         self._connect(first=True)
         gc.collect()
@@ -518,6 +519,9 @@ class RigPlant(RigSafety):
         return c
 
     def _shutdown_threads(self) -> None:
+        gc.unfreeze()
+        gc.enable()                                # also on a failed connect: the process goes on without us
+        sys.setswitchinterval(getattr(self, "_switch", sys.getswitchinterval()))
         self._super_stop.set()
         if self.log is not None:
             self.log.close()
@@ -532,6 +536,7 @@ class RigPlant(RigSafety):
         self._closed = True
         self._busy = False
         gc.enable()
+        sys.setswitchinterval(self._switch)
         for _ in range(3):          # motors first, logs after
             self.link.disarm()
         try:
