@@ -4,7 +4,7 @@ Protocol: deterministic mean action for ``train.eval_steps`` (1000) steps, start
 uncontrolled state; Delta_i = 1 - RMS_controlled / RMS_uncontrolled with the controlled RMS over the last 40 s and
 the uncontrolled baseline of the same plant (the last 30 s of 120 s without control). Also: dominant frequency of
 each motor's rpm (FFT) and the downstream motor's phase lag (Hilbert transform) over the last 40 s, mean rpm, and
-the fraction of saturated commands. Figures: displacement.png, rpm.png, rpm_psd.png.
+the fraction of saturated commands and the histogram of commands. Figures: displacement.png, rpm.png, rpm_psd.png.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from marl_viv.envs.core import SATURATION, TandemCore, spectral_diagnostics
 from marl_viv.errors import ConfigError
 
 TAIL_S = 40.0
+COMMAND_BINS = 10   # bins of the deployment command histogram over [-1, 1]
 
 
 def deploy(cfg, act, steps: int, seed: int = 12345) -> dict:
@@ -55,6 +56,9 @@ def deploy(cfg, act, steps: int, seed: int = 12345) -> dict:
         "rms": rms.tolist(), "baseline_rms": base.tolist(), "dominant_freq_hz": freq[0].tolist(),
         "phase_deg": float(phase[0]), "mean_rpm": rpm[-tail:].mean(0).tolist(),
         "saturated": (a[-tail:].abs() >= SATURATION).double().mean(0).tolist(), "steps": len(y),
+        # The distribution of commands (bang-bang = mass at +-1): fraction of the tail's steps in each of
+        # COMMAND_BINS equal bins over [-1, 1], per motor, shape (2, COMMAND_BINS).
+        "command_hist": [(torch.histc(a[-tail:, j], COMMAND_BINS, -1.0, 1.0) / tail).tolist() for j in range(2)],
         "terminated": len(y) < steps, "actuation": cfg.env.actuation, "arrangement": cfg.env.arrangement,
         "_traces": {"t": (torch.arange(len(y)) * core.plant.control_dt).tolist(), "y": y.tolist(),
                     "rpm": rpm.tolist(), "a": a.tolist()},

@@ -133,7 +133,10 @@ def run_trial(spec: dict) -> dict:
         run.parent.mkdir(parents=True, exist_ok=True)
         args = ["--resume", str(run)] if (run / "config.yaml").exists() else [*t.args, "--seed", str(t.seed),
                                                                               "--run-dir", str(run)]
-        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        # Ray runs a trial in its own working directory: make this very package importable there, installed or not.
+        root = str(Path(__file__).resolve().parents[1])
+        env = {**os.environ, "OMP_NUM_THREADS": "1",
+               "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}
         with open(run.parent / f"{t.name}.log", "a") as log:
             res = subprocess.run([sys.executable, "-m", "marl_viv.train", *args], stdout=log,
                                  stderr=subprocess.STDOUT, env=env)
@@ -270,7 +273,8 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
                     ax.plot(range(len(ys)), ys, label=f"{row[0]} ({row[1]})")
                 ax.set_title(tag)
                 ax.set_xlabel("logged episode / iteration")
-        axes[0].legend(fontsize=6)
+        if axes[0].get_legend_handles_labels()[0]:
+            axes[0].legend(fontsize=6)
         fig.tight_layout()
         png = out / f"{study}_curves.png"
         fig.savefig(png, dpi=110)
@@ -279,6 +283,15 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
     path = out / "results.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _log_invocation(out: Path, argv: list[str], use_ray: bool, workers: int, n: int, ran: int, wall_s: float) -> None:
+    """Append this invocation (trials run vs skipped, wall time) to OUT/invocations.jsonl, for the report."""
+    rec = {"argv": argv, "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"), "ray": use_ray,
+           "workers": workers if use_ray else 1, "trials": n, "trials_run": ran, "wall_s": round(wall_s, 1),
+           "host": platform.node(), "cpus": os.cpu_count()}
+    with open(out / "invocations.jsonl", "a") as f:
+        f.write(json.dumps(rec) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -312,7 +325,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.address and not use_ray:
         raise ConfigError("--address needs Ray: pip install 'marl_viv[sweep]' (or drop --address / --no-ray).")
     t0 = time.time()
+    todo = sum(not finished(trial_dir(out, t)) for t in ts)
     res = run_ray(specs, out, args.workers, args.address) if use_ray else run_sequential(specs)
+    _log_invocation(out, argv, use_ray, args.workers, len(ts), todo, time.time() - t0)
     by_name = {r["trial"]: r for r in res}
     path = report(ts, by_name, out, argv, args.quick)
     failed = [r["trial"] for r in res if not r["ok"]]

@@ -51,6 +51,9 @@ def test_two_iterations_through_the_cli(tmp_path, algo, budget):
     summary = json.loads((run / "summary.json").read_text())
     ev = json.loads((run / "eval.json").read_text())
     assert summary["algo"] == algo and -5 < ev["delta_u"] <= 1 and len(ev["dominant_freq_hz"]) == 2
+    hist = ev["command_hist"]            # per motor, fractions of the tail's commands in 10 bins over [-1, 1]
+    assert len(hist) == 2 and all(len(h) == 10 and abs(sum(h) - 1) < 1e-9 for h in hist)
+    assert all(h[0] + h[-1] >= s - 1e-9 for h, s in zip(hist, ev["saturated"]))   # saturated lie in the end bins
     assert list((run / "checkpoints").glob("ckpt-2.*"))
     tags = _scalars(run)
     for tag in ("VIV/delta_upstream", "VIV/delta_downstream", "VIV/freq_hz_upstream", "VIV/phase_deg",
