@@ -160,6 +160,10 @@ def _scalars(run: Path) -> dict[str, list[float]]:
     return {k: [v for _, v in sorted(set(xs))] for k, xs in series.items()}
 
 
+CURVES = ("VIV/reward", "VIV/rms_upstream", "VIV/rms_downstream", "VIV/freq_hz_upstream", "VIV/phase_deg",
+          "VIV/mean_rpm_upstream", "VIV/delta_upstream", "VIV/delta_downstream")
+
+
 def metrics(run: Path) -> dict:
     """What a finished trial reached: training (last 20 % of episodes) and deployment figures, wall time."""
     summary = json.loads((run / "summary.json").read_text())
@@ -170,12 +174,11 @@ def metrics(run: Path) -> dict:
         k = max(1, len(du) // 5)
         out["train_delta_u"] = statistics.fmean(du[-k:])
         out["train_delta_d"] = statistics.fmean(dd[-k:])
-    ev = summary.get("eval")
+    ev = json.loads((run / "eval.json").read_text()) if (run / "eval.json").exists() else summary.get("eval")
     if isinstance(ev, dict):
         out.update({f"eval_{k}": ev.get(k) for k in ("delta_u", "delta_d", "dominant_freq_hz", "phase_deg",
-                                                      "mean_rpm")})
-    out["curves"] = {k: s.get(k, []) for k in ("VIV/reward", "VIV/delta_upstream", "VIV/delta_downstream",
-                                               "VIV/freq_hz_upstream", "VIV/phase_deg")}
+                                                      "mean_rpm", "saturated", "command_hist", "actuation")})
+    out["curves"] = {k: s.get(k, []) for k in CURVES}
     return out
 
 
@@ -225,35 +228,165 @@ def run_ray(specs: list[dict], out: Path, workers: int, address: str | None) -> 
 
 
 # ---------------------------------------------------------------------------------------------------- report
-def _pm(xs: list, scale: float = 100.0, unit: str = " %") -> str:
+def _pm(xs: list, scale: float = 100.0, unit: str = " %", digits: int = 1) -> str:
     """mean +- sd over seeds; per-cylinder pairs (lists) as 'upstream / downstream'."""
     xs = [x for x in xs if x is not None]
     if not xs:
         return "-"
     if isinstance(xs[0], (list, tuple)):
-        return " / ".join(_pm([x[i] for x in xs], scale, unit) for i in range(len(xs[0])))
+        return " / ".join(_pm([x[i] for x in xs], scale, unit, digits) for i in range(len(xs[0])))
     m = statistics.fmean(xs) * scale
     sd = statistics.stdev(xs) * scale if len(xs) > 1 else 0.0
-    return f"{m:.1f} +- {sd:.1f}{unit}"
+    return f"{m:.{digits}f} +- {sd:.{digits}f}{unit}"
 
 
-def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: list[str], quick: bool) -> Path:
-    """Regenerate OUT/results.md (and the curve PNGs) from every finished trial."""
+def _pm_deg(xs: list) -> str:
+    """Circular mean +- circular sd over seeds of angles in degrees (350 and 10 average to 0, not 180)."""
+    import math
+
+    xs = [x for x in xs if x is not None]
+    if not xs:
+        return "-"
+    c = statistics.fmean(math.cos(math.radians(x)) for x in xs)
+    s = statistics.fmean(math.sin(math.radians(x)) for x in xs)
+    r = min(1.0, math.hypot(c, s))
+    if r < 0.05:
+        return "no common phase"
+    sd = math.degrees(math.sqrt(max(0.0, -2 * math.log(r))))
+    return f"{round(math.degrees(math.atan2(s, c))) % 360} +- {sd:.0f}"
+
+
+# What the paper reports per row, as numbers the verdict column can compare with (fractions; None: did not
+# converge; "qualitative": a rule below). Keyed by (study, row prefix).
+PAPER_NUMBERS = {
+    ("sensitivity", "lr=0.001 N_w=1"): None, ("sensitivity", "lr=0.0005 N_w=1"): 0.85,
+    ("sensitivity", "lr=0.0002 N_w=1"): 0.85, ("sensitivity", "lr=0.0002 N_w=5"): 0.95,
+    ("sensitivity", "lr=0.0002 N_w=10"): 0.85, ("sensitivity", "lr=0.0002 N_w=20"): 0.85,
+    ("sensitivity", "lr=0.0002 N_w=30"): None,
+    ("fully_actuated", ""): (0.962, 0.944),
+    ("underactuated_inline", "equal"): "qualitative", ("underactuated_inline", "asym"): (0.70, 0.90),
+    ("staggered", "direct"): None, ("staggered", "curriculum"): (0.70, 0.89),
+}
+AGREE = 0.10      # within 10 percentage points of the paper's figure: "agrees"
+
+
+def verdict(study: str, row: str, rs: list[dict]) -> str:
+    """Agreement of one table row with the paper: 'agrees', 'better' or 'worse' (by how much), or a mismatch."""
+    ref = next((v for (st, pre), v in PAPER_NUMBERS.items() if st == study and row.startswith(pre)), "qualitative")
+    train = [(r["train_delta_u"] + r["train_delta_d"]) / 2 for r in rs if "train_delta_u" in r]
+    if not rs or not train:
+        return "-"
+    ours = statistics.fmean(train)
+    if ref is None:
+        return "agrees (did not converge)" if ours < CONVERGED else f"disagrees: converged ({100 * ours:.0f} %)"
+    if isinstance(ref, float):
+        d = ours - ref
+        return ("agrees" if abs(d) <= AGREE else ("better" if d > 0 else "worse")) + f" ({100 * d:+.0f} pts)"
+    du = [r.get("eval_delta_u") for r in rs if r.get("eval_delta_u") is not None]
+    dd = [r.get("eval_delta_d") for r in rs if r.get("eval_delta_d") is not None]
+    if not du or not dd:
+        return "-"
+    mu, md = statistics.fmean(du), statistics.fmean(dd)
+    if ref == "qualitative":       # equal weights, underactuated: upstream suppressed, downstream small or worse
+        ok = mu > 0.5 and md < 0.3
+        return ("agrees" if ok else "disagrees") + f" (upstream {100 * mu:.0f} %, downstream {100 * md:.0f} %)"
+    parts = []
+    for name, ours_i, ref_i in (("up", mu, ref[0]), ("down", md, ref[1])):
+        d = ours_i - ref_i
+        parts.append(f"{name} " + ("agrees" if abs(d) <= AGREE else ("better" if d > 0 else "worse"))
+                     + f" ({100 * d:+.0f} pts)")
+    return ", ".join(parts)
+
+
+def _invocations(out: Path) -> tuple[float, list[dict]]:
+    """Total wall time of the invocations that ran trials, and those invocations (from invocations.jsonl)."""
+    p = out / "invocations.jsonl"
+    recs = [json.loads(x) for x in p.read_text().splitlines() if x.strip()] if p.exists() else []
+    ran = [r for r in recs if r.get("trials_run")]
+    return sum(r["wall_s"] for r in ran), ran
+
+
+def _figures(study: str, ts: list[Trial], results: dict[str, dict], out: Path) -> list:
+    """The study's training figures (one line per row, its first seed) and deployment command histograms."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    rows = list(dict.fromkeys((t.row, t.protocol) for t in ts))
+    fig, axes = plt.subplots(2, 4, figsize=(17, 6.4))
+    titles = {"VIV/reward": "episode reward", "VIV/rms_upstream": "RMS Y_u/D", "VIV/rms_downstream": "RMS Y_d/D",
+              "VIV/freq_hz_upstream": "dominant freq. upstream motor [Hz]",
+              "VIV/phase_deg": "phase lag down vs up motor [deg]", "VIV/mean_rpm_upstream": "mean rpm upstream",
+              "VIV/delta_upstream": "Delta_u", "VIV/delta_downstream": "Delta_d"}
+    for row in rows:
+        rs = [results.get(t.name) for t in ts if (t.row, t.protocol) == row]
+        rs = [r for r in rs if r and r.get("ok")]
+        for ax, tag in zip(axes.flat, CURVES):
+            for r in rs[:1]:
+                ys = r["curves"].get(tag, [])
+                ax.plot(range(len(ys)), ys, lw=0.9, label=f"{row[0]} ({row[1]})")
+            ax.set_title(titles[tag], fontsize=9)
+            ax.set_xlabel("episode (paper) / iteration (fast)", fontsize=8)
+    if axes[0, 0].get_legend_handles_labels()[0]:
+        axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    curves = out / f"{study}_curves.png"
+    fig.savefig(curves, dpi=100)
+    plt.close(fig)
+
+    if not any(r and r.get("eval_command_hist") for r in (results.get(t.name) for t in ts)):
+        return [curves.name, None]           # no deployments (the sensitivity study trains only)
+    fig, axes = plt.subplots(1, len(rows), figsize=(2.6 * len(rows) + 1, 2.6), squeeze=False)
+    for ax, row in zip(axes[0], rows):
+        rs = [results.get(t.name) for t in ts if (t.row, t.protocol) == row]
+        hs = [r["eval_command_hist"] for r in rs if r and r.get("ok") and r.get("eval_command_hist")]
+        ax.set_title(f"{row[0]} ({row[1]})", fontsize=8)
+        if not hs:
+            ax.text(0.5, 0.5, "no deployment", ha="center", transform=ax.transAxes, fontsize=8)
+            continue
+        nb = len(hs[0][0])
+        centres = [-1 + (2 * k + 1) / nb for k in range(nb)]
+        motors = 2 if any(r.get("eval_actuation") == "fully_actuated" for r in rs if r) else 1
+        for j, (c, lab) in enumerate(((("C0"), "upstream"), (("C1"), "downstream"))[:motors]):
+            mean = [statistics.fmean(h[j][k] for h in hs) for k in range(nb)]
+            ax.bar([x + (j - (motors - 1) / 2) * 0.08 for x in centres], mean, width=0.16 / motors, color=c,
+                   label=lab)
+        ax.set_xlim(-1.1, 1.1)
+        ax.set_xlabel("command a", fontsize=8)
+        ax.legend(fontsize=6)
+    axes[0, 0].set_ylabel("fraction of deployment steps", fontsize=8)
+    fig.tight_layout()
+    hist = out / f"{study}_commands.png"
+    fig.savefig(hist, dpi=100)
+    plt.close(fig)
+    return [curves.name, hist.name]
+
+
+def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: list[str], quick: bool) -> Path:
+    """Regenerate OUT/results.md (and its PNGs) from every finished trial, with OUT/discussion/<study>.md."""
+    total, ran = _invocations(out)
     lines = ["# The paper's study on the surrogate", "",
              f"Generated by `python -m marl_viv.study {' '.join(argv)}` on {platform.node()} ({platform.machine()}, "
              f"{os.cpu_count()} CPUs, Python {platform.python_version()}), {time.strftime('%Y-%m-%d %H:%M')}."
              + (" **--quick: tiny budgets; these numbers test the pipeline, not the science.**" if quick else ""),
              ""]
+    if ran:
+        lines += [f"Training time: {total / 60:.1f} min of wall time over {len(ran)} invocation(s) that ran trials ("
+                  + "; ".join(f"`{' '.join(r['argv'])}` ran {r['trials_run']} of {r['trials']} trials in "
+                              f"{r['wall_s'] / 60:.1f} min, {r['workers']} at a time, finished {r['finished_at']}"
+                              for r in ran) + ").", ""]
+    lines += ["Columns: *train* is (Delta_u + Delta_d) / 2 over the last 20 % of training episodes (the paper's "
+              "sensitivity metric); *deploy* is the frozen deterministic policy over 1000 steps from the developed "
+              "uncontrolled state (the paper's protocol), last 40 s; frequencies (FFT of rpm), the downstream "
+              "motor's phase lag behind the upstream one (Hilbert), the mean rpm (the bias) and the fraction of "
+              "saturated commands (|a| >= 0.99: bang-bang) are from the same deployment. Mean +- sd over seeds. "
+              f"*vs paper*: within {100 * AGREE:.0f} points of the paper's figure is 'agrees'.", ""]
     for study in dict.fromkeys(t.study for t in all_trials):
         ts = [t for t in all_trials if t.study == study]
-        lines += [f"## {study}", "", "| row | protocol | seeds | paper | train (Delta_u + Delta_d)/2, last 20 % | "
-                  "deploy Delta_u | deploy Delta_d | freq up / down [Hz] | phase [deg] | wall [s] |", "|-|-|-|-|-|-|-|-|-|-|"]
-        fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
+        lines += [f"## {study}", "", "| row | protocol | seeds | paper | train, last 20 % | deploy Delta_u | "
+                  "deploy Delta_d | freq up / down [Hz] | phase [deg] | mean rpm up / down | saturated up / down | "
+                  "wall [s] | vs paper |", "|-|-|-|-|-|-|-|-|-|-|-|-|-|"]
         for row in dict.fromkeys((t.row, t.protocol) for t in ts):
             rs = [results.get(t.name) for t in ts if (t.row, t.protocol) == row]
             rs = [r for r in rs if r and r.get("ok")]
@@ -264,22 +397,17 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
             paper = next(t.paper for t in ts if (t.row, t.protocol) == row)
             lines.append(f"| {row[0]} | {row[1]} | {len(rs)} | {paper} | {cell} | "
                          f"{_pm([r.get('eval_delta_u') for r in rs])} | {_pm([r.get('eval_delta_d') for r in rs])} | "
-                         f"{_pm([r.get('eval_dominant_freq_hz') for r in rs], 1.0, '')} | "
-                         f"{_pm([r.get('eval_phase_deg') for r in rs], 1.0, '')} | "
-                         f"{_pm([r.get('wall_s') for r in rs], 1.0, '')} |")
-            for ax, tag in zip(axes, ("VIV/reward", "VIV/delta_upstream", "VIV/delta_downstream")):
-                for r in rs[:1]:
-                    ys = r["curves"].get(tag, [])
-                    ax.plot(range(len(ys)), ys, label=f"{row[0]} ({row[1]})")
-                ax.set_title(tag)
-                ax.set_xlabel("logged episode / iteration")
-        if axes[0].get_legend_handles_labels()[0]:
-            axes[0].legend(fontsize=6)
-        fig.tight_layout()
-        png = out / f"{study}_curves.png"
-        fig.savefig(png, dpi=110)
-        plt.close(fig)
-        lines += ["", f"![training curves]({png.name})", ""]
+                         f"{_pm([r.get('eval_dominant_freq_hz') for r in rs], 1.0, '', 2)} | "
+                         f"{_pm_deg([r.get('eval_phase_deg') for r in rs])} | "
+                         f"{_pm([r.get('eval_mean_rpm') for r in rs], 1.0, '', 0)} | "
+                         f"{_pm([r.get('eval_saturated') for r in rs], 1.0, '', 2)} | "
+                         f"{_pm([r.get('wall_s') for r in rs], 1.0, '', 0)} | {verdict(study, row[0], rs)} |")
+        curves, hist = _figures(study, ts, results, out)
+        lines += ["", f"Training (first seed of each row): ![training curves]({curves})", "",
+                  *([f"Deployment commands (mean over seeds): ![command distribution]({hist})", ""] if hist else [])]
+        disc = out / "discussion" / f"{study}.md"
+        lines += [disc.read_text().strip() if disc.exists() else
+                  f"*No discussion written for this run (add `{disc.relative_to(out)}`).*", ""]
     path = out / "results.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -47,3 +47,19 @@ def test_two_trial_study_through_ray(tmp_path):
     assert "2/2 trials finished" in res.stdout and (out / "ray").exists()
     md = (out / "results.md").read_text()
     assert "lr=0.001 N_w=1" in md and "lr=0.0005 N_w=1" in md
+
+
+def test_verdict_and_circular_phase_summaries():
+    from marl_viv.study import _pm_deg, verdict
+
+    conv = {"train_delta_u": 0.96, "train_delta_d": 0.94, "eval_delta_u": 0.97, "eval_delta_d": 0.70}
+    stuck = {"train_delta_u": 0.30, "train_delta_d": 0.10}
+    assert verdict("sensitivity", "lr=0.0002 N_w=30", [stuck]) == "agrees (did not converge)"
+    assert verdict("sensitivity", "lr=0.001 N_w=1", [conv]).startswith("disagrees: converged (95 %)")
+    assert verdict("sensitivity", "lr=0.0002 N_w=5", [conv]) == "agrees (+0 pts)"
+    assert verdict("sensitivity", "lr=0.0002 N_w=10", [stuck]) == "worse (-65 pts)"
+    # fully actuated: the paper's 96.2 / 94.4 % against the deployment
+    assert verdict("fully_actuated", "ppo", [conv]) == "up agrees (+1 pts), down worse (-24 pts)"
+    assert verdict("underactuated_inline", "equal ppo", [conv]).startswith("disagrees (upstream 97 %")
+    assert verdict("fully_actuated", "ppo", []) == "-"
+    assert _pm_deg([350, 10]) == "0 +- 10" and _pm_deg([0, 180]) == "no common phase" and _pm_deg([]) == "-"
