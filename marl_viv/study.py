@@ -270,6 +270,11 @@ PAPER_NUMBERS = {
 AGREE = 0.10      # within 10 percentage points of the paper's figure: "agrees"
 
 
+def _pts(d: float) -> str:
+    """A difference of fractions in signed percentage points, rounded (no '-0')."""
+    return f"{round(100 * d) + 0:+d}"
+
+
 def verdict(study: str, row: str, rs: list[dict]) -> str:
     """Agreement of one table row with the paper: 'agrees', 'better' or 'worse' (by how much), or a mismatch."""
     ref = next((v for (st, pre), v in PAPER_NUMBERS.items() if st == study and row.startswith(pre)), "qualitative")
@@ -281,7 +286,7 @@ def verdict(study: str, row: str, rs: list[dict]) -> str:
         return "agrees (did not converge)" if ours < CONVERGED else f"disagrees: converged ({100 * ours:.0f} %)"
     if isinstance(ref, float):
         d = ours - ref
-        return ("agrees" if abs(d) <= AGREE else ("better" if d > 0 else "worse")) + f" ({100 * d:+.0f} pts)"
+        return ("agrees" if abs(d) <= AGREE else ("better" if d > 0 else "worse")) + f" ({_pts(d)} pts)"
     du = [r.get("eval_delta_u") for r in rs if r.get("eval_delta_u") is not None]
     dd = [r.get("eval_delta_d") for r in rs if r.get("eval_delta_d") is not None]
     if not du or not dd:
@@ -294,7 +299,7 @@ def verdict(study: str, row: str, rs: list[dict]) -> str:
     for name, ours_i, ref_i in (("up", mu, ref[0]), ("down", md, ref[1])):
         d = ours_i - ref_i
         parts.append(f"{name} " + ("agrees" if abs(d) <= AGREE else ("better" if d > 0 else "worse"))
-                     + f" ({100 * d:+.0f} pts)")
+                     + f" ({_pts(d)} pts)")
     return ", ".join(parts)
 
 
@@ -363,6 +368,14 @@ def _figures(study: str, ts: list[Trial], results: dict[str, dict], out: Path) -
     return [curves.name, hist.name]
 
 
+def _trial_line(t: Trial, r: dict) -> str:
+    """One markdown bullet with a trial's deployed control law."""
+    f, m, sat = (r.get(k) or [float("nan")] * 2 for k in ("eval_dominant_freq_hz", "eval_mean_rpm", "eval_saturated"))
+    return (f"- {t.row} ({t.protocol}) seed {t.seed}: {100 * r['eval_delta_u']:.1f} / {100 * r['eval_delta_d']:.1f} %, "
+            f"{f[0]:.2f} / {f[1]:.2f} Hz, {r.get('eval_phase_deg') or float('nan'):.0f} deg, "
+            f"{m[0]:+.0f} / {m[1]:+.0f} rpm, saturated {sat[0]:.2f} / {sat[1]:.2f}")
+
+
 def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: list[str], quick: bool) -> Path:
     """Regenerate OUT/results.md (and its PNGs) from every finished trial, with OUT/discussion/<study>.md."""
     total, ran = _invocations(out)
@@ -402,6 +415,11 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
                          f"{_pm([r.get('eval_mean_rpm') for r in rs], 1.0, '', 0)} | "
                          f"{_pm([r.get('eval_saturated') for r in rs], 1.0, '', 2)} | "
                          f"{_pm([r.get('wall_s') for r in rs], 1.0, '', 0)} | {verdict(study, row[0], rs)} |")
+        per_trial = [_trial_line(t, results[t.name]) for t in ts
+                     if results.get(t.name, {}).get("ok") and results[t.name].get("eval_delta_u") is not None]
+        if per_trial:
+            lines += ["", "Per trial (deployment): Delta_u / Delta_d, dominant frequency up / down, phase lag, "
+                      "mean rpm up / down, saturated fraction up / down:", "", *per_trial]
         curves, hist = _figures(study, ts, results, out)
         lines += ["", f"Training (first seed of each row): ![training curves]({curves})", "",
                   *([f"Deployment commands (mean over seeds): ![command distribution]({hist})", ""] if hist else [])]
