@@ -244,7 +244,7 @@ def _pm_deg(xs: list) -> str:
     """Circular mean +- circular sd over seeds of angles in degrees (350 and 10 average to 0, not 180)."""
     import math
 
-    xs = [x for x in xs if x is not None]
+    xs = [x for x in xs if x is not None and x == x]       # no phase (NaN) where a motor does not move
     if not xs:
         return "-"
     c = statistics.fmean(math.cos(math.radians(x)) for x in xs)
@@ -368,11 +368,20 @@ def _figures(study: str, ts: list[Trial], results: dict[str, dict], out: Path) -
     return [curves.name, hist.name]
 
 
+def _phase_of(r: dict):
+    """The deployed phase lag between the motors; None where only the upstream motor acts (no second signal)."""
+    return r.get("eval_phase_deg") if r.get("eval_actuation") == "fully_actuated" else None
+
+
+def _phase(x) -> str:
+    return "no phase" if x is None or x != x else f"{x:.0f} deg"
+
+
 def _trial_line(t: Trial, r: dict) -> str:
     """One markdown bullet with a trial's deployed control law."""
     f, m, sat = (r.get(k) or [float("nan")] * 2 for k in ("eval_dominant_freq_hz", "eval_mean_rpm", "eval_saturated"))
     return (f"- {t.row} ({t.protocol}) seed {t.seed}: {100 * r['eval_delta_u']:.1f} / {100 * r['eval_delta_d']:.1f} %, "
-            f"{f[0]:.2f} / {f[1]:.2f} Hz, {r.get('eval_phase_deg') or float('nan'):.0f} deg, "
+            f"{f[0]:.2f} / {f[1]:.2f} Hz, {_phase(_phase_of(r))}, "
             f"{m[0]:+.0f} / {m[1]:+.0f} rpm, saturated {sat[0]:.2f} / {sat[1]:.2f}")
 
 
@@ -411,7 +420,7 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
             lines.append(f"| {row[0]} | {row[1]} | {len(rs)} | {paper} | {cell} | "
                          f"{_pm([r.get('eval_delta_u') for r in rs])} | {_pm([r.get('eval_delta_d') for r in rs])} | "
                          f"{_pm([r.get('eval_dominant_freq_hz') for r in rs], 1.0, '', 2)} | "
-                         f"{_pm_deg([r.get('eval_phase_deg') for r in rs])} | "
+                         f"{_pm_deg([_phase_of(r) for r in rs])} | "
                          f"{_pm([r.get('eval_mean_rpm') for r in rs], 1.0, '', 0)} | "
                          f"{_pm([r.get('eval_saturated') for r in rs], 1.0, '', 2)} | "
                          f"{_pm([r.get('wall_s') for r in rs], 1.0, '', 0)} | {verdict(study, row[0], rs)} |")

@@ -1,5 +1,6 @@
 """python -m marl_viv.study: the pipeline with tiny budgets (--quick), resume-by-skipping, Ray when installed."""
 
+import json
 import subprocess
 import sys
 
@@ -25,12 +26,20 @@ def test_quick_study_runs_reports_and_skips_finished_trials(tmp_path):
     for row in ("| sb3_ppo | paper |", "| ppo | fast |", "| mappo | fast |"):
         assert row in md
     assert (out / "fully_actuated_curves.png").stat().st_size > 1000
+    assert (out / "fully_actuated_commands.png").stat().st_size > 1000      # deployment command histograms
+    assert "vs paper |" in md and md.count("- sb3_ppo (paper) seed 0: ") == 1   # per-trial control laws
+    assert "No discussion written for this run" in md
+    inv = [json.loads(x) for x in (out / "invocations.jsonl").read_text().splitlines()]
+    assert inv[0]["trials"] == 3 and inv[0]["trials_run"] == 3 and inv[0]["wall_s"] > 0
     runs = sorted((out / "trials" / "fully_actuated").glob("*-s0"))
     assert len(runs) == 3 and all((r / "summary.json").exists() and (r / "eval.json").exists() for r in runs)
     mtimes = [(r / "summary.json").stat().st_mtime for r in runs]
     again = study("fully_actuated", "--quick", "--seeds", "0", "--out", str(out), "--no-ray")
     assert again.returncode == 0 and "3/3 trials finished" in again.stdout
     assert [(r / "summary.json").stat().st_mtime for r in runs] == mtimes     # finished trials were skipped
+    inv = [json.loads(x) for x in (out / "invocations.jsonl").read_text().splitlines()]
+    assert len(inv) == 2 and inv[1]["trials_run"] == 0
+    assert "ran 3 of 3 trials" in (out / "results.md").read_text()    # the time of the run that trained them
 
 
 def test_unknown_study_is_a_clear_error():
@@ -62,4 +71,4 @@ def test_verdict_and_circular_phase_summaries():
     assert verdict("fully_actuated", "ppo", [conv]) == "up agrees (+1 pts), down worse (-24 pts)"
     assert verdict("underactuated_inline", "equal ppo", [conv]).startswith("disagrees (upstream 97 %")
     assert verdict("fully_actuated", "ppo", []) == "-"
-    assert _pm_deg([350, 10]) == "0 +- 10" and _pm_deg([0, 180]) == "no common phase" and _pm_deg([]) == "-"
+    assert _pm_deg([float("nan")]) == "-" and _pm_deg([350, 10]) == "0 +- 10" and _pm_deg([0, 180]) == "no common phase" and _pm_deg([]) == "-"
