@@ -90,9 +90,12 @@ def trials(study: str, seeds: list[int], quick: bool, out: Path) -> list[Trial]:
             rows.append((f"direct {algo}", proto, ["--config", "underactuated_staggered", "--algo", algo,
                                                    *_budget(algo, quick)], "does not converge"))
             cur = "staggered_2stage" if not quick else str(_quick_curriculum(out))
+            # the curriculum file sets 64 batched envs; the paper's protocol is one env, 200 episodes per stage
             extra = ["env.num_envs=8", "train.num_steps_per_env=16", "train.eval_steps=20"] if quick and \
                 algo != "sb3_ppo" else (["env.episode_steps=32", "train.batch_size=32", "train.eval_steps=20"]
                                         if quick else [])
+            if algo == "sb3_ppo":
+                extra = ["env.num_envs=1", *extra]
             rows.append((f"curriculum {algo}", proto, ["--curriculum", cur, "--algo", algo, *extra],
                          "~70 / ~89 % (stage 2), bias + bi-harmonic 0.35 and ~1.5 Hz"))
     else:
@@ -307,8 +310,14 @@ def _invocations(out: Path) -> tuple[float, list[dict]]:
     """Total wall time of the invocations that ran trials, and those invocations (from invocations.jsonl)."""
     p = out / "invocations.jsonl"
     recs = [json.loads(x) for x in p.read_text().splitlines() if x.strip()] if p.exists() else []
-    ran = [r for r in recs if r.get("trials_run")]
+    ran = [r for r in recs if r.get("trials_todo", r.get("trials_run"))]   # "trials_run": the first log format
     return sum(r["wall_s"] for r in ran), ran
+
+
+def _ran(rec: dict) -> str:
+    if "trials_finished" in rec:
+        return f"finished {rec['trials_finished']} (of {rec['trials_todo']} to run)"
+    return f"{rec['trials_run']} to run"
 
 
 def _figures(study: str, ts: list[Trial], results: dict[str, dict], out: Path) -> list:
@@ -395,9 +404,9 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
              ""]
     if ran:
         lines += [f"Training time: {total / 60:.1f} min of wall time over {len(ran)} invocation(s) that ran trials ("
-                  + "; ".join(f"`{' '.join(r['argv'])}` ran {r['trials_run']} of {r['trials']} trials in "
-                              f"{r['wall_s'] / 60:.1f} min, {r['workers']} at a time, finished {r['finished_at']}"
-                              for r in ran) + ").", ""]
+                  + "; ".join(f"`{' '.join(r['argv'])}`: {_ran(r)} of {r['trials']} trials in "
+                              f"{r['wall_s'] / 60:.1f} min, {r['workers']} at a time, ended {r['finished_at']}"
+                              + (" (interrupted)" if r.get("interrupted") else "") for r in ran) + ").", ""]
     lines += ["Columns: *train* is (Delta_u + Delta_d) / 2 over the last 20 % of training episodes (the paper's "
               "sensitivity metric); *deploy* is the frozen deterministic policy over 1000 steps from the developed "
               "uncontrolled state (the paper's protocol), last 40 s; frequencies (FFT of rpm), the downstream "
@@ -440,11 +449,13 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
     return path
 
 
-def _log_invocation(out: Path, argv: list[str], use_ray: bool, workers: int, n: int, ran: int, wall_s: float) -> None:
-    """Append this invocation (trials run vs skipped, wall time) to OUT/invocations.jsonl, for the report."""
+def _log_invocation(out: Path, argv: list[str], use_ray: bool, workers: int, n: int, todo: list[Trial],
+                    wall_s: float, interrupted: bool = False) -> None:
+    """Append this invocation (trials it had to run, trials it finished, wall time) to OUT/invocations.jsonl."""
+    done = sum(finished(trial_dir(out, t)) for t in todo)
     rec = {"argv": argv, "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"), "ray": use_ray,
-           "workers": workers if use_ray else 1, "trials": n, "trials_run": ran, "wall_s": round(wall_s, 1),
-           "host": platform.node(), "cpus": os.cpu_count()}
+           "workers": workers if use_ray else 1, "trials": n, "trials_todo": len(todo), "trials_finished": done,
+           "interrupted": interrupted, "wall_s": round(wall_s, 1), "host": platform.node(), "cpus": os.cpu_count()}
     with open(out / "invocations.jsonl", "a") as f:
         f.write(json.dumps(rec) + "\n")
 
@@ -480,9 +491,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.address and not use_ray:
         raise ConfigError("--address needs Ray: pip install 'marl_viv[sweep]' (or drop --address / --no-ray).")
     t0 = time.time()
-    todo = sum(not finished(trial_dir(out, t)) for t in ts)
-    res = run_ray(specs, out, args.workers, args.address) if use_ray else run_sequential(specs)
-    _log_invocation(out, argv, use_ray, args.workers, len(ts), todo, time.time() - t0)
+    todo = [t for t in ts if not finished(trial_dir(out, t))]
+    try:
+        res = run_ray(specs, out, args.workers, args.address) if use_ray else run_sequential(specs)
+    except KeyboardInterrupt:
+        _log_invocation(out, argv, use_ray, args.workers, len(ts), todo, time.time() - t0, interrupted=True)
+        raise
+    _log_invocation(out, argv, use_ray, args.workers, len(ts), todo, time.time() - t0,
+                    interrupted=not all(r["ok"] for r in res))
     by_name = {r["trial"]: r for r in res}
     path = report(ts, by_name, out, argv, args.quick)
     failed = [r["trial"] for r in res if not r["ok"]]

@@ -30,7 +30,7 @@ def test_quick_study_runs_reports_and_skips_finished_trials(tmp_path):
     assert "vs paper |" in md and md.count("- sb3_ppo (paper) seed 0: ") == 1   # per-trial control laws
     assert "No discussion written for this run" in md
     inv = [json.loads(x) for x in (out / "invocations.jsonl").read_text().splitlines()]
-    assert inv[0]["trials"] == 3 and inv[0]["trials_run"] == 3 and inv[0]["wall_s"] > 0
+    assert inv[0]["trials"] == 3 and inv[0]["trials_finished"] == 3 and inv[0]["wall_s"] > 0
     runs = sorted((out / "trials" / "fully_actuated").glob("*-s0"))
     assert len(runs) == 3 and all((r / "summary.json").exists() and (r / "eval.json").exists() for r in runs)
     mtimes = [(r / "summary.json").stat().st_mtime for r in runs]
@@ -38,8 +38,8 @@ def test_quick_study_runs_reports_and_skips_finished_trials(tmp_path):
     assert again.returncode == 0 and "3/3 trials finished" in again.stdout
     assert [(r / "summary.json").stat().st_mtime for r in runs] == mtimes     # finished trials were skipped
     inv = [json.loads(x) for x in (out / "invocations.jsonl").read_text().splitlines()]
-    assert len(inv) == 2 and inv[1]["trials_run"] == 0
-    assert "ran 3 of 3 trials" in (out / "results.md").read_text()    # the time of the run that trained them
+    assert len(inv) == 2 and inv[1]["trials_todo"] == 0 and not inv[1]["interrupted"]
+    assert "finished 3 (of 3 to run) of 3 trials" in (out / "results.md").read_text()    # the time of the run that trained them
 
 
 def test_unknown_study_is_a_clear_error():
