@@ -341,7 +341,7 @@ def _figures(study: str, ts: list[Trial], results: dict[str, dict], out: Path) -
                 ys = r["curves"].get(tag, [])
                 ax.plot(range(len(ys)), ys, lw=0.9, label=f"{row[0]} ({row[1]})")
             ax.set_title(titles[tag], fontsize=9)
-            ax.set_xlabel("episode (paper) / iteration (fast)", fontsize=8)
+            ax.set_xlabel("episode (per env in the batched runs)", fontsize=8)
     if axes[0, 0].get_legend_handles_labels()[0]:
         axes[0, 0].legend(fontsize=6)
     fig.tight_layout()
@@ -407,6 +407,9 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
                   + "; ".join(f"`{' '.join(r['argv'])}`: {_ran(r)} of {r['trials']} trials in "
                               f"{r['wall_s'] / 60:.1f} min, {r['workers']} at a time, ended {r['finished_at']}"
                               + (" (interrupted)" if r.get("interrupted") else "") for r in ran) + ").", ""]
+    note = out / "discussion" / "run.md"             # hand-written notes on this particular run, if any
+    if note.exists():
+        lines += [note.read_text().strip(), ""]
     lines += ["Columns: *train* is (Delta_u + Delta_d) / 2 over the last 20 % of training episodes (the paper's "
               "sensitivity metric); *deploy* is the frozen deterministic policy over 1000 steps from the developed "
               "uncontrolled state (the paper's protocol), last 40 s; frequencies (FFT of rpm), the downstream "
@@ -446,6 +449,11 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
                   f"*No discussion written for this run (add `{disc.relative_to(out)}`).*", ""]
     path = out / "results.md"
     path.write_text("\n".join(lines) + "\n")
+    # the same figures, machine-readable: every trial's arguments and metrics (curves left to TensorBoard)
+    table = {t.name if len(set(x.study for x in all_trials)) == 1 else f"{t.study}/{t.name}":
+             {"study": t.study, "row": t.row, "protocol": t.protocol, "seed": t.seed, "args": t.args,
+              **{k: v for k, v in (results.get(t.name) or {}).items() if k != "curves"}} for t in all_trials}
+    (out / "trials.json").write_text(json.dumps(table, indent=1, sort_keys=True) + "\n")
     return path
 
 
