@@ -115,6 +115,34 @@ def test_checkpoint_round_trip_is_exact(tmp_path):
     assert b.iteration == 2 and b.env_steps == a.env_steps
 
 
+def _params(tr):
+    return [t.clone() for alg in tr.algs for t in (*alg.actor.parameters(), *alg.critic.parameters())]
+
+
+def test_same_seed_same_run_and_resume_continues_exactly(tmp_path):
+    """rsl-rl samples from torch's global generator: the trainer seeds it and checkpoints it."""
+    from marl_viv.algo.rsl_trainer import RslTrainer
+
+    runs = []
+    for seed in (3, 3, 4):
+        tr = RslTrainer(_cfg("ppo", f"seed={seed}"))
+        tr.iterate()
+        tr.iterate()
+        runs.append(_params(tr))
+    assert all(torch.equal(x, y) for x, y in zip(runs[0], runs[1]))          # same seed: bit-identical
+    assert not all(torch.equal(x, y) for x, y in zip(runs[0], runs[2]))      # another seed: another run
+    a = RslTrainer(_cfg("ppo", "seed=3"))
+    a.iterate()
+    a.save(tmp_path / "c.pt")
+    torch.manual_seed(12345)            # whatever happened to the generator in between
+    a.iterate()
+    b = RslTrainer(_cfg("ppo", "seed=3"))
+    b.restore_counters(b.load(tmp_path / "c.pt"))
+    b.iterate()
+    assert b.iteration == 2 and all(torch.equal(x, y) for x, y in zip(_params(b), runs[0]))
+    assert not all(torch.equal(x, y) for x, y in zip(_params(a), runs[0]))  # a's generator was disturbed
+
+
 def test_mappo_actor_of_cylinder_0_ignores_cylinder_1():
     from marl_viv.algo.rsl_trainer import RslTrainer
 

@@ -73,6 +73,9 @@ class RslTrainer:
 
         self.cfg, self.run = cfg, run
         t = cfg.train
+        # rsl-rl draws network init, action noise and mini-batch order from torch's global generator, so a run is
+        # reproducible only if that generator is seeded (and checkpointed: see state / restore_counters).
+        torch.manual_seed(int(cfg.seed))
         self.env = ClippedActions(core if core is not None else cfg)
         obs = self.env.get_observations()
         self.specs = learner_specs(cfg, self.env.core.agents)
@@ -104,7 +107,7 @@ class RslTrainer:
     # -- checkpoints -------------------------------------------------------------------------------------------
     def state(self) -> dict:
         return {"algs": [alg.save() for alg in self.algs], "iter": self.iteration, "episodes": self.episodes,
-                "env_steps": self.env_steps, "env": self.env.core.state_dict()}
+                "env_steps": self.env_steps, "env": self.env.core.state_dict(), "torch_rng": torch.get_rng_state()}
 
     def save(self, path, extra: dict | None = None) -> None:
         from marl_viv.run_dir import atomic_save
@@ -130,6 +133,8 @@ class RslTrainer:
         if "env" in loaded:
             self.env.core.load_state_dict(loaded["env"])
             self._obs = None
+        if "torch_rng" in loaded:     # checkpoints from before it was saved resume with a freshly seeded generator
+            torch.set_rng_state(loaded["torch_rng"].cpu())
 
     # -- the loop ----------------------------------------------------------------------------------------------
     def _act(self, obs) -> torch.Tensor:
