@@ -484,6 +484,11 @@ def main(argv: list[str] | None = None) -> int:
         seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     except ValueError:
         raise ConfigError(f"--seeds {args.seeds!r}: give comma-separated integers, e.g. --seeds 0,1,2.") from None
+    if args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: Ray needs at least one trial at a time; give --workers 1 or "
+                          f"more (default 2, one per CPU core here).")
+    if not seeds:
+        raise ConfigError(f"--seeds {args.seeds!r} names no seed: give comma-separated integers, e.g. --seeds 0,1.")
     out = Path(args.out)
     ts = trials(args.name, seeds, args.quick, out)[: args.limit]
     out.mkdir(parents=True, exist_ok=True)

@@ -47,6 +47,14 @@ def test_unknown_study_is_a_clear_error():
     assert res.returncode == 2 and "Did you mean 'sensitivity'" in res.stderr and "Traceback" not in res.stderr
 
 
+@pytest.mark.parametrize("args, says", [(("--workers", "0"), "--workers 0"), (("--seeds", "a,b"), "--seeds 'a,b'"),
+                                        (("--seeds", ","), "names no seed")])
+def test_bad_study_options_are_clear_errors(tmp_path, args, says):
+    res = study("sensitivity", "--quick", "--out", str(tmp_path / "s"), *args)
+    assert res.returncode == 2 and says in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "s").exists()         # nothing written
+
+
 @pytest.mark.timeout(1200)
 def test_two_trial_study_through_ray(tmp_path):
     pytest.importorskip("ray", reason="the optional sweep extra (pip install 'marl_viv[sweep]') is not installed")
