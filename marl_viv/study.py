@@ -487,6 +487,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.workers < 1:
         raise ConfigError(f"--workers {args.workers}: Ray needs at least one trial at a time; give --workers 1 or "
                           f"more (default 2, one per CPU core here).")
+    if args.limit is not None and args.limit < 1:
+        raise ConfigError(f"--limit {args.limit}: give the number of trials to run, 1 or more (or leave it out for "
+                          f"all of them).")
     if not seeds:
         raise ConfigError(f"--seeds {args.seeds!r} names no seed: give comma-separated integers, e.g. --seeds 0,1.")
     out = Path(args.out)

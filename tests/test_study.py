@@ -48,7 +48,7 @@ def test_unknown_study_is_a_clear_error():
 
 
 @pytest.mark.parametrize("args, says", [(("--workers", "0"), "--workers 0"), (("--seeds", "a,b"), "--seeds 'a,b'"),
-                                        (("--seeds", ","), "names no seed")])
+                                        (("--seeds", ","), "names no seed"), (("--limit", "0"), "--limit 0")])
 def test_bad_study_options_are_clear_errors(tmp_path, args, says):
     res = study("sensitivity", "--quick", "--out", str(tmp_path / "s"), *args)
     assert res.returncode == 2 and says in res.stderr and "Traceback" not in res.stderr
