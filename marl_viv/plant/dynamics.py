@@ -1,7 +1,7 @@
 """The surrogate's equations of motion, as pure batched tensor functions (surrogate-model.md §2.3-§2.6, §2.9).
 
 Everything here is a function of packed tensors so that one control step (20 Strang-split RK4 substeps) compiles
-into a few fused kernels with ``torch.compile``:
+into a few fused kernels (ahead of time, see plant.aot):
 
 - state ``x``: Shape (15, num_envs). Rows, in this order (spec §2.2)::
 
@@ -26,7 +26,6 @@ from typing import Sequence
 import torch
 
 NUM_STATE = 15
-STATIC_FROM = 256  # batches at least this large are compiled shape-specialised (see plant.surrogate)
 NUM_DELAYED = 5
 
 # Physical PlantCfg fields that may vary per env (the order is the packing order).
@@ -193,7 +192,7 @@ def delayed_row(x: Sequence[torch.Tensor], r: _RowsTuple) -> tuple[torch.Tensor,
 
 def substeps_chunk(x: torch.Tensor, rows: torch.Tensor, cmd: torch.Tensor, p: torch.Tensor, n: int,
                    dt: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Advance ``n`` Strang-split RK4 substeps of ``dt`` seconds (spec §2.9); the unit that torch.compile fuses.
+    """Advance ``n`` Strang-split RK4 substeps of ``dt`` seconds (spec §2.9); the unit that is compiled and fused.
 
     Delayed inputs are piecewise linear in time: the RK4 stages at t, t+dt/2, t+dt read rows j, (j + j+1)/2, j+1.
 
@@ -245,9 +244,6 @@ def control_step(x: torch.Tensor, rows: torch.Tensor, cmd: torch.Tensor, p: torc
     out = []
     for c in range(0, substeps, chunk):
         sub = rows[:, c:c + chunk + 1]
-        if fn is not substeps_chunk and x.shape[-1] < STATIC_FROM:
-            for t in (x, sub, cmd, p):  # num_envs is the last dim of every input: one graph for every batch size
-                torch._dynamo.maybe_mark_dynamic(t, t.ndim - 1)
         x, new = fn(x, sub, cmd, p, chunk, dt)
         out.append(new)
     return x, torch.cat(out, dim=1)

@@ -24,7 +24,6 @@ from marl_viv.plant import dynamics as dyn
 from marl_viv.plant import rng
 
 _STREAM_SNAPSHOT = 7
-_COMPILED = {}
 _BANKS: dict[tuple, dict] = {}  # process-wide reset banks, keyed by everything that shapes a developed state
 
 
@@ -47,23 +46,30 @@ class PlantStep(NamedTuple):
     abort_reason: list | None = None
 
 
-STATIC_SHAPES_FROM = dyn.STATIC_FROM
+def _step_function(compile_: bool, dtype: torch.dtype, device: torch.device, chunk: int, dt: float):
+    """The fused chunk of ``chunk`` substeps: an AOTInductor package (plant.aot), built once per machine.
 
-
-def _step_function(compile_: bool, num_envs: int):
-    """The fused chunk of substeps, compiled once per process and cached on disk by inductor.
-
-    A chunk of 5 substeps is the measured sweet spot on CPU: one call per substep pays ~50 us of Python and guard
-    overhead 20 times per control step, while unrolling all 20 substeps took over 10 minutes to compile.
-    Batches of STATIC_SHAPES_FROM envs or more get a shape-specialised graph (measured ~20 % faster at 4096 envs);
-    smaller batches share one dynamic-shape graph, so tests and small runs pay the compilation once.
+    A chunk of 5 substeps is the measured sweet spot on CPU: one call per substep pays ~50 us of call overhead
+    20 times per control step, while unrolling all 20 substeps took over 10 minutes to compile. One
+    dynamic-batch graph serves every batch size (it measured as fast as a shape-specialised one at 4096 envs).
+    Returns ``fn(x, rows, cmd, p, n, dt)`` as :func:`dynamics.substeps_chunk`.
     """
     if not compile_:
         return dyn.substeps_chunk
-    key = "static" if num_envs >= STATIC_SHAPES_FROM else "dynamic"
-    if key not in _COMPILED:
-        _COMPILED[key] = torch.compile(dyn.substeps_chunk, dynamic=(key == "dynamic"), fullgraph=True)
-    return _COMPILED[key]
+    from marl_viv.plant import aot
+
+    n_ex = 8
+    example = (torch.zeros(dyn.NUM_STATE, n_ex, dtype=dtype, device=device),
+               torch.zeros(dyn.NUM_DELAYED, chunk + 1, n_ex, dtype=dtype, device=device),
+               torch.zeros(2, n_ex, dtype=dtype, device=device),
+               torch.ones(dyn.NUM_PARAMS, n_ex, dtype=dtype, device=device))
+    runner = aot.load("chunk", dyn.substeps_chunk, example, (1, 2, 1, 1), {"n": chunk, "dt": dt},
+                      sources=(dyn.rhs,))
+
+    def fn(x, rows, cmd, p, n, dt_):
+        assert n == chunk and dt_ == dt, (n, dt_)
+        return runner(x, rows, cmd, p)
+    return fn
 
 
 def sensor_model(x: torch.Tensor, p: torch.Tensor, seeds: torch.Tensor, counter: torch.Tensor):
@@ -80,13 +86,19 @@ def sensor_model(x: torch.Tensor, p: torch.Tensor, seeds: torch.Tensor, counter:
     return y.to(x.dtype), rpm.to(x.dtype)
 
 
-def _sensor_function(compile_: bool):
+def _sensor_function(compile_: bool, dtype: torch.dtype, device: torch.device):
     """The sensor model, fused (it is ~100 tiny integer and float ops: launch-bound at small batches)."""
     if not compile_:
         return sensor_model
-    if "sensor" not in _COMPILED:
-        _COMPILED["sensor"] = torch.compile(sensor_model, dynamic=True, fullgraph=True)
-    return _COMPILED["sensor"]
+    from marl_viv.plant import aot
+
+    n_ex = 8
+    example = (torch.zeros(dyn.NUM_STATE, n_ex, dtype=dtype, device=device),
+               torch.ones(dyn.NUM_PARAMS, n_ex, dtype=dtype, device=device),
+               torch.arange(n_ex, dtype=torch.int64, device=device),
+               torch.zeros(n_ex, dtype=torch.int64, device=device))
+    runner = aot.load("sensor", sensor_model, example, (1, 1, 0, 0), {}, sources=(rng.normal, dyn.rhs))
+    return runner
 
 
 def _chunk(substeps: int, most: int = 5) -> int:
@@ -135,8 +147,8 @@ class SurrogatePlant:
         self.p = torch.empty(dyn.NUM_PARAMS, num_envs, dtype=self.dtype, device=self.device)
         for i, name in enumerate(dyn.PHYSICAL_FIELDS):
             self.p[i] = float(getattr(cfg, name))
-        self._fn = _step_function(cfg.compile, num_envs)
-        self._sensor_fn = _sensor_function(cfg.compile)
+        self._fn = _step_function(cfg.compile, self.dtype, self.device, _chunk(self.substeps), self.dt_sub)
+        self._sensor_fn = _sensor_function(cfg.compile, self.dtype, self.device)
         self.x = torch.zeros(dyn.NUM_STATE, num_envs, dtype=self.dtype, device=self.device)
         self.buf = torch.zeros(dyn.NUM_DELAYED, 1, num_envs, dtype=self.dtype, device=self.device)
         self.head = 0

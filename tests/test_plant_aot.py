@@ -1,0 +1,93 @@
+"""The ahead-of-time compiled plant graphs: built once, loaded after, keyed by what shapes them (plant.aot)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from marl_viv.config import PlantCfg
+from marl_viv.errors import MarlVivError
+from marl_viv.plant import SurrogatePlant, aot
+
+
+def affine(x: torch.Tensor, b: torch.Tensor, k: float) -> torch.Tensor:
+    """A tiny pure function to package: x * k + b, with the batch in dim 1 of x and dim 0 of b."""
+    return x * k + b[None, :]
+
+
+def data_dependent(x: torch.Tensor) -> torch.Tensor:
+    """Not exportable: Python control flow on a tensor value."""
+    if float(x.sum()) > 0:
+        return x
+    return -x
+
+
+def test_package_is_compiled_once_then_loaded_and_keyed_by_its_constants(tmp_path, monkeypatch):
+    monkeypatch.setenv("MARL_VIV_CACHE", str(tmp_path))
+    monkeypatch.setattr(aot, "_LOADED", {})
+    monkeypatch.setattr(aot, "EVENTS", [])
+    ex = (torch.zeros(3, 4), torch.zeros(4))
+    fn = aot.load("affine", affine, ex, (1, 0), {"k": 2.0})
+    x, b = torch.randn(3, 7), torch.randn(7)            # another batch size than the example's
+    assert torch.equal(fn(x, b), affine(x, b, 2.0))
+    files = sorted(p.name for p in (tmp_path / "aoti").glob("*.pt2"))
+    assert len(files) == 1 and files[0].startswith("affine-")
+    aot._LOADED.clear()                                  # as a new process would: from disk
+    fn2 = aot.load("affine", affine, ex, (1, 0), {"k": 2.0})
+    assert [e[2] for e in aot.EVENTS] == ["compiled", "loaded"]
+    assert torch.equal(fn2(x[:, :1], b[:1]), affine(x[:, :1], b[:1], 2.0))   # a batch of one
+    aot.load("affine", affine, ex, (1, 0), {"k": 3.0})   # another constant: another package
+    assert len(list((tmp_path / "aoti").glob("*.pt2"))) == 2
+    assert not list((tmp_path / "aoti").glob("*.tmp.pt2"))
+
+
+def test_key_changes_with_dtype_and_source():
+    cpu = torch.device("cpu")
+    k32 = aot.package_key("g", (affine,), {"k": 1.0}, torch.float32, cpu)
+    assert k32 != aot.package_key("g", (affine,), {"k": 1.0}, torch.float64, cpu)
+    assert k32 != aot.package_key("g", (data_dependent,), {"k": 1.0}, torch.float32, cpu)
+    assert k32 == aot.package_key("g", (affine,), {"k": 1.0}, torch.float32, cpu)
+
+
+def test_failed_compilation_is_a_clear_error_and_leaves_no_package(tmp_path, monkeypatch):
+    monkeypatch.setenv("MARL_VIV_CACHE", str(tmp_path))
+    monkeypatch.setattr(aot, "_LOADED", {})
+    with pytest.raises(MarlVivError) as err:
+        aot.load("bad", data_dependent, (torch.ones(3, 4),), (1,), {})
+    msg = str(err.value)
+    assert "'bad' failed" in msg and "plant.compile=false" in msg and "MARL_VIV_CACHE" in msg
+    assert "\n" not in msg
+    assert not list((tmp_path / "aoti").glob("*.pt2"))
+
+
+def test_compiled_plant_matches_eager_over_a_step(plant_cfg):
+    """The packaged graph computes the same control step as eager torch (float32, same inputs)."""
+    fast = SurrogatePlant(plant_cfg, num_envs=5, seed=3)
+    slow = SurrogatePlant(PlantCfg(compile=False), num_envs=5, seed=3)
+    slow.x.copy_(fast.x)
+    slow.buf = fast.buf.clone()
+    slow.head = fast.head
+    a = torch.linspace(-1, 1, 10).reshape(5, 2)
+    for _ in range(3):
+        f, s = fast.step(a), slow.step(a)
+    torch.testing.assert_close(fast.x, slow.x, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(f.y_over_d, s.y_over_d, rtol=1e-5, atol=1e-6)
+
+
+def test_damaged_package_is_rebuilt_and_unwritable_cache_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("MARL_VIV_CACHE", str(tmp_path))
+    monkeypatch.setattr(aot, "_LOADED", {})
+    monkeypatch.setattr(aot, "EVENTS", [])
+    ex = (torch.zeros(3, 4), torch.zeros(4))
+    key = aot.package_key("affine", (affine,), {"k": 5.0}, torch.float32, torch.device("cpu"))
+    (tmp_path / "aoti").mkdir()
+    (tmp_path / "aoti" / f"{key}.pt2").write_bytes(b"not a package")      # e.g. written by a full disk
+    fn = aot.load("affine", affine, ex, (1, 0), {"k": 5.0})
+    x, b = torch.randn(3, 2), torch.randn(2)
+    assert torch.equal(fn(x, b), affine(x, b, 5.0)) and aot.EVENTS[-1][2] == "compiled"
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("MARL_VIV_CACHE", str(blocker))                    # the cache root is a file
+    monkeypatch.setattr(aot, "_LOADED", {})
+    with pytest.raises(MarlVivError, match=r"cache .*a_file/aoti is not usable.*MARL_VIV_CACHE"):
+        aot.load("affine", affine, ex, (1, 0), {"k": 5.0})
