@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("overrides", nargs="*", help="plant.KEY=VALUE overrides (see python -m marl_viv.train --help)")
     args = ap.parse_args(argv)
-    cpu_threads(args.device)
+    cpu_threads(args.device, key="--device")
     cfg = load_config(overrides=args.overrides)
     levels = [4.0 + 0.5 * i for i in range(17)]
     res = sweep(cfg.plant, levels, seconds_per_level=args.seconds, device=args.device)

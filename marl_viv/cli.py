@@ -3,16 +3,41 @@
 from __future__ import annotations
 
 import os
+import re
 import sys
 from typing import Callable
 
-from marl_viv.errors import MarlVivError
+from marl_viv.errors import ConfigError, MarlVivError
 
 
-def cpu_threads(device: str = "cpu", threads: int | None = None) -> None:
-    """Use one torch thread on CPU by default (small MLPs on 2 cores are 10-50x slower at random otherwise)."""
+def check_device(device: str, key: str = "train.device") -> None:
+    """A ConfigError unless ``device`` is cpu, or cuda / cuda:N with that GPU present in this torch build."""
     import torch
 
+    dev = str(device)
+    if dev == "cpu":
+        return
+    if not re.fullmatch(r"cuda(:\d+)?", dev):
+        raise ConfigError(f"{key}={dev!r} is not a device marl_viv runs on. Allowed: cpu, cuda or cuda:N (N the "
+                          f"GPU index). Likely fix: {key}=cpu, or {key}=cuda on a machine with an NVIDIA GPU.")
+    if not torch.cuda.is_available():
+        why = ("this torch build has no CUDA support" if torch.version.cuda is None else
+               "torch sees no CUDA GPU on this machine")
+        raise ConfigError(f"{key}={dev!r}, but {why} (torch {torch.__version__}). Allowed here: cpu. Likely fix: "
+                          f"drop the device setting to train on the CPU, or install a CUDA build of torch on a "
+                          f"machine with an NVIDIA GPU.")
+    index = int(dev.split(":")[1]) if ":" in dev else 0
+    if index >= torch.cuda.device_count():
+        raise ConfigError(f"{key}={dev!r}, but this machine has {torch.cuda.device_count()} CUDA GPU(s), indices "
+                          f"0..{torch.cuda.device_count() - 1}. Likely fix: {key}=cuda:0.")
+
+
+def cpu_threads(device: str = "cpu", threads: int | None = None, key: str = "train.device") -> None:
+    """Check the device (check_device), and use one torch thread on CPU by default (small MLPs on 2 cores are
+    10-50x slower at random otherwise)."""
+    import torch
+
+    check_device(device, key)
     if str(device).startswith("cpu"):
         torch.set_num_threads(int(threads or os.environ.get("MARL_VIV_THREADS", 1)))
 

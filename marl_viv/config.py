@@ -150,7 +150,8 @@ class PlantCfg:
     dtype: str = knob("float32", choices=("float32", "float64"))
     """Floating-point precision of the plant state."""
     compile: bool = True
-    """Fuse the control step with torch.compile (cached on disk); False runs eager torch (slow, no start-up)."""
+    """Run the control step as ahead-of-time compiled graphs (built once per machine, ~1.5 min, then cached in
+    ~/.cache/marl_viv or $MARL_VIV_CACHE); False runs eager torch (slow, no start-up)."""
     warmup_s: float = knob(120.0, 0.0, 3600.0)
     """Uncontrolled warm-up of the reset bank of developed limit-cycle states [s]."""
     bank_extra_s: float = knob(5.0, 0.0, 60.0)
@@ -495,12 +496,17 @@ def load_config(files: Sequence[str | Path] = (), overrides: Sequence[str] = (),
             schema = OmegaConf.merge(schema, OmegaConf.structured(base) if dataclasses.is_dataclass(base) else base)
     except OmegaConfBaseException as err:
         raise _friendly(err, "the base config", cls) from None
+    import yaml
+
     for f in files:
         path = resolve_config_path(f, config_dir)
         try:
             schema = OmegaConf.merge(schema, OmegaConf.load(path))
         except OmegaConfBaseException as err:
             raise _friendly(err, str(path), cls) from None
+        except yaml.YAMLError as err:
+            raise ConfigError(f"{path} is not valid YAML ({' '.join(str(err).split())}). Fix the line it names; "
+                              f"the shipped files in {config_dir} show the format.") from None
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"The override {item!r} is not of the form key=value (for example plant.u_reduced=7)."
@@ -510,6 +516,10 @@ def load_config(files: Sequence[str | Path] = (), overrides: Sequence[str] = (),
             schema = OmegaConf.merge(schema, OmegaConf.from_dotlist([f"{key}={value}"]))
         except OmegaConfBaseException as err:
             raise _friendly(err, f"the override '{item}'", cls) from None
+        except yaml.YAMLError:
+            raise ConfigError(f"The override '{item}': the value {value!r} of '{key}' is not valid YAML. Allowed: a "
+                              f"number, a word, true/false, or a closed list such as [64,64]; quote the whole "
+                              f"argument in the shell if it has spaces or brackets.") from None
     cfg = OmegaConf.to_object(schema)
     validate(cfg)
     return cfg

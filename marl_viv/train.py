@@ -61,8 +61,13 @@ def parse(argv):
     ap.add_argument("--stage", default=None, metavar="NAME", help="curriculum: start at this stage")
     ap.add_argument("--init", default=None, metavar="CHECKPOINT",
                     help="warm-start the first trained stage from this checkpoint (with --stage)")
+    ap.add_argument("--device", default=None, help="torch device of learner and plant: cpu, cuda or cuda:N "
+                                                    "(the same as train.device=...; default cpu)")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE config overrides")
-    return ap.parse_intermixed_args(argv)   # KEY=VALUE overrides may come before or after the flags
+    args = ap.parse_intermixed_args(argv)   # KEY=VALUE overrides may come before or after the flags
+    if args.device is not None:
+        args.overrides.append(f"train.device={args.device}")
+    return args
 
 
 def split_rig_overrides(overrides) -> tuple[list[str], list[str]]:

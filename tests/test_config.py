@@ -54,3 +54,13 @@ def test_cli_error_is_one_paragraph_without_traceback():
     assert res.returncode == 2
     assert "Did you mean 'plant.u_reduced'" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_malformed_yaml_value_and_file_are_clear_errors(tmp_path):
+    with pytest.raises(ConfigError, match=r"The override 'train.hidden=\[16'.*not valid YAML.*\[64,64\]"):
+        load_config(overrides=["train.hidden=[16"])
+    bad = tmp_path / "broken.yaml"
+    bad.write_text("plant:\n  u_reduced: [7\n")
+    with pytest.raises(ConfigError, match=r"broken.yaml is not valid YAML") as err:
+        load_config(files=[bad])
+    assert "\n" not in str(err.value)

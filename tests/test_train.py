@@ -178,3 +178,19 @@ def test_compare_quick_writes_table_and_plot(tmp_path):
     assert (tmp_path / "cmp" / "learning_curves.png").stat().st_size > 1000
     rows = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert {(r["algo"], r["seed"]) for r in rows} == {("ppo", 0), ("ppo", 1), ("mappo", 0), ("mappo", 1)}
+
+
+def test_device_flag_is_checked_before_anything_is_written(tmp_path):
+    from marl_viv.cli import check_device
+    from marl_viv.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"train.device='tpu' is not a device.*cpu, cuda or cuda:N"):
+        check_device("tpu")
+    if torch.cuda.is_available():
+        check_device("cuda")                                   # a GPU here: accepted
+        return
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--device", "cuda", "--run-dir",
+                          str(tmp_path / "x"), "train.iterations=1"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "train.device='cuda'" in res.stderr and "Traceback" not in res.stderr
+    assert "Allowed here: cpu" in res.stderr
+    assert not (tmp_path / "x").exists()
