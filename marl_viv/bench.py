@@ -1,11 +1,14 @@
 """``python -m marl_viv.bench``: speed figures, each against a baseline measured in the same run.
 
 ``train``: wall time and env-steps until a deterministic deployment reaches Delta >= 0.9 on both cylinders, for
-batched rsl-rl ``ppo`` and for ``sb3_ppo`` (the paper's protocol, at most 200 episodes), and their ratio.
+batched rsl-rl ``ppo`` and for ``sb3_ppo`` (the paper's protocol, at most 200 episodes), and their ratio. ``ppo``
+runs with :data:`FAST_PPO` on top of its preset (settings tuned for time to target, printed in the output); pass
+``--ppo-overrides`` with no value for the plain preset. Each is evaluated every ``--eval-every`` iterations / episodes.
 
 ``plant``: env-steps per second of the batched surrogate (one env-step = 0.1 s of physical time) for several batch
 sizes, against a baseline that steps single-env plants one after another in Python, and the ratio. The first
-call of each compiled graph is timed separately (``first_call_s``: compilation, or a disk-cache hit).
+call of each batch size is timed separately (``first_call_s``), and the start-up of the ahead-of-time compiled
+graphs is reported as ``aot_packages`` (seconds to compile a package on a machine's first run, or to load it).
 """
 
 from __future__ import annotations
@@ -18,6 +21,12 @@ import torch
 
 from marl_viv.cli import cpu_threads, run_cli
 from marl_viv.errors import ConfigError
+
+
+# ppo settings for time to target, from a sweep on 2026-12-13 (envs 64-512, rollouts 8-32 steps, lr 1e-3 to 5e-3,
+# init std 0.5 / 1, epochs, mini-batches, clip; 3 to 8 seeds each; README "Time to target"): 128 envs x 32 steps
+# reached Delta >= 0.9 in all 8 seeds, a large learning rate and a wide initial policy mattered most.
+FAST_PPO = ("env.num_envs=128", "train.num_steps_per_env=32", "train.learning_rate=3e-3", "train.init_std=1.0")
 
 
 def _rate(step, n_envs: int, min_seconds: float, min_steps: int = 3) -> float:
@@ -142,19 +151,31 @@ def main(argv: list[str] | None = None) -> int:
     tp.add_argument("--target", type=float, default=0.9)
     tp.add_argument("--seed", type=int, default=0)
     tp.add_argument("--algos", default="ppo,sb3_ppo", help="comma-separated; the speedup needs ppo and sb3_ppo")
+    tp.add_argument("--ppo-overrides", nargs="*", default=list(FAST_PPO), metavar="KEY=VALUE",
+                    help="key=value overrides of ppo's preset (default: the tuned FAST_PPO; none: the plain preset)")
+    tp.add_argument("--eval-every", default="2,5", help="evaluation interval: ppo iterations,sb3_ppo episodes")
     tp.add_argument("--threads", type=int, default=1)
     tp.add_argument("--device", default="cpu")
     tp.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    cpu_threads(args.device, args.threads)
+    cpu_threads(args.device, args.threads, key="--device")
     if args.what == "train":
         algos = [a for a in args.algos.split(",") if a]
         bad = [a for a in algos if a not in ("ppo", "sb3_ppo", "mappo", "ippo")]
         if bad:
             raise ConfigError(f"--algos {args.algos!r}: unknown {bad}; choose from ppo, sb3_ppo, mappo, ippo "
                               f"(the speedup needs ppo and sb3_ppo).")
-        results = [time_to_target(a, args.target, eval_every=5 if a == "ppo" else 10, seed=args.seed) for a in algos]
-        out = {"results": results, "target": args.target, "threads": torch.get_num_threads()}
+        try:
+            every = [int(v) for v in args.eval_every.split(",")]
+            assert len(every) == 2 and min(every) >= 1
+        except (ValueError, AssertionError):
+            raise ConfigError(f"--eval-every {args.eval_every!r} must be two integers >= 1, 'ppo,sb3_ppo' (for "
+                              f"example 2,5: every 2nd ppo iteration and every 5th sb3_ppo episode).") from None
+        ppo_ov = list(args.ppo_overrides)
+        results = [time_to_target(a, args.target, eval_every=every[a == "sb3_ppo"], seed=args.seed,
+                                  overrides=ppo_ov if a != "sb3_ppo" else ()) for a in algos]
+        out = {"results": results, "target": args.target, "threads": torch.get_num_threads(),
+               "ppo_overrides": ppo_ov, "eval_every": {"ppo": every[0], "sb3_ppo": every[1]}}
         by = {r["algo"]: r for r in results}
         if "ppo" in by and "sb3_ppo" in by:
             out["speedup"] = round(by["sb3_ppo"]["wall_s"] / max(by["ppo"]["wall_s"], 1e-9), 2)
@@ -174,8 +195,10 @@ def main(argv: list[str] | None = None) -> int:
                           f"(for example 1,64,1024,4096).") from None
     if not sizes or min(sizes) < 1:
         raise ConfigError(f"--num-envs {args.num_envs!r} must list batch sizes >= 1.")
+    from marl_viv.plant import aot
+
     res = bench_plant(sizes, args.seconds, args.device, not args.eager)
-    out = {"results": res, "threads": torch.get_num_threads(), "device": args.device, "compiled": not args.eager,
+    out = {"results": res, "aot_packages": [{"key": k, "seconds": round(s, 3), "how": how} for k, s, how in aot.EVENTS], "threads": torch.get_num_threads(), "device": args.device, "compiled": not args.eager,
            "torch": torch.__version__}
     if args.json:
         print(json.dumps(out))
@@ -184,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
         for r in res:
             print(f"{r['num_envs']:9d} {r['env_steps_per_s']:13.0f} {r['baseline_env_steps_per_s']:10.0f} "
                   f"{r['ratio']:8.1f} {r['first_call_s']:15.2f}")
+        for e in out["aot_packages"]:
+            print(f"compiled graph {e['key']}: {e['how']} in {e['seconds']:.3f} s")
     return 0
 
 
