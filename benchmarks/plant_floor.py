@@ -10,7 +10,10 @@ Measures, in one run:
 - the shortcut dt = 0.01 s (10 substeps): its speed, and its bias against the spec's dt = 0.005 s integration
   (float64, eager) as the largest relative difference in RMS(Y/D) over 30-60 s of an uncontrolled run from rest,
   U = 4..7.5 and both arrangements (amplitudes above 0.05 D).
-The first call of each compiled graph is excluded (inductor's disk cache makes it cheap after the first run).
+- two other integrators inside the same Strang split at the spec's dt = 5 ms, explicit midpoint (RK2) and Kutta's
+  third-order method (RK3), by the same bias measure over U = 4..12: what a cheaper inner integrator would cost in
+  accuracy (2 or 3 right-hand-side evaluations per substep instead of RK4's 4).
+The first call of each compiled graph is excluded (the packages are cached on disk after the first run).
 """
 
 from __future__ import annotations
@@ -76,13 +79,40 @@ def floor_without_transcendentals() -> float:
         dyn.torch = real
 
 
-def amplitude_bias(dt: float, substeps: int) -> float:
-    u = torch.arange(4.0, 7.51, 0.5)
+def chunk_rk(x, rows, cmd, p, n, dt, order):
+    """dynamics.substeps_chunk with RK2 (explicit midpoint) or RK3 (Kutta) instead of RK4 inside the split."""
+    r = dyn._Rows(p)
+    xs, cm = list(x.unbind(0)), cmd.unbind(0)
+    rs = [rows[:, j].unbind(0) for j in range(n + 1)]
+    out, fac = [], dyn._vdp_factors(xs, r, 0.5 * dt)
+    for j in range(n):
+        d0, d1 = rs[j], rs[j + 1]
+        dh = [0.5 * (a + b) for a, b in zip(d0, d1)]
+        xs = dyn._damp(xs, fac)
+        k1 = dyn.rhs(xs, d0, cm, r)
+        k2 = dyn.rhs([a + (0.5 * dt) * b for a, b in zip(xs, k1)], dh, cm, r)
+        if order == 2:
+            xs = [a + dt * b for a, b in zip(xs, k2)]
+        else:
+            k3 = dyn.rhs([a - dt * b1 + 2.0 * dt * b2 for a, b1, b2 in zip(xs, k1, k2)], d1, cm, r)
+            xs = [a + (dt / 6.0) * (b1 + 4.0 * b2 + b3) for a, b1, b2, b3 in zip(xs, k1, k2, k3)]
+        xs[2] = torch.clamp(xs[2], -r.q_max, r.q_max)
+        xs[6] = torch.clamp(xs[6], -r.q_max, r.q_max)
+        fac = dyn._vdp_factors(xs, r, 0.5 * dt)
+        xs = dyn._damp(xs, fac)
+        out.append(torch.stack(dyn.delayed_row(xs, r)))
+    return torch.stack(xs), torch.stack(out, dim=1)
+
+
+def amplitude_bias(dt: float, substeps: int, fn=None, u_max: float = 7.5) -> float:
+    u = torch.arange(4.0, u_max + 0.01, 0.5)
     us, hs = torch.cat([u, u]), torch.cat([torch.zeros_like(u), torch.ones_like(u)])
 
     def rms(dt_, sub_, dtype):
         cfg = PlantCfg(dt_s=dt_, substeps=sub_, compile=False, sensor_noise_std=0.0, sensor_quant=0.0, dtype=dtype)
         p = SurrogatePlant(cfg, num_envs=len(us), per_env={"u_reduced": us, "offset_over_d": hs})
+        if fn is not None and dtype == "float32":
+            p._fn = fn
         p.reset(mode="initial")
         z = torch.zeros(len(us), 2)
         ys = torch.stack([p.step(z).y_over_d.double() for _ in range(600)])
@@ -100,7 +130,10 @@ def main() -> None:
     coarse["rms_bias_vs_spec"] = round(amplitude_bias(0.01, 10), 4)
     out = {"num_envs": N, "threads": torch.get_num_threads(), "spec": spec,
            "physics_floor_without_transcendentals_ms": round(1e3 * floor_without_transcendentals(), 2),
-           "dt_0.01": coarse, "goal_env_steps_per_s": 1_000_000, "goal_step_ms": round(1e3 * N / 1e6, 2)}
+           "dt_0.01": coarse, "goal_env_steps_per_s": 1_000_000, "goal_step_ms": round(1e3 * N / 1e6, 2),
+           "rms_bias_vs_spec_at_dt_0.005_u4_to_12": {
+               name: round(amplitude_bias(0.005, 20, lambda *a, o=o: chunk_rk(*a, order=o), u_max=12.0), 4)
+               for name, o in (("rk2_midpoint", 2), ("rk3_kutta", 3))}}
     print(json.dumps(out, indent=1))
 
 
