@@ -2,8 +2,8 @@
 
 Why not only ``torch.compile``: its on-disk cache skips inductor's code generation but not dynamo's tracing of the
 unrolled substeps, which cost 5-15 s in every new process here (each CLI run, each test subprocess, each study
-trial). An AOTInductor package is compiled once per machine (about a minute per graph) and then loads in a few
-milliseconds. Measured on this 2-core CPU at 4096 envs: the package's one dynamic-shape graph runs a 5-substep
+trial). An AOTInductor package is compiled once per machine (about a minute per graph) and then loads in about
+1.5 s, most of it importing inductor. Measured on this 2-core CPU at 4096 envs: the package's one dynamic-shape graph runs a 5-substep
 chunk in 1.53 ms, against 1.66 ms for the shape-specialised ``torch.compile`` graph, with bit-identical output.
 
 Packages live under ``$MARL_VIV_CACHE`` (default ``~/.cache/marl_viv``), in ``aoti/``, named by a hash of
@@ -92,6 +92,20 @@ def _build(name: str, fn: Callable, example: Sequence[torch.Tensor], batch_dims:
             f"packages are cached in {cache_dir()} (MARL_VIV_CACHE).") from exc
 
 
+def _load_built(path: Path):
+    """Load a package this machine built (its key holds the CPU's ISA).
+
+    Why the config patch: loading asks inductor for the CPU's vector ISA, which it confirms by compiling and
+    dlopen-ing a probe per ISA in subprocesses, 1.7 of the 2.6 s a load took here, in every process. The package
+    was compiled here with that ISA, so the probe is redundant; ``cpp.vec_isa_ok=True`` is inductor's documented
+    switch to trust the CPU flags without it.
+    """
+    import torch._inductor.config as inductor_config
+
+    with inductor_config.patch({"cpp.vec_isa_ok": True}):
+        return torch._inductor.aoti_load_package(str(path))
+
+
 @contextlib.contextmanager
 def _locked(path: Path):
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -135,7 +149,7 @@ def load(name: str, fn: Callable, example: Sequence[torch.Tensor], batch_dims: S
             runner = None
             if path.exists():
                 try:
-                    runner = torch._inductor.aoti_load_package(str(path))
+                    runner = _load_built(path)
                 except Exception:          # a damaged package (e.g. a full disk once): build it again
                     path.unlink()
             if runner is None:
