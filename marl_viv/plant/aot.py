@@ -3,8 +3,9 @@
 Why not only ``torch.compile``: its on-disk cache skips inductor's code generation but not dynamo's tracing of the
 unrolled substeps, which cost 5-15 s in every new process here (each CLI run, each test subprocess, each study
 trial). An AOTInductor package is compiled once per machine (about a minute per graph) and then loads in about
-1.5 s, most of it importing inductor. Measured on this 2-core CPU at 4096 envs: the package's one dynamic-shape graph runs a 5-substep
-chunk in 1.53 ms, against 1.66 ms for the shape-specialised ``torch.compile`` graph, with bit-identical output.
+1.5 s, most of it importing inductor. Measured on this 2-core CPU at 4096 envs: the package's one dynamic-shape
+graph ran a 5-substep chunk in 1.53 ms, against 1.66 ms for the shape-specialised ``torch.compile`` graph, with
+bit-identical output on the inputs compared.
 
 Packages live under ``$MARL_VIV_CACHE`` (default ``~/.cache/marl_viv``), in ``aoti/``, named by a hash of
 everything that shapes the generated code: the source of the traced functions, the graph's constants, the dtype and
