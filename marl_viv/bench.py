@@ -198,8 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     from marl_viv.plant import aot
 
     res = bench_plant(sizes, args.seconds, args.device, not args.eager)
-    out = {"results": res, "aot_packages": [{"key": k, "seconds": round(s, 3), "how": how} for k, s, how in aot.EVENTS], "threads": torch.get_num_threads(), "device": args.device, "compiled": not args.eager,
-           "torch": torch.__version__}
+    packages = [{"key": k, "seconds": round(s, 3), "how": how} for k, s, how in aot.EVENTS]
+    out = {"results": res, "aot_packages": packages, "threads": torch.get_num_threads(), "device": args.device,
+           "compiled": not args.eager, "torch": torch.__version__}
     if args.json:
         print(json.dumps(out))
     else:
