@@ -7,8 +7,8 @@ trial). An AOTInductor package is compiled once per machine (about a minute per 
 graph ran a 5-substep chunk in 1.53 ms, against 1.66 ms for the shape-specialised ``torch.compile`` graph, with
 bit-identical output on the inputs compared.
 
-Packages live under ``$MARL_VIV_CACHE`` (default ``~/.cache/marl_viv``), in ``aoti/``, named by a hash of
-everything that shapes the generated code: the source of the traced functions, the graph's constants, the dtype and
+Packages live under ``$MARL_VIV_CACHE`` (default ``~/.cache/marl_viv``, or ``$XDG_CACHE_HOME/marl_viv``), in
+``aoti/``, named by a hash of everything that shapes the generated code: the source of the traced functions, the graph's constants, the dtype and
 device, torch's version and the CPU's vector ISA. A changed equation therefore compiles a new package instead of
 loading a stale one. Concurrent processes (parallel study trials) wait on a file lock instead of compiling twice.
 """
@@ -34,8 +34,10 @@ EVENTS: list[tuple[str, float, str]] = []
 
 
 def cache_dir() -> Path:
-    """Where packages are kept: ``$MARL_VIV_CACHE/aoti`` (default ``~/.cache/marl_viv/aoti``)."""
-    root = os.environ.get("MARL_VIV_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "marl_viv")
+    """Where packages are kept: ``$MARL_VIV_CACHE/aoti`` (default ``$XDG_CACHE_HOME/marl_viv/aoti``, where
+    XDG_CACHE_HOME defaults to ``~/.cache``)."""
+    xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    root = os.environ.get("MARL_VIV_CACHE") or os.path.join(xdg, "marl_viv")
     return Path(root) / "aoti"
 
 
