@@ -10,7 +10,8 @@ bit-identical output on the inputs compared.
 Packages live under ``$MARL_VIV_CACHE`` (default ``~/.cache/marl_viv``, or ``$XDG_CACHE_HOME/marl_viv``), in
 ``aoti/``, named by a hash of everything that shapes the generated code: the source of the traced functions, the
 graph's constants, the dtype and device, torch's version and the CPU's vector ISA. A changed equation therefore
-compiles a new package instead of loading a stale one. Concurrent processes (parallel study trials) wait on a file lock instead of compiling twice.
+compiles a new package instead of loading a stale one. Concurrent processes (parallel study trials) wait on a file
+lock instead of compiling twice.
 """
 
 from __future__ import annotations
