@@ -46,6 +46,20 @@ class PlantStep(NamedTuple):
     abort_reason: list | None = None
 
 
+_JIT: dict[str, object] = {}
+
+
+def _jit(name: str, fn):
+    """torch.compile, one dynamic-shape graph, for non-CPU devices (the plant's path before the packages).
+
+    Why not the packages there: AOTInductor's CUDA packages need the CUDA toolkit's compiler to build, and no GPU
+    was available to verify them; torch.compile needs only triton. (Untested on a GPU for the same reason.)
+    """
+    if name not in _JIT:
+        _JIT[name] = torch.compile(fn, dynamic=True, fullgraph=True)
+    return _JIT[name]
+
+
 def _step_function(compile_: bool, dtype: torch.dtype, device: torch.device, chunk: int, dt: float):
     """The fused chunk of ``chunk`` substeps: an AOTInductor package (plant.aot), built once per machine.
 
@@ -56,6 +70,8 @@ def _step_function(compile_: bool, dtype: torch.dtype, device: torch.device, chu
     """
     if not compile_:
         return dyn.substeps_chunk
+    if device.type != "cpu":
+        return _jit("chunk", dyn.substeps_chunk)
     from marl_viv.plant import aot
 
     n_ex = 8
@@ -90,6 +106,8 @@ def _sensor_function(compile_: bool, dtype: torch.dtype, device: torch.device):
     """The sensor model, fused (it is ~100 tiny integer and float ops: launch-bound at small batches)."""
     if not compile_:
         return sensor_model
+    if device.type != "cpu":
+        return _jit("sensor", sensor_model)
     from marl_viv.plant import aot
 
     n_ex = 8
