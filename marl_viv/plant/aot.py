@@ -22,6 +22,7 @@ import hashlib
 import inspect
 import os
 import time
+import warnings
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -81,8 +82,10 @@ def _build(name: str, fn: Callable, example: Sequence[torch.Tensor], batch_dims:
     shapes = tuple({d: batch} for d in batch_dims)
     tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
     try:
-        ep = torch.export.export(_Module(fn, constants), tuple(example), dynamic_shapes=(shapes,))
-        torch._inductor.aoti_compile_and_package(ep, package_path=str(tmp))
+        with warnings.catch_warnings():   # torch 2.13 warns about its own pytree internals while compiling
+            warnings.filterwarnings("ignore", message=r".*LeafSpec.*deprecated", category=FutureWarning)
+            ep = torch.export.export(_Module(fn, constants), tuple(example), dynamic_shapes=(shapes,))
+            torch._inductor.aoti_compile_and_package(ep, package_path=str(tmp))
         os.replace(tmp, path)
     except Exception as exc:   # not a user mistake: say what failed and how to run without it
         with contextlib.suppress(OSError):
