@@ -7,7 +7,8 @@ call). This file writes the same chunk by hand in C++: one loop over envs (``#pr
 -march=native -ffast-math, glibc's vector math library), with the 15 state rows, the RK stages and the
 parameters in local variables across all 5 substeps, so nothing goes back to memory between stages. It prints,
 at 4096 envs, one thread, in one run: ms per chunk for both, and the largest relative difference of the state
-after one chunk and after 200 control steps of an uncontrolled run (float32, against the package).
+after one chunk and after 200 control steps of an uncontrolled run (float32, against the package). Needs an
+AVX-512 CPU and glibc's libmvec (x86-64 Linux).
 """
 
 from __future__ import annotations
@@ -194,22 +195,26 @@ def main() -> None:
         times["package"].append(_per_call(lambda: plant._fn(plant.x, rows, cmd, plant.p, 5, plant.dt_sub)))
         times["simd"].append(_per_call(lambda: ext.chunk(plant.x, rows, cmd, plant.p, 5, plant.dt_sub)))
         times["simd_p4"].append(_per_call(lambda: ext_p4.chunk(plant.x, rows, cmd, plant.p, 5, plant.dt_sub)))
-    # 200 control steps of an uncontrolled run with either chunk: RMS of Y/D per env
-    twin = SurrogatePlant(PlantCfg(), num_envs=N)
-    twin.load_state_dict(plant.state_dict())
-    twin._fn = lambda x, r, c, p, n, dt: ext.chunk(x.contiguous(), r.contiguous(), c.contiguous(), p, n, dt)
-    ya, yb = [], []
+    # 200 control steps of an uncontrolled run with each chunk: RMS of Y/D per env, against the package's
+    twins = []
+    for e in (ext, ext_p4):
+        twin = SurrogatePlant(PlantCfg(), num_envs=N)
+        twin.load_state_dict(plant.state_dict())
+        twin._fn = lambda x, r, c, p, n, dt, e=e: e.chunk(x.contiguous(), r.contiguous(), c.contiguous(), p, n, dt)
+        twins.append(twin)
+    ys = [[], [], []]
     for _ in range(200):
-        ya.append(plant.step(torch.zeros(N, 2)).y_over_d)
-        yb.append(twin.step(torch.zeros(N, 2)).y_over_d)
-    ra, rb = torch.stack(ya).pow(2).mean(0).sqrt(), torch.stack(yb).pow(2).mean(0).sqrt()
+        for y, pl in zip(ys, (plant, *twins)):
+            y.append(pl.step(torch.zeros(N, 2)).y_over_d)
+    ra, rb, rc = (torch.stack(y).pow(2).mean(0).sqrt() for y in ys)
     ok = ra > 0.05
     out = {"num_envs": N, "threads": torch.get_num_threads(), "build_s": round(build_s, 1),
            "ms_per_5_substep_chunk": {k: [round(v, 3) for v in vs] for k, vs in times.items()},
            "physics_ms_per_control_step": {k: round(4 * min(vs), 2) for k, vs in times.items()},
            "max_rel_state_diff_after_one_chunk": round(one_chunk, 7),
            "max_rel_state_diff_after_one_chunk_p4": round(one_chunk_p4, 7),
-           "max_rel_rms_diff_after_200_steps": round(float(((rb - ra).abs() / ra)[ok].max()), 5)}
+           "max_rel_rms_diff_after_200_steps": round(float(((rb - ra).abs() / ra)[ok].max()), 5),
+           "max_rel_rms_diff_after_200_steps_p4": round(float(((rc - ra).abs() / ra)[ok].max()), 5)}
     print(json.dumps(out, indent=1))
 
 
