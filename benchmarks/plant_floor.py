@@ -1,10 +1,12 @@
-"""Where the surrogate's step time goes at 4096 envs on one thread, and what two shortcuts would buy (issue #2).
+"""Where the surrogate's step time goes at 4096 envs on one thread, and what shortcuts would buy (issue #2).
 
     OMP_NUM_THREADS=1 python benchmarks/plant_floor.py            # prints one JSON object
 
 Measures, in one run:
-- the per-control-step cost of the default plant (spec integration: Strang-split RK4, dt = 0.005 s, 20 substeps)
-  split into the fused physics, the sensor model and the rest (delay-line gather / scatter, action handling);
+- the per-control-step cost of the plant with its compiled graphs (plant.kernel=package; spec integration:
+  Strang-split RK4, dt = 0.005 s, 20 substeps) split into the fused physics, the sensor model and the rest
+  (delay-line gather / scatter, action handling), and the step of the AVX-512 kernel (plant.kernel=simd, the
+  default where it applies: physics and delay line in one call) beside it;
 - the floor of the fused physics with every transcendental function (exp, log, tanh, pow, sqrt) replaced by one
   multiply-add (wrong physics, timing only): what no amount of transcendental tuning can go below;
 - the shortcut dt = 0.01 s (10 substeps): its speed, and its bias against the spec's dt = 0.005 s integration
@@ -27,6 +29,7 @@ import torch
 from marl_viv.config import PlantCfg
 from marl_viv.plant import SurrogatePlant
 from marl_viv.plant import dynamics as dyn
+from marl_viv.plant import simd
 
 N = 4096
 REPS = 40
@@ -51,7 +54,7 @@ def _physics_call(plant: SurrogatePlant, fn):
 
 
 def breakdown(dt: float, substeps: int) -> dict:
-    plant = SurrogatePlant(PlantCfg(dt_s=dt, substeps=substeps), num_envs=N)
+    plant = SurrogatePlant(PlantCfg(dt_s=dt, substeps=substeps, kernel="package"), num_envs=N)
     plant.reset(mode="initial")
     zeros = torch.zeros(N, 2)
     step = _per_step(lambda: plant.step(zeros))
@@ -128,7 +131,15 @@ def main() -> None:
     spec = breakdown(0.005, 20)
     coarse = breakdown(0.01, 10)
     coarse["rms_bias_vs_spec"] = round(amplitude_bias(0.01, 10), 4)
-    out = {"num_envs": N, "threads": torch.get_num_threads(), "spec": spec,
+    kernel = {}
+    if simd.available(torch.device("cpu"), torch.float32):
+        plant = SurrogatePlant(PlantCfg(kernel="simd"), num_envs=N)
+        zeros = torch.zeros(N, 2)
+        step = _per_step(lambda: plant.step(zeros))
+        sensor = _per_step(plant._measure)
+        kernel = {"step_ms": round(1e3 * step, 2), "sensor_ms": round(1e3 * sensor, 2),
+                  "physics_and_delay_line_ms": round(1e3 * (step - sensor), 2), "env_steps_per_s": round(N / step)}
+    out = {"num_envs": N, "threads": torch.get_num_threads(), "spec": spec, "spec_simd_kernel": kernel,
            "physics_floor_without_transcendentals_ms": round(1e3 * floor_without_transcendentals(), 2),
            "dt_0.01": coarse, "goal_env_steps_per_s": 1_000_000, "goal_step_ms": round(1e3 * N / 1e6, 2),
            "rms_bias_vs_spec_at_dt_0.005_u4_to_12": {

@@ -41,12 +41,12 @@ def _rate(step, n_envs: int, min_seconds: float, min_steps: int = 3) -> float:
 
 
 def bench_plant(num_envs: list[int], seconds: float = 2.0, device: str = "cpu", compile_: bool = True,
-                baseline_plants: int = 32) -> list[dict]:
+                kernel: str = "auto", baseline_plants: int = 32) -> list[dict]:
     """Measure batched vs serial single-env stepping. Returns one dict per batch size."""
     from marl_viv.config import PlantCfg
     from marl_viv.plant import SurrogatePlant
 
-    cfg = PlantCfg(compile=compile_)
+    cfg = PlantCfg(compile=compile_, kernel=kernel)
     results = []
     # baseline: single-env plants stepped one after another (its rate does not depend on how many there are,
     # so a bounded number of them is timed)
@@ -146,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     pp.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     pp.add_argument("--device", default="cpu")
     pp.add_argument("--eager", action="store_true", help="do not compile (eager torch)")
+    pp.add_argument("--kernel", default="auto", choices=("auto", "simd", "package"),
+                    help="plant.kernel: the AVX-512 kernel, the compiled graphs, or auto (default)")
     pp.add_argument("--json", action="store_true", help="print one JSON object")
     tp = sub.add_parser("train", help="time to Delta >= 0.9 on both cylinders: batched ppo vs the paper's sb3_ppo")
     tp.add_argument("--target", type=float, default=0.9)
@@ -195,12 +197,14 @@ def main(argv: list[str] | None = None) -> int:
                           f"(for example 1,64,1024,4096).") from None
     if not sizes or min(sizes) < 1:
         raise ConfigError(f"--num-envs {args.num_envs!r} must list batch sizes >= 1.")
-    from marl_viv.plant import aot
+    from marl_viv.plant import aot, simd
 
-    res = bench_plant(sizes, args.seconds, args.device, not args.eager)
+    res = bench_plant(sizes, args.seconds, args.device, not args.eager, args.kernel)
     packages = [{"key": k, "seconds": round(s, 3), "how": how} for k, s, how in aot.EVENTS]
-    out = {"results": res, "aot_packages": packages, "threads": torch.get_num_threads(), "device": args.device,
-           "compiled": not args.eager, "torch": torch.__version__}
+    kernels = [{"key": k, "seconds": round(s, 3)} for k, s in simd.EVENTS]
+    out = {"results": res, "kernel": "eager" if args.eager else ("simd" if kernels else "package"),
+           "simd_kernel_start": kernels, "aot_packages": packages, "threads": torch.get_num_threads(),
+           "device": args.device, "compiled": not args.eager, "torch": torch.__version__}
     if args.json:
         print(json.dumps(out))
     else:
@@ -208,8 +212,11 @@ def main(argv: list[str] | None = None) -> int:
         for r in res:
             print(f"{r['num_envs']:9d} {r['env_steps_per_s']:13.0f} {r['baseline_env_steps_per_s']:10.0f} "
                   f"{r['ratio']:8.1f} {r['first_call_s']:15.2f}")
+        print(f"plant kernel: {out['kernel']}")
         for e in out["aot_packages"]:
             print(f"compiled graph {e['key']}: {e['how']} in {e['seconds']:.3f} s")
+        for e in out["simd_kernel_start"]:
+            print(f"AVX-512 kernel {e['key']}: built or loaded in {e['seconds']:.3f} s")
     return 0
 
 

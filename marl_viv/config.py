@@ -152,6 +152,9 @@ class PlantCfg:
     compile: bool = True
     """Run the control step as ahead-of-time compiled graphs (built once per machine, ~1.5 min, then cached in
     ~/.cache/marl_viv or $MARL_VIV_CACHE); False runs eager torch (slow, no start-up)."""
+    kernel: str = knob("auto", choices=("auto", "simd", "package"))
+    """With compile: simd = the hand-written AVX-512 control-step kernel (plant.simd; float32 on a CPU with
+    AVX-512), package = the compiled graphs of dynamics.py, auto = simd where it applies, else package."""
     warmup_s: float = knob(120.0, 0.0, 3600.0)
     """Uncontrolled warm-up of the reset bank of developed limit-cycle states [s]."""
     bank_extra_s: float = knob(5.0, 0.0, 60.0)

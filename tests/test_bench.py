@@ -15,15 +15,24 @@ def _bench(*args, timeout=600):
                           timeout=timeout, env=ENV)
 
 
-def test_bench_plant_json_has_every_batch_size_and_the_package_start_up():
-    res = _bench("plant", "--num-envs", "1,3", "--seconds", "0.05", "--json")
+@pytest.mark.parametrize("kernel", ["auto", "package"])
+def test_bench_plant_json_has_every_batch_size_and_the_start_up(kernel):
+    import torch
+
+    from marl_viv.plant import simd
+
+    res = _bench("plant", "--num-envs", "1,3", "--seconds", "0.05", "--json", "--kernel", kernel)
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout)
     assert [r["num_envs"] for r in out["results"]] == [1, 3]
     for r in out["results"]:
         assert r["env_steps_per_s"] > 0 and r["ratio"] == pytest.approx(
             r["env_steps_per_s"] / r["baseline_env_steps_per_s"], rel=0.01)
-    assert {e["key"].split("-")[0] for e in out["aot_packages"]} == {"chunk", "sensor"}
+    uses_simd = kernel == "auto" and simd.available(torch.device("cpu"), torch.float32)
+    assert out["kernel"] == ("simd" if uses_simd else "package")
+    graphs = {e["key"].split("-")[0] for e in out["aot_packages"]}
+    assert graphs == ({"sensor"} if uses_simd else {"chunk", "sensor"})
+    assert bool(out["simd_kernel_start"]) == uses_simd
     assert {e["how"] for e in out["aot_packages"]} <= {"compiled", "loaded"}
 
 

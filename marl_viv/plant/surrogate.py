@@ -119,6 +119,30 @@ def _sensor_function(compile_: bool, dtype: torch.dtype, device: torch.device):
     return runner
 
 
+def _lazy(make, *args):
+    """A function that builds ``make(*args)`` on its first call and forwards every call to it."""
+    box = []
+
+    def call(*a):
+        if not box:
+            box.append(make(*args))
+        return box[0](*a)
+    return call
+
+
+def _simd_kernel(cfg: PlantCfg, dtype: torch.dtype, device: torch.device):
+    """The AVX-512 control-step kernel (plant.simd) if cfg asks for it (or 'auto' and it applies), else None."""
+    from marl_viv.plant import simd
+
+    if not cfg.compile or cfg.kernel == "package" or (cfg.kernel == "auto" and not simd.available(device, dtype)):
+        return None
+    if not simd.available(device, dtype):
+        raise ConfigError(f"plant.kernel='simd' needs float32 on a CPU with AVX-512 (this plant: {dtype}, "
+                          f"{device}, torch sees {torch.backends.cpu.get_cpu_capability()}). Allowed: auto (simd "
+                          f"where it applies), package. Likely fix: plant.kernel=auto.")
+    return simd.load()
+
+
 def _chunk(substeps: int, most: int = 5) -> int:
     """The largest divisor of ``substeps`` that is at most ``most``."""
     return max(c for c in range(1, most + 1) if substeps % c == 0)
@@ -165,7 +189,10 @@ class SurrogatePlant:
         self.p = torch.empty(dyn.NUM_PARAMS, num_envs, dtype=self.dtype, device=self.device)
         for i, name in enumerate(dyn.PHYSICAL_FIELDS):
             self.p[i] = float(getattr(cfg, name))
-        self._fn = _step_function(cfg.compile, self.dtype, self.device, _chunk(self.substeps), self.dt_sub)
+        self._simd = _simd_kernel(cfg, self.dtype, self.device)
+        args = (cfg.compile, self.dtype, self.device, _chunk(self.substeps), self.dt_sub)
+        # with the kernel, the chunk graph is only loaded if something asks for it (benchmarks, tests)
+        self._fn = _step_function(*args) if self._simd is None else _lazy(_step_function, *args)
         self._sensor_fn = _sensor_function(cfg.compile, self.dtype, self.device)
         self.x = torch.zeros(dyn.NUM_STATE, num_envs, dtype=self.dtype, device=self.device)
         self.buf = torch.zeros(dyn.NUM_DELAYED, 1, num_envs, dtype=self.dtype, device=self.device)
@@ -244,6 +271,11 @@ class SurrogatePlant:
     def _advance(self, cmd: torch.Tensor) -> None:
         """One control step with motor targets ``cmd`` [rad/s], Shape (2, N); reads and extends the delay line."""
         k_len = self.buf.shape[1]
+        if self._simd is not None:      # one call: gather, 20 substeps and the delay-line write (plant.simd)
+            self.x = self._simd.step(self.x.contiguous(), self.buf, self.head, self._k.contiguous(),
+                                     cmd.contiguous(), self.p.contiguous(), self.substeps, self.dt_sub)
+            self.head = (self.head + self.substeps) % k_len
+            return
         j = torch.arange(self.substeps + 1, device=self.device)
         idx = (self.head + j[:, None] - self._k[None, :]) % k_len                     # (S+1, N)
         rows = torch.gather(self.buf, 1, idx[None].expand(dyn.NUM_DELAYED, -1, -1))
