@@ -1,5 +1,8 @@
 """The surrogate's equations of motion, as pure batched tensor functions (surrogate-model.md §2.3-§2.6, §2.9).
 
+plant/simd.py mirrors these equations line for line in C++ (the default CPU path) and tests/test_plant_simd.py
+compares the two step by step: an edit here needs the same edit there.
+
 Everything here is a function of packed tensors so that one control step (20 Strang-split RK4 substeps) compiles
 into a few fused kernels (ahead of time, see plant.aot):
 
