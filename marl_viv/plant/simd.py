@@ -141,19 +141,9 @@ torch::Tensor step(torch::Tensor x_, torch::Tensor buf_, int64_t head, torch::Te
             L(street_forcing_kappa), L(vdp_eps), L(shedding_alpha_crit), L(shedding_p), L(q_max)};
 #undef L
         // masked-off lanes hold zeros: give them harmless parameters (no division by zero)
-        const v16 one = bc(1.f);
-        P.tau = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.tau);
-        P.msat = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.msat);
-        P.bg = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.bg);
-        P.bw = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.bw);
-        P.aref = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.aref);
-        P.elag = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.elag);
-        P.lup = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.lup);
-        P.lwlo = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.lwlo);
-        P.lwhi = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.lwhi);
-        P.mu = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.mu);
-        P.ac = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.ac);
-        P.omf = (v16)_mm512_mask_blend_ps(m, (__m512)one, (__m512)P.omf);
+        for (v16* f : {&P.tau, &P.msat, &P.bg, &P.bw, &P.aref, &P.elag, &P.lup, &P.lwlo, &P.lwhi, &P.mu, &P.ac,
+                       &P.omf})
+            *f = (v16)_mm512_mask_blend_ps(m, (__m512)bc(1.f), (__m512)*f);
         P.pp = (v16)_mm512_mask_blend_ps(m, (__m512)bc(4.f), (__m512)P.pp);
         P.p4 = _mm512_cmp_ps_mask((__m512)P.pp, (__m512)bc(4.f), _CMP_EQ_OQ);
         P.any_other = P.p4 != (__mmask16)0xFFFF;
