@@ -69,5 +69,7 @@ def test_kernel_trajectory_stays_with_the_compiled_graphs_over_100_s():
 def test_simd_kernel_where_it_does_not_apply_is_a_clear_error():
     with pytest.raises(ConfigError, match=r"plant.kernel='simd' needs float32.*Allowed: auto.*package"):
         SurrogatePlant(PlantCfg(kernel="simd", dtype="float64"), num_envs=2)
+    with pytest.raises(ConfigError, match=r"plant.kernel='simd' with plant.compile=false"):
+        SurrogatePlant(PlantCfg(kernel="simd", compile=False), num_envs=2)
     p = SurrogatePlant(PlantCfg(kernel="auto", dtype="float64", compile=False), num_envs=2)
     assert p._simd is None                                    # auto: not for float64

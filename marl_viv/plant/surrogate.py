@@ -134,6 +134,10 @@ def _simd_kernel(cfg: PlantCfg, dtype: torch.dtype, device: torch.device):
     """The AVX-512 control-step kernel (plant.simd) if cfg asks for it (or 'auto' and it applies), else None."""
     from marl_viv.plant import simd
 
+    if cfg.kernel == "simd" and not cfg.compile:
+        raise ConfigError("plant.kernel='simd' with plant.compile=false asks for the compiled kernel and for eager "
+                          "torch at once. Allowed: plant.compile=true with kernel auto, simd or package; or "
+                          "plant.compile=false (eager, any kernel setting but simd). Likely fix: drop one of the two.")
     if not cfg.compile or cfg.kernel == "package" or (cfg.kernel == "auto" and not simd.available(device, dtype)):
         return None
     if not simd.available(device, dtype):
