@@ -292,7 +292,9 @@ def test_sensor_dropout_holds_then_aborts(emu, tmp_path):
 def test_sensor_spike_is_not_passed_on(emu, tmp_path):
     p = make(emu, tmp_path)
     steps(p, 5)
-    emu.send("sensor", cyl=0, kind="spike", ticks=24, magnitude=1.2)   # +1.2 D for 120 ms: a jump
+    # +1.2 D for 220 ms: a jump that at least one 10 Hz sample sees even after a 100 ms stall of this VM (with
+    # 120 ms, one CI run of the whole suite under load missed it)
+    emu.send("sensor", cyl=0, kind="spike", ticks=44, magnitude=1.2)
     steps(p, 4)
     p.close()
     assert p.counters["invalid_samples"] >= 1
