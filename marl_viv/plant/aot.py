@@ -3,9 +3,8 @@
 Why not only ``torch.compile``: its on-disk cache skips inductor's code generation but not dynamo's tracing of the
 unrolled substeps, which cost 5-15 s in every new process here (each CLI run, each test subprocess, each study
 trial). An AOTInductor package is compiled once per machine (about a minute per graph) and then loads in about
-1.5 s, most of it importing inductor. Measured on this 2-core CPU at 4096 envs: the package's one dynamic-shape
-graph ran a 5-substep chunk in 1.53 ms, against 1.66 ms for the shape-specialised ``torch.compile`` graph, with
-bit-identical output on the inputs compared.
+1.5 s, most of it importing inductor (``python -m marl_viv.bench plant --kernel package --json`` prints the
+compile or load time as ``aot_packages``). One dynamic-shape graph serves every batch size.
 
 Packages live under ``$MARL_VIV_CACHE`` (default ``~/.cache/marl_viv``, or ``$XDG_CACHE_HOME/marl_viv``), in
 ``aoti/``, named by a hash of everything that shapes the generated code: the source of the traced functions, the
