@@ -1,9 +1,12 @@
 """``python -m marl_viv.bench``: speed figures, each against a baseline measured in the same run.
 
 ``train``: wall time and env-steps until a deterministic deployment reaches Delta >= 0.9 on both cylinders, for
-batched rsl-rl ``ppo`` and for ``sb3_ppo`` (the paper's protocol, at most 200 episodes), and their ratio. ``ppo``
-runs with :data:`FAST_PPO` on top of its preset (settings tuned for time to target, printed in the output); pass
-``--ppo-overrides`` with no value for the plain preset. Each is evaluated every ``--eval-every`` iterations / episodes.
+batched rsl-rl ``ppo`` and for ``sb3_ppo`` (the paper's protocol, at most 200 episodes), and their ratio, for each
+of ``--seeds`` (both algorithms run on each seed, one after the other); ``speedup`` is the median of the per-seed
+ratios, because the paper's protocol varies several-fold from seed to seed. ``ppo`` runs with :data:`FAST_PPO` on
+top of its preset (settings tuned for time to target, printed in the output); pass ``--ppo-overrides`` with no
+value for the plain preset. Each is evaluated every ``--eval-every`` iterations / episodes (default: every one,
+so neither overshoots its time to target; evaluation time is not counted).
 
 ``plant``: env-steps per second of the batched surrogate (one env-step = 0.1 s of physical time) for several batch
 sizes, against a baseline that steps single-env plants one after another in Python, and the ratio. The first
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import time
 
 import torch
@@ -131,10 +135,28 @@ def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: 
         res["iterations"] = tr.iteration
     wall = time.perf_counter() - t_start - evals["s"]
     last = evals["last"] or {}
-    res.update({"wall_s": round(wall, 1), "env_steps": int(tr.env_steps), "episodes": int(tr.episodes),
-                "eval_s": round(evals["s"], 1), "delta_u": last.get("delta_u"), "delta_d": last.get("delta_d"),
+    res.update({"seed": seed, "wall_s": round(wall, 3), "env_steps": int(tr.env_steps), "episodes": int(tr.episodes),
+                "eval_s": round(evals["s"], 2), "delta_u": last.get("delta_u"), "delta_d": last.get("delta_d"),
                 "dominant_freq_hz": last.get("dominant_freq_hz"), "phase_deg": last.get("phase_deg")})
     return res
+
+
+def summarise(results: list[dict], seeds: list[int]) -> dict:
+    """Per-seed speedups (sb3_ppo wall / ppo wall, its whole wall time where it missed the target), their median
+    and minimum, and per algorithm the median wall time and how many seeds reached the target."""
+    out: dict = {"summary": {}}
+    for algo in dict.fromkeys(r["algo"] for r in results):
+        rs = [r for r in results if r["algo"] == algo]
+        out["summary"][algo] = {"median_wall_s": round(statistics.median(r["wall_s"] for r in rs), 3),
+                                "reached": sum(r["reached"] for r in rs), "runs": len(rs)}
+    by = {(r["algo"], r["seed"]): r for r in results}
+    ratios = [by["sb3_ppo", s]["wall_s"] / max(by["ppo", s]["wall_s"], 1e-9) for s in seeds
+              if ("ppo", s) in by and ("sb3_ppo", s) in by]
+    if ratios:
+        out["speedup_by_seed"] = [round(x, 2) for x in ratios]
+        out["speedup"] = round(statistics.median(ratios), 2)
+        out["speedup_min"] = round(min(ratios), 2)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -151,11 +173,12 @@ def main(argv: list[str] | None = None) -> int:
     pp.add_argument("--json", action="store_true", help="print one JSON object")
     tp = sub.add_parser("train", help="time to Delta >= 0.9 on both cylinders: batched ppo vs the paper's sb3_ppo")
     tp.add_argument("--target", type=float, default=0.9)
-    tp.add_argument("--seed", type=int, default=0)
+    tp.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (each runs every algorithm); "
+                    "speedup: the median of the per-seed ratios")
     tp.add_argument("--algos", default="ppo,sb3_ppo", help="comma-separated; the speedup needs ppo and sb3_ppo")
     tp.add_argument("--ppo-overrides", nargs="*", default=list(FAST_PPO), metavar="KEY=VALUE",
                     help="key=value overrides of ppo's preset (default: the tuned FAST_PPO; none: the plain preset)")
-    tp.add_argument("--eval-every", default="2,5", help="evaluation interval: ppo iterations,sb3_ppo episodes")
+    tp.add_argument("--eval-every", default="1,1", help="evaluation interval: ppo iterations,sb3_ppo episodes")
     tp.add_argument("--threads", type=int, default=1)
     tp.add_argument("--device", default="cpu")
     tp.add_argument("--json", action="store_true")
@@ -173,22 +196,28 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, AssertionError):
             raise ConfigError(f"--eval-every {args.eval_every!r} must be two integers >= 1, 'ppo,sb3_ppo' (for "
                               f"example 2,5: every 2nd ppo iteration and every 5th sb3_ppo episode).") from None
+        try:
+            seeds = [int(v) for v in args.seeds.split(",") if v.strip()]
+            assert seeds and min(seeds) >= 0 and len(set(seeds)) == len(seeds)
+        except (ValueError, AssertionError):
+            raise ConfigError(f"--seeds {args.seeds!r} must be a comma-separated list of distinct integers >= 0 (for example "
+                              f"0,1,2; one seed: --seeds 0).") from None
         ppo_ov = list(args.ppo_overrides)
-        results = [time_to_target(a, args.target, eval_every=every[a == "sb3_ppo"], seed=args.seed,
-                                  overrides=ppo_ov if a != "sb3_ppo" else ()) for a in algos]
-        out = {"results": results, "target": args.target, "threads": torch.get_num_threads(),
+        results = [time_to_target(a, args.target, eval_every=every[a == "sb3_ppo"], seed=seed,
+                                  overrides=ppo_ov if a != "sb3_ppo" else ()) for seed in seeds for a in algos]
+        out = {"results": results, "target": args.target, "seeds": seeds, "threads": torch.get_num_threads(),
                "ppo_overrides": ppo_ov, "eval_every": {"ppo": every[0], "sb3_ppo": every[1]}}
-        by = {r["algo"]: r for r in results}
-        if "ppo" in by and "sb3_ppo" in by:
-            out["speedup"] = round(by["sb3_ppo"]["wall_s"] / max(by["ppo"]["wall_s"], 1e-9), 2)
+        out.update(summarise(results, seeds))
         if args.json:
             print(json.dumps(out))
         else:
             for r in results:
-                print(f"{r['algo']:8s} reached={r['reached']} wall {r['wall_s']:7.1f} s  env-steps {r['env_steps']:9d}"
-                      f"  episodes {r['episodes']:6d}  Delta_u {r['delta_u']:.3f}  Delta_d {r['delta_d']:.3f}")
+                print(f"seed {r['seed']:3d} {r['algo']:8s} reached={r['reached']} wall {r['wall_s']:8.2f} s  "
+                      f"env-steps {r['env_steps']:9d}  episodes {r['episodes']:6d}  Delta_u {r['delta_u']:.3f}  "
+                      f"Delta_d {r['delta_d']:.3f}")
             if "speedup" in out:
-                print(f"speedup (sb3_ppo wall / ppo wall): {out['speedup']}")
+                print(f"speedup (sb3_ppo wall / ppo wall) by seed: {out['speedup_by_seed']}; median "
+                      f"{out['speedup']}, min {out['speedup_min']}")
         return 0
     try:
         sizes = [int(v) for v in args.num_envs.split(",") if v.strip()]

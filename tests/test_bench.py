@@ -36,23 +36,38 @@ def test_bench_plant_json_has_every_batch_size_and_the_start_up(kernel):
     assert {e["how"] for e in out["aot_packages"]} <= {"compiled", "loaded"}
 
 
-def test_bench_train_reports_both_algorithms_and_the_speedup():
+def test_bench_train_reports_both_algorithms_and_the_speedup_per_seed():
     """A target every policy meets stops each at its first evaluation: the protocol, not the figures."""
-    res = _bench("train", "--target=-100", "--eval-every", "1,2", "--json",
+    import statistics
+
+    res = _bench("train", "--target=-100", "--eval-every", "1,2", "--seeds", "3,1", "--json",
                  "--ppo-overrides", "env.num_envs=8", "train.num_steps_per_env=8", "train.hidden=[16,16]")
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout)
-    by = {r["algo"]: r for r in out["results"]}
-    assert by["ppo"]["reached"] and by["ppo"]["iterations"] == 1 and by["ppo"]["env_steps"] == 64
-    assert by["sb3_ppo"]["reached"] and by["sb3_ppo"]["episodes"] == 2 and by["sb3_ppo"]["num_envs"] == 1
-    assert out["speedup"] == pytest.approx(by["sb3_ppo"]["wall_s"] / max(by["ppo"]["wall_s"], 1e-9), rel=0.06,
-                                           abs=0.06)
+    assert [(r["seed"], r["algo"]) for r in out["results"]] == [(3, "ppo"), (3, "sb3_ppo"), (1, "ppo"), (1, "sb3_ppo")]
+    by = {(r["algo"], r["seed"]): r for r in out["results"]}
+    ratios = []
+    for seed in (3, 1):
+        ppo, sb3 = by["ppo", seed], by["sb3_ppo", seed]
+        assert ppo["reached"] and ppo["iterations"] == 1 and ppo["env_steps"] == 64
+        assert sb3["reached"] and sb3["episodes"] == 2 and sb3["num_envs"] == 1
+        ratios.append(sb3["wall_s"] / max(ppo["wall_s"], 1e-9))
+    assert out["speedup_by_seed"] == pytest.approx(ratios, rel=0.01, abs=0.01)
+    assert out["speedup"] == pytest.approx(statistics.median(ratios), rel=0.01, abs=0.01)
+    assert out["speedup_min"] == pytest.approx(min(ratios), rel=0.01, abs=0.01)
+    assert out["summary"]["ppo"] == {"median_wall_s": pytest.approx(statistics.median(
+        [by["ppo", 3]["wall_s"], by["ppo", 1]["wall_s"]]), abs=1e-3), "reached": 2, "runs": 2}
+    # the seed reaches the plant: the two seeds' first deployments differ
+    assert by["ppo", 3]["delta_u"] != by["ppo", 1]["delta_u"]
     assert out["ppo_overrides"][0] == "env.num_envs=8" and out["eval_every"] == {"ppo": 1, "sb3_ppo": 2}
+    assert out["seeds"] == [3, 1]
 
 
 @pytest.mark.parametrize("args, needle", [
     (["train", "--eval-every", "0,5"], "--eval-every '0,5'"),
     (["train", "--algos", "ppo,a2c"], "--algos 'ppo,a2c'"),
+    (["train", "--seeds", "0,0"], "--seeds '0,0'"),
+    (["train", "--seeds", "1,x"], "--seeds '1,x'"),
     (["train", "--ppo-overrides", "train.learnin_rate=1e-3", "--algos", "ppo"], "learnin_rate"),
     (["plant", "--num-envs", "4,x"], "--num-envs '4,x'"),
 ])

@@ -73,3 +73,25 @@ def test_simd_kernel_where_it_does_not_apply_is_a_clear_error():
         SurrogatePlant(PlantCfg(kernel="simd", compile=False), num_envs=2)
     p = SurrogatePlant(PlantCfg(kernel="auto", dtype="float64", compile=False), num_envs=2)
     assert p._simd is None                                    # auto: not for float64
+
+
+@needs_avx512
+def test_kernel_flushes_denormals_and_restores_the_callers_float_mode():
+    """A motor whose command drops to zero decays toward 0 through denormal floats (which made a control step ~4x
+    slower): the kernel flushes them to zero while it runs. The compiled graphs reach denormals on this
+    trajectory (so the case is exercised), the kernel never, and the caller's float mode is unchanged after."""
+    tiny = torch.finfo(torch.float32).tiny
+    found = {}
+    for kernel in ("simd", "package"):
+        plant = SurrogatePlant(PlantCfg(kernel=kernel), num_envs=16, seed=5)
+        plant.reset()
+        for _ in range(5):
+            plant.step(torch.tensor([[1.0, -1.0]]).repeat(16, 1))
+        count = 0
+        for _ in range(120):
+            plant.step(torch.zeros(16, 2))
+            count += int(((plant.x != 0) & (plant.x.abs() < tiny)).sum())
+        found[kernel] = count
+        assert torch.isfinite(plant.x).all()
+    assert found["package"] > 0 and found["simd"] == 0, found
+    assert float(torch.tensor([1e-39]) * 1.0) > 0.0        # denormals still exist outside the kernel

@@ -145,9 +145,12 @@ def test_same_seed_same_run_and_resume_continues_exactly(tmp_path):
 def test_mappo_actor_of_cylinder_0_ignores_cylinder_1():
     from marl_viv.algo.rsl_trainer import RslTrainer
 
+    from marl_viv.envs.rsl_rl_env import observation_groups
+
     tr = RslTrainer(_cfg("mappo"))
     tr.iterate()
-    obs = tr.env.get_observations()
+    assert sorted(tr.env.get_observations().keys()) == ["critic", "cylinder_0", "cylinder_1"]   # what it reads
+    obs = observation_groups(tr.env.core)                   # every group, the joint observation included
     act = tr.policy()
     base = act(obs)
     other = obs.clone()

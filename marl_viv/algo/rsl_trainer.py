@@ -77,8 +77,10 @@ class RslTrainer:
         # reproducible only if that generator is seeded (and checkpointed: see state / restore_counters).
         torch.manual_seed(int(cfg.seed))
         self.env = ClippedActions(core if core is not None else cfg)
-        obs = self.env.get_observations()
         self.specs = learner_specs(cfg, self.env.core.agents)
+        # only the groups the models read: rsl-rl's storage copies every group of every step
+        self.env.groups = sorted({g for spec in self.specs for g in spec["actor"] + spec["critic"]})
+        obs = self.env.get_observations()
         self.algs = []
         for spec in self.specs:
             rcfg = runner_cfg(num_steps_per_env=t.num_steps_per_env, hidden=tuple(t.hidden), activation=t.activation,

@@ -30,11 +30,21 @@ def episode_log(episode: dict, agents=None) -> dict[str, float]:
     return {k: float(v) for k, v in log.items()}
 
 
-def observation_groups(core: TandemCore) -> TensorDict:
-    """The observation TensorDict of a core: policy, critic, and one group per actuated agent (float32)."""
-    groups = {"policy": core.observation().float(), "critic": core.state().float()}
+def observation_groups(core: TandemCore, names=None) -> TensorDict:
+    """The observation TensorDict of a core: policy, critic, and one group per actuated agent (float32).
+
+    ``names``: only these groups (None: all). A learner's rollout storage copies, and its mini-batches index, every
+    group it is given, so a trainer asks for the groups its models read.
+    """
+    want = set(core.agents) | {"policy", "critic"} if names is None else set(names)
+    groups = {}
+    if "policy" in want:
+        groups["policy"] = core.observation().float()
+    if "critic" in want:
+        groups["critic"] = core.state().float()
     for i, name in enumerate(core.agents):
-        groups[name] = core.local_observation(i).float()
+        if name in want:
+            groups[name] = core.local_observation(i).float()
     return TensorDict(groups, batch_size=[core.num_envs], device=core.device)
 
 
@@ -43,10 +53,12 @@ class TandemRslRlEnv(VecEnv):
 
     Args:
         cfg: root config (``env.num_envs`` sets the batch) or an existing core.
+        groups: the observation groups to return (None: all; see :func:`observation_groups`); settable later.
     """
 
-    def __init__(self, cfg: Cfg | TandemCore):
+    def __init__(self, cfg: Cfg | TandemCore, groups=None):
         self.core = cfg if isinstance(cfg, TandemCore) else TandemCore(cfg)
+        self.groups = groups
         self.num_envs = self.core.num_envs
         self.num_actions = self.core.actuated
         self.max_episode_length = self.core.episode_steps
@@ -64,7 +76,7 @@ class TandemRslRlEnv(VecEnv):
         self.core.ep_len[:] = value.to(self.core.ep_len)
 
     def get_observations(self) -> TensorDict:
-        return observation_groups(self.core)
+        return observation_groups(self.core, self.groups)
 
     def step(self, actions: torch.Tensor):
         """Step, auto-reset finished episodes, and return (obs, rewards (N,), dones (N,), extras)."""

@@ -127,6 +127,10 @@ torch::Tensor step(torch::Tensor x_, torch::Tensor buf_, int64_t head, torch::Te
     const float* cmd = cmd_.data_ptr<float>(); const float* p = p_.data_ptr<float>();
     float* xo = xo_.data_ptr<float>();
     const float dt = (float)dt_, hdt = 0.5f * dt;
+    // flush denormals to zero (FTZ, DAZ) while the kernel runs: a motor whose command is zero decays toward 0
+    // through denormal floats, which made a control step ~4x slower; the caller's MXCSR is restored on return
+    struct Mxcsr { unsigned int saved = _mm_getcsr(); Mxcsr() { _mm_setcsr(saved | 0x8040u); }
+                   ~Mxcsr() { _mm_setcsr(saved); } } mxcsr;
     v16 rows[MAXS + 1][5];
     for (int64_t i = 0; i < N; i += 16) {
         const int64_t nl = N - i < 16 ? N - i : 16;
