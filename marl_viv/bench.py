@@ -27,10 +27,12 @@ from marl_viv.cli import cpu_threads, run_cli
 from marl_viv.errors import ConfigError
 
 
-# ppo settings for time to target, from a sweep on 2026-12-13 (envs 64-512, rollouts 8-32 steps, lr 1e-3 to 5e-3,
-# init std 0.5 / 1, epochs, mini-batches, clip; 3 to 8 seeds each; README "Time to target"): 128 envs x 32 steps
-# reached Delta >= 0.9 in all 8 seeds, a large learning rate and a wide initial policy mattered most.
-FAST_PPO = ("env.num_envs=128", "train.num_steps_per_env=32", "train.learning_rate=3e-3", "train.init_std=1.0")
+# ppo settings for time to target, from sweeps on 2026-12-13 (benchmarks/results/ppo_sweep: envs 64-512, rollouts
+# 8-32 steps, lr 2e-3 to 1e-2, init std, hidden 32/64, tanh/elu/relu, epochs 2-5, mini-batches 1-4; README "Time to
+# target"): 128 envs x 32 steps, 5 epochs of one full-batch step each, reached Delta >= 0.9 in 7-12 iterations in
+# all 10 seeds tried; a large learning rate, a wide initial policy and few, full-batch steps mattered most.
+FAST_PPO = ("env.num_envs=128", "train.num_steps_per_env=32", "train.learning_rate=3e-3", "train.init_std=1.0",
+            "train.mini_batches=1")
 
 
 def _rate(step, n_envs: int, min_seconds: float, min_steps: int = 3) -> float:
@@ -82,7 +84,7 @@ def bench_plant(num_envs: list[int], seconds: float = 2.0, device: str = "cpu", 
 
 
 def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: int | None = None,
-                   config: str = "fully_actuated", overrides=(), seed: int = 0) -> dict:
+                   config: str = "fully_actuated", overrides=(), seed: int = 0, device: str = "cpu") -> dict:
     """Train ``algo`` until a deterministic deployment reaches Delta >= target on both cylinders.
 
     ppo: evaluated every ``eval_every`` iterations (budget: iterations, default 300). sb3_ppo: the paper's protocol,
@@ -92,8 +94,8 @@ def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: 
     from marl_viv.config import ALGO_PRESETS, load_config
     from marl_viv.evaluate import deploy, policy_for_core
 
-    cfg = load_config(files=[config], overrides=[f"train.algo={algo}", f"seed={seed}", *overrides],
-                      base=ALGO_PRESETS[algo])
+    cfg = load_config(files=[config], overrides=[f"train.algo={algo}", f"seed={seed}", f"train.device={device}",
+                                                 f"env.device={device}", *overrides], base=ALGO_PRESETS[algo])
     res = {"algo": algo, "reached": False, "num_envs": cfg.env.num_envs}
     evals = {"s": 0.0, "last": None}
 
@@ -203,10 +205,11 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"--seeds {args.seeds!r} must be a comma-separated list of distinct integers >= 0 (for example "
                               f"0,1,2; one seed: --seeds 0).") from None
         ppo_ov = list(args.ppo_overrides)
-        results = [time_to_target(a, args.target, eval_every=every[a == "sb3_ppo"], seed=seed,
+        results = [time_to_target(a, args.target, eval_every=every[a == "sb3_ppo"], seed=seed, device=args.device,
                                   overrides=ppo_ov if a != "sb3_ppo" else ()) for seed in seeds for a in algos]
         out = {"results": results, "target": args.target, "seeds": seeds, "threads": torch.get_num_threads(),
-               "ppo_overrides": ppo_ov, "eval_every": {"ppo": every[0], "sb3_ppo": every[1]}}
+               "device": args.device, "ppo_overrides": ppo_ov,
+               "eval_every": {"ppo": every[0], "sb3_ppo": every[1]}}
         out.update(summarise(results, seeds))
         if args.json:
             print(json.dumps(out))

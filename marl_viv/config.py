@@ -182,7 +182,8 @@ class EnvCfg:
     randomised_pool: int = knob(64, 1, 100_000)
     """Number of pre-warmed randomised parameter sets that reset_plant=randomised draws from."""
     device: str = "cpu"
-    """Torch device of the plant and core: cpu or cuda."""
+    """Torch device of the plant and core: cpu, cuda or cuda:N (train --device sets it with train.device; the
+    rsl-rl view moves observations to the learner's device where the two differ)."""
 
 
 @dataclass
@@ -254,7 +255,7 @@ class TrainCfg:
     obs_normalization: bool = False
     """Empirical observation normalisation in the actor and critic (ppo, mappo)."""
     device: str = "cpu"
-    """Torch device of the learner (and of the plant): cpu or cuda."""
+    """Torch device of the learner: cpu, cuda or cuda:N (train --device sets it and env.device)."""
     threads: int = knob(1, 1, 256)
     """torch CPU threads (1 avoids erratic small-MLP timings on few cores)."""
     save_interval: int = knob(10, 1, 10**7)

@@ -34,6 +34,7 @@ def deploy(cfg, act, steps: int, seed: int = 12345) -> dict:
     """
     ecfg = copy.deepcopy(cfg)
     ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.reset_plant = 1, steps + 1, "never"
+    ecfg.env.device = "cpu"           # one env: the CPU plant (policies on a GPU get their observations moved)
     core = TandemCore(ecfg)
     core.reset(seed=seed)
     ys, rpms, acts = [], [], []
@@ -125,6 +126,8 @@ def load_run(run: Path):
     cfg = load_config(files=[run / "config.yaml"])
     small = copy.deepcopy(cfg)
     small.env.num_envs = 1
+    # one env at 10 Hz: the deployment runs on the CPU, wherever the run trained (a GPU run evaluates anywhere)
+    small.env.device = small.train.device = "cpu"
     if cfg.train.algo == "sb3_ppo":
         from marl_viv.algo.sb3_trainer import SB3Trainer
 

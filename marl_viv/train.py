@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from marl_viv.cli import cpu_threads, run_cli
+from marl_viv.cli import check_device, cpu_threads, run_cli
 from marl_viv.config import ALGO_PRESETS, Cfg, field_docs, iter_fields, load_config
 from marl_viv.errors import ConfigError
 
@@ -62,11 +62,11 @@ def parse(argv):
     ap.add_argument("--init", default=None, metavar="CHECKPOINT",
                     help="warm-start the first trained stage from this checkpoint (with --stage)")
     ap.add_argument("--device", default=None, help="torch device of learner and plant: cpu, cuda or cuda:N "
-                                                    "(the same as train.device=...; default cpu)")
+                                                    "(the same as train.device=... env.device=...; default cpu)")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE config overrides")
     args = ap.parse_intermixed_args(argv)   # KEY=VALUE overrides may come before or after the flags
     if args.device is not None:
-        args.overrides.append(f"train.device={args.device}")
+        args.overrides += [f"train.device={args.device}", f"env.device={args.device}"]
     return args
 
 
@@ -312,6 +312,7 @@ def main_curriculum(args, argv) -> int:
     if args.init is not None:
         check_checkpoint(Path(args.init), algo)
     cpu_threads(cfgs[0].train.device, cfgs[0].train.threads)
+    check_device(cfgs[0].env.device, "env.device")
     if not resume:
         run = Path(args.run_dir) if args.run_dir else run_dir.default_name(cur.name, algo)
         run_dir.create(run, cfgs[-1], extra={"argv": sys.argv[1:] if argv is None else argv,
@@ -352,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg, run, resume = resolve(args)
     rig = resolve_rig(args, cfg, run)
     cpu_threads(cfg.train.device, cfg.train.threads)
+    check_device(cfg.env.device, "env.device")
     if not resume:
         run_dir.create(run, cfg, extra={"argv": sys.argv[1:] if argv is None else argv, "config": args.config,
                                         "rig": args.rig})

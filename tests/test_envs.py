@@ -154,6 +154,24 @@ def test_rsl_rl_and_sb3_views_give_the_core_rewards():
     assert set(obs.keys()) == {"policy", "critic", "cylinder_0", "cylinder_1"} and obs["policy"].shape == (4, 60)
 
 
+def test_rsl_rl_view_returns_groups_asked_for_on_the_learners_device():
+    """A learner on another device than the core (a GPU learner over a CPU plant) gets everything it reads on its
+    own device. No second real device here: the 'meta' device stands in (it holds shapes, no values)."""
+    from marl_viv.envs.rsl_rl_env import TandemRslRlEnv
+
+    cfg = load_config(overrides=["env.num_envs=3", "env.episode_steps=2"])
+    view = TandemRslRlEnv(cfg, groups=["critic", "cylinder_1"], device="meta")
+    obs = view.get_observations()
+    assert sorted(obs.keys()) == ["critic", "cylinder_1"] and obs.device == torch.device("meta")
+    assert all(v.device == torch.device("meta") for v in obs.values()) and obs["cylinder_1"].shape == (3, 30)
+    for _ in range(2):                                        # the second step ends the episodes (time-outs)
+        obs, reward, done, extras = view.step(torch.zeros(3, 2))
+    assert {t.device.type for t in (reward, done, extras["time_outs"], *obs.values())} == {"meta"}
+    assert reward.shape == (3,) and done.dtype == torch.long and "VIV/delta_upstream" in extras["log"]
+    same = TandemRslRlEnv(cfg, device="cpu")
+    assert not same._move and same.get_observations()["policy"].device == torch.device("cpu")
+
+
 def test_short_sb3_ppo_run_changes_the_policy():
     from stable_baselines3 import PPO
 

@@ -197,3 +197,14 @@ def test_device_flag_is_checked_before_anything_is_written(tmp_path):
     assert res.returncode == 2 and "train.device='cuda'" in res.stderr and "Traceback" not in res.stderr
     assert "Allowed here: cpu" in res.stderr
     assert not (tmp_path / "x").exists()
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--run-dir", str(tmp_path / "y"), "env.device=tpu",
+                          "train.iterations=1"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "env.device='tpu' is not a device" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "y").exists()
+
+
+def test_device_flag_sets_learner_and_plant():
+    from marl_viv.train import parse
+
+    args = parse(["--device", "cuda:1", "seed=3"])
+    assert args.overrides == ["seed=3", "train.device=cuda:1", "env.device=cuda:1"]

@@ -76,7 +76,7 @@ class RslTrainer:
         # rsl-rl draws network init, action noise and mini-batch order from torch's global generator, so a run is
         # reproducible only if that generator is seeded (and checkpointed: see state / restore_counters).
         torch.manual_seed(int(cfg.seed))
-        self.env = ClippedActions(core if core is not None else cfg)
+        self.env = ClippedActions(core if core is not None else cfg, device=t.device)
         self.specs = learner_specs(cfg, self.env.core.agents)
         # only the groups the models read: rsl-rl's storage copies every group of every step
         self.env.groups = sorted({g for spec in self.specs for g in spec["actor"] + spec["critic"]})
@@ -108,8 +108,12 @@ class RslTrainer:
 
     # -- checkpoints -------------------------------------------------------------------------------------------
     def state(self) -> dict:
-        return {"algs": [alg.save() for alg in self.algs], "iter": self.iteration, "episodes": self.episodes,
-                "env_steps": self.env_steps, "env": self.env.core.state_dict(), "torch_rng": torch.get_rng_state()}
+        st = {"algs": [alg.save() for alg in self.algs], "iter": self.iteration, "episodes": self.episodes,
+              "env_steps": self.env_steps, "env": self.env.core.state_dict(), "torch_rng": torch.get_rng_state()}
+        device = torch.device(self.cfg.train.device)
+        if device.type == "cuda":           # a learner on a GPU draws its action noise from that GPU's generator
+            st["cuda_rng"] = torch.cuda.get_rng_state(device)
+        return st
 
     def save(self, path, extra: dict | None = None) -> None:
         from marl_viv.run_dir import atomic_save
@@ -137,6 +141,9 @@ class RslTrainer:
             self._obs = None
         if "torch_rng" in loaded:     # checkpoints from before it was saved resume with a freshly seeded generator
             torch.set_rng_state(loaded["torch_rng"].cpu())
+        device = torch.device(self.cfg.train.device)
+        if "cuda_rng" in loaded and device.type == "cuda":
+            torch.cuda.set_rng_state(loaded["cuda_rng"].cpu(), device)
 
     # -- the loop ----------------------------------------------------------------------------------------------
     def _act(self, obs) -> torch.Tensor:
@@ -203,8 +210,12 @@ class RslTrainer:
         for a in actors:
             a.eval()
 
+        device = torch.device(self.cfg.train.device)
+
         def act(obs):
             with torch.inference_mode():
+                if obs.device != device:
+                    obs = obs.to(device)
                 out = [a(obs) for a in actors]
                 return (torch.cat(out, dim=1) if len(out) > 1 else out[0]).clamp(-1.0, 1.0)
         return act

@@ -54,15 +54,18 @@ class TandemRslRlEnv(VecEnv):
     Args:
         cfg: root config (``env.num_envs`` sets the batch) or an existing core.
         groups: the observation groups to return (None: all; see :func:`observation_groups`); settable later.
+        device: the learner's device, where observations, rewards and dones are returned (None: the core's);
+            actions may come on either device.
     """
 
-    def __init__(self, cfg: Cfg | TandemCore, groups=None):
+    def __init__(self, cfg: Cfg | TandemCore, groups=None, device=None):
         self.core = cfg if isinstance(cfg, TandemCore) else TandemCore(cfg)
         self.groups = groups
         self.num_envs = self.core.num_envs
         self.num_actions = self.core.actuated
         self.max_episode_length = self.core.episode_steps
-        self.device = self.core.device
+        self.device = torch.device(device) if device is not None else self.core.device
+        self._move = self.device != self.core.device
         self.cfg = {"env": "tandem_viv_v0"}
         self._obs = self.core.reset(seed=self.core.cfg.seed)
 
@@ -76,7 +79,8 @@ class TandemRslRlEnv(VecEnv):
         self.core.ep_len[:] = value.to(self.core.ep_len)
 
     def get_observations(self) -> TensorDict:
-        return observation_groups(self.core, self.groups)
+        obs = observation_groups(self.core, self.groups)
+        return obs.to(self.device) if self._move else obs
 
     def step(self, actions: torch.Tensor):
         """Step, auto-reset finished episodes, and return (obs, rewards (N,), dones (N,), extras)."""
@@ -86,4 +90,8 @@ class TandemRslRlEnv(VecEnv):
         extras = {"time_outs": res.truncated, "log": episode_log(res.episode)}
         if res.episode:
             self.core.reset_envs(done)
-        return self.get_observations(), res.reward.float(), done.long(), extras
+        reward, done = res.reward.float(), done.long()
+        if self._move:
+            reward, done = reward.to(self.device), done.to(self.device)
+            extras["time_outs"] = extras["time_outs"].to(self.device)
+        return self.get_observations(), reward, done, extras
