@@ -28,11 +28,12 @@ from marl_viv.errors import ConfigError
 
 
 # ppo settings for time to target, from sweeps on 2026-12-13 (benchmarks/results/ppo_sweep: envs 64-512, rollouts
-# 8-32 steps, lr 2e-3 to 1e-2, init std, hidden 32/64, tanh/elu/relu, epochs 2-5, mini-batches 1-4; README "Time to
-# target"): 128 envs x 32 steps, 5 epochs of one full-batch step each, reached Delta >= 0.9 in 7-12 iterations in
-# all 10 seeds tried; a large learning rate, a wide initial policy and few, full-batch steps mattered most.
-FAST_PPO = ("env.num_envs=128", "train.num_steps_per_env=32", "train.learning_rate=3e-3", "train.init_std=1.0",
-            "train.mini_batches=1")
+# 8-32 steps, lr 2e-3 to 1e-2, init std 0.5-2, gamma 0.9-0.99, hidden 32/64, tanh/elu/relu, epochs 2-5,
+# mini-batches 1-4, clip, the adaptive lr; chosen on seeds 0-9, checked on seeds 10-19): 128 envs x 32 steps,
+# 5 epochs of one full-batch step, init std 1.5, gamma 0.95 reached Delta >= 0.9 in 4-15 iterations (median 7)
+# in all 20 seeds.
+FAST_PPO = ("env.num_envs=128", "train.num_steps_per_env=32", "train.learning_rate=3e-3", "train.init_std=1.5",
+            "train.gamma=0.95", "train.mini_batches=1")
 
 
 def _rate(step, n_envs: int, min_seconds: float, min_steps: int = 3) -> float:

@@ -252,6 +252,11 @@ class TrainCfg:
     """Initial standard deviation of the Gaussian policy."""
     max_grad_norm: float = knob(0.5, 0.0, 1000.0)
     """Gradient-norm clip."""
+    lr_schedule: str = knob("fixed", choices=("fixed", "adaptive"))
+    """ppo, mappo, ippo: fixed learning rate, or rsl-rl's adaptive one (divided or multiplied by 1.5 per
+    mini-batch when the policy's KL divergence leaves [desired_kl / 2, 2 desired_kl]; bounded to [1e-5, 1e-2])."""
+    desired_kl: float = knob(0.01, 1e-6, 10.0)
+    """Target KL divergence of lr_schedule=adaptive."""
     obs_normalization: bool = False
     """Empirical observation normalisation in the actor and critic (ppo, mappo)."""
     device: str = "cpu"

@@ -7,7 +7,7 @@ import torch
 
 from marl_viv.config import load_config
 from marl_viv.envs import TandemCore
-from marl_viv.envs.core import spectral_diagnostics
+from marl_viv.envs.core import spectral_diagnostics, wrap_deg
 
 
 @pytest.mark.parametrize("lag_deg", [30.0, 90.0, 180.0, 270.0])
@@ -21,6 +21,18 @@ def test_dominant_frequency_and_phase_of_known_sines(lag_deg):
     freq, phase = spectral_diagnostics(rpm, torch.ones(1, n, dtype=torch.float64), dt)
     assert freq[0].tolist() == pytest.approx([f, f], abs=1.0 / (n * dt))   # within one FFT bin
     assert float(phase[0]) == pytest.approx(lag_deg, abs=3.0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_phase_is_wrapped_into_0_360(dtype):
+    """A lag of a hair below 0 (two motors in phase, the 5 Hz bang-bang both agents often find) is reported as 0,
+    not 360: remainder(-tiny, 360) rounds to 360 in float64, and -1e-6 degrees does in the cast to float32."""
+    lag = torch.tensor([-1e-20, -1e-6, -90.0, 0.0, 359.5, 720.0, 45.0], dtype=torch.float64)
+    assert float(torch.remainder(lag[0], 360.0)) == 360.0            # the rounding this guards against
+    out = wrap_deg(lag, dtype)
+    assert out.dtype == dtype and bool(((out >= 0) & (out < 360)).all())
+    assert out.tolist() == pytest.approx([0.0, 0.0 if dtype == torch.float32 else 360 - 1e-6, 270.0, 0.0, 359.5,
+                                          0.0, 45.0], abs=1e-9)
 
 
 def test_episode_metrics_of_an_uncontrolled_episode():

@@ -1,6 +1,7 @@
 """Training through the real CLI: run directories, TensorBoard, checkpoints, resume, Ctrl-C, MAPPO's actor."""
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -208,3 +209,19 @@ def test_device_flag_sets_learner_and_plant():
 
     args = parse(["--device", "cuda:1", "seed=3"])
     assert args.overrides == ["seed=3", "train.device=cuda:1", "env.device=cuda:1"]
+
+
+def test_adaptive_lr_schedule_reaches_rsl_rl():
+    """train.lr_schedule=adaptive is rsl-rl's KL-adaptive learning rate: it moves by factors of 1.5 and stays in
+    rsl-rl's bounds; the fixed schedule keeps the configured rate."""
+    from marl_viv.algo.rsl_trainer import RslTrainer
+
+    fixed = RslTrainer(_cfg("ppo", "train.learning_rate=3e-3"))
+    fixed.iterate()
+    assert fixed.algs[0].optimizer.param_groups[0]["lr"] == 3e-3
+    tr = RslTrainer(_cfg("ppo", "train.learning_rate=3e-3", "train.lr_schedule=adaptive", "train.desired_kl=1e-6"))
+    tr.iterate()
+    lr = tr.algs[0].optimizer.param_groups[0]["lr"]
+    assert 1e-5 <= lr < 3e-3                         # a tiny target KL: every mini-batch divides it by 1.5
+    steps = math.log(3e-3 / lr, 1.5)
+    assert abs(steps - round(steps)) < 1e-6 or lr == 1e-5

@@ -88,7 +88,8 @@ class RslTrainer:
                               num_mini_batches=t.mini_batches, gamma=t.gamma, lam=t.lam, clip_param=t.clip,
                               entropy_coef=t.entropy_coef, init_std=t.init_std, actor_groups=spec["actor"],
                               critic_groups=spec["critic"], obs_normalization=t.obs_normalization,
-                              actor_class=spec["actor_class"], max_grad_norm=t.max_grad_norm)
+                              actor_class=spec["actor_class"], max_grad_norm=t.max_grad_norm,
+                              schedule=t.lr_schedule, desired_kl=t.desired_kl)
             view = SimpleNamespace(num_envs=self.env.num_envs, num_actions=len(spec["cols"]))
             with contextlib.redirect_stdout(io.StringIO()):   # rsl-rl prints the model architectures
                 alg = PPO.construct_algorithm(obs, view, rcfg, t.device)

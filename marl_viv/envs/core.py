@@ -337,8 +337,14 @@ def spectral_diagnostics(rpm: torch.Tensor, valid: torch.Tensor, dt: float) -> t
         h[length // 2] = 1.0
     z = torch.fft.ifft(full * h[None, :, None], dim=1)
     cross = (z[..., 0] * z[..., 1].conj() * valid.double()).sum(1)
-    phase = torch.remainder(torch.rad2deg(torch.angle(cross)), 360.0)
-    return freq.to(rpm.dtype), phase.to(rpm.dtype)
+    return freq.to(rpm.dtype), wrap_deg(torch.rad2deg(torch.angle(cross)), rpm.dtype)
+
+
+def wrap_deg(angle: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """Angles [deg] into [0, 360) in ``dtype``: remainder(-tiny, 360) rounds to 360 (in float64 or in the cast to
+    float32), which would report two motors in phase as 360 degrees apart."""
+    out = torch.remainder(angle, 360.0).to(dtype)
+    return torch.where(out >= 360.0, out - 360.0, out)
 
 
 __all__ = ["TandemCore", "CoreStep", "spectral_diagnostics", "AGENT_NAMES"]
