@@ -91,3 +91,26 @@ def test_damaged_package_is_rebuilt_and_unwritable_cache_is_a_clear_error(tmp_pa
     monkeypatch.setattr(aot, "_LOADED", {})
     with pytest.raises(MarlVivError, match=r"cache .*a_file/aoti is not usable.*MARL_VIV_CACHE"):
         aot.load("affine", affine, ex, (1, 0), {"k": 5.0})
+
+
+def test_gpu_compile_path_traces_whole_and_matches_the_packages_on_cpu():
+    """A GPU plant runs dynamics.substeps_chunk and the sensor through ``torch.compile(dynamic=True,
+    fullgraph=True)`` (surrogate._jit), not through these packages. No GPU here: the same wrapper on the CPU checks
+    what does not depend on the device: the graphs trace whole (no graph break), one graph serves two batch sizes,
+    and its steps equal the packaged graphs' from the same state."""
+    from marl_viv.plant import dynamics as dyn
+    from marl_viv.plant import surrogate
+
+    g = torch.Generator().manual_seed(0)
+    for n in (21, 5):
+        ref = SurrogatePlant(PlantCfg(kernel="package"), num_envs=n, seed=5)
+        jit = SurrogatePlant(PlantCfg(kernel="package"), num_envs=n, seed=5)
+        jit._fn = surrogate._jit("chunk", dyn.substeps_chunk)
+        jit._sensor_fn = surrogate._jit("sensor", surrogate.sensor_model)
+        for _ in range(10):
+            a = torch.where(torch.rand(n, 2, generator=g) < 0.5, -1.0, 1.0)
+            jit.load_state_dict(ref.state_dict())
+            want, got = ref.step(a), jit.step(a)
+            torch.testing.assert_close(jit.x, ref.x, rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(got.y_over_d, want.y_over_d, rtol=0, atol=1e-6)
+            torch.testing.assert_close(got.rpm, want.rpm, rtol=0, atol=1e-3)
