@@ -203,8 +203,8 @@ def main(argv: list[str] | None = None) -> int:
             seeds = [int(v) for v in args.seeds.split(",") if v.strip()]
             assert seeds and min(seeds) >= 0 and len(set(seeds)) == len(seeds)
         except (ValueError, AssertionError):
-            raise ConfigError(f"--seeds {args.seeds!r} must be a comma-separated list of distinct integers >= 0 (for example "
-                              f"0,1,2; one seed: --seeds 0).") from None
+            raise ConfigError(f"--seeds {args.seeds!r} must be a comma-separated list of distinct integers >= 0 "
+                              f"(for example 0,1,2; one seed: --seeds 0).") from None
         ppo_ov = list(args.ppo_overrides)
         results = [time_to_target(a, args.target, eval_every=every[a == "sb3_ppo"], seed=seed, device=args.device,
                                   overrides=ppo_ov if a != "sb3_ppo" else ()) for seed in seeds for a in algos]
