@@ -150,3 +150,17 @@ def test_minor_version_extension_bytes_are_accepted_and_kept():
     body = C.encode_body(C.PING, 4, nonce=11) + b"\xAA\xBB"
     [m] = C.StreamDecoder().feed(C.frame(body))
     assert m.fields == {"nonce": 11} and m.extra == b"\xAA\xBB"
+
+
+def test_jump_rule_flags_a_spike_the_motion_cannot_explain():
+    """rig-protocol.md §3, |dy| > v_max dt with dt on the device clock: at 10 D/s and 100 ms, 1.0 D is the most a
+    sample may move; the clock wraps at 2^32 us; a stale previous sample allows more; dt is at least 20 ms."""
+    from marl_viv.rig.plant import is_jump
+
+    t0 = 47_700_000
+    assert not is_jump(0.9, 0.0, t0 + 100_000, t0, 10.0)
+    assert is_jump(1.1, 0.0, t0 + 100_000, t0, 10.0) and is_jump(-1.1, 0.0, t0 + 100_000, t0, 10.0)
+    assert not is_jump(1.1, 0.0, t0 + 120_000, t0, 10.0)            # an older previous sample: 1.2 D allowed
+    wrap = 2**32 - 50_000
+    assert is_jump(1.1, 0.0, 50_000, wrap, 10.0) and not is_jump(0.9, 0.0, 50_000, wrap, 10.0)   # 100 ms across
+    assert is_jump(0.25, 0.0, t0 + 1_000, t0, 10.0) and not is_jump(0.15, 0.0, t0 + 1_000, t0, 10.0)  # dt >= 20 ms

@@ -290,12 +290,15 @@ def test_sensor_dropout_holds_then_aborts(emu, tmp_path):
 
 
 def test_sensor_spike_is_not_passed_on(emu, tmp_path):
+    """A +1.2 D sensor spike for 220 ms is flagged and held, never passed on. Whether one spike is caught depends on
+    the vibration's phase: the rule |dy| > v_max dt (10 D/s x 100 ms = 1.0 D) lets a 1.2 D spike through when the
+    cylinder moves ~0.5 D the other way in the same 100 ms (a full-suite run showed it; the rule itself is tested
+    deterministically in test_rig_codec). So four spikes at different phases (7, 9 and 11 steps apart)."""
     p = make(emu, tmp_path)
     steps(p, 5)
-    # +1.2 D for 220 ms: a jump that at least one 10 Hz sample sees even after a 100 ms stall of this VM (with
-    # 120 ms, one CI run of the whole suite under load missed it)
-    emu.send("sensor", cyl=0, kind="spike", ticks=44, magnitude=1.2)
-    steps(p, 4)
+    for gap in (7, 9, 11, 0):
+        emu.send("sensor", cyl=0, kind="spike", ticks=44, magnitude=1.2)
+        steps(p, 4 + gap)
     p.close()
     assert p.counters["invalid_samples"] >= 1
     recs = [r for f in sorted((tmp_path / "episodes").glob("*.jsonl")) for r in read_jsonl(f) if "step" in r]

@@ -47,6 +47,13 @@ from marl_viv.rig.steplog import StepLog
 from marl_viv.rig.timing import pct, timing_table
 
 
+def is_jump(y: float, y_last: float, t_us: int, t_last_us: int, v_max: float) -> bool:
+    """rig-protocol.md §3: a sample is invalid if |y - y_last| > v_max dt [D, D/s], dt the time between the two
+    samples on the device's 32-bit microsecond clock (wraps; a stale previous sample is older; at least 20 ms)."""
+    dt = max(((t_us - t_last_us) & 0xFFFFFFFF) / 1e6, 0.02)
+    return abs(y - y_last) > v_max * dt
+
+
 class RigPlant(RigSafety):
     """The rig behind the plant API. See the module docstring.
 
@@ -400,9 +407,7 @@ class RigPlant(RigSafety):
             ok = raw != C.INVALID_Y and not f["status"] & bit
             val = (raw - cfg.y_offset_um[i]) / cfg.y_um_per_d if ok else None
             if ok and check and self._last_valid_t[i] is not None:
-                # the time between the two samples, on the device's clock (a stale previous sample is older)
-                dt = max(((f["t_dev_us"] - self._last_valid_t[i]) & 0xFFFFFFFF) / 1e6, 0.02)
-                if abs(val - self._last_y[i]) > cfg.v_max_d_per_s * dt:
+                if is_jump(val, self._last_y[i], f["t_dev_us"], self._last_valid_t[i], cfg.v_max_d_per_s):
                     ok = False                                     # a spike: no fake values, hold the last
             if ok:
                 y[i] = val
