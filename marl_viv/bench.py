@@ -8,6 +8,9 @@ top of its preset (settings tuned for time to target, printed in the output); pa
 value for the plain preset. Each is evaluated every ``--eval-every`` iterations / episodes (default: every one,
 so neither overshoots its time to target; evaluation time is not counted).
 
+``underactuated``: the main job and the inline asymmetric config per seed, deployed, against the best classical
+law (:mod:`marl_viv.bench_underactuated`).
+
 ``plant``: env-steps per second of the batched surrogate (one env-step = 0.1 s of physical time) for several batch
 sizes, against a baseline that steps single-env plants one after another in Python, and the ratio. The first
 call of each batch size is timed separately (``first_call_s``), and the start-up of the ahead-of-time compiled
@@ -162,6 +165,41 @@ def summarise(results: list[dict], seeds: list[int]) -> dict:
     return out
 
 
+def parse_seeds(text: str) -> list[int]:
+    """Distinct seeds >= 0 from '0,1,2'; a ConfigError otherwise."""
+    try:
+        seeds = [int(v) for v in text.split(",") if v.strip()]
+        assert seeds and min(seeds) >= 0 and len(set(seeds)) == len(seeds)
+    except (ValueError, AssertionError):
+        raise ConfigError(f"--seeds {text!r} must be a comma-separated list of distinct integers >= 0 "
+                          f"(for example 0,1,2; one seed: --seeds 0).") from None
+    return seeds
+
+
+def main_underactuated(args) -> int:
+    """``bench underactuated``: see marl_viv.bench_underactuated."""
+    from pathlib import Path
+
+    from marl_viv import bench_underactuated as bu
+
+    cases, seeds = bu.parse_cases(args.cases), parse_seeds(args.seeds)
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs {args.jobs}: give at least 1 (trainings at the same time).")
+    if not 0 < args.ratio <= 2:
+        raise ConfigError(f"--ratio {args.ratio}: give a fraction of the baseline's score in (0, 2], e.g. 0.95.")
+    cpu_threads()
+    out = Path(args.out) if args.out else Path("runs") / f"bench-underactuated-{time.strftime('%Y%m%d-%H%M%S')}"
+    res = bu.run(cases, seeds, out, args.jobs, args.ratio, args.budget, args.train_overrides,
+                 log=(lambda *a: None) if args.json else print)
+    res["out"] = str(out)
+    (out / "bench.json").write_text(json.dumps(res, indent=2))
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print("passed (seeds): " + ", ".join(f"{c} {n}/{len(seeds)}" for c, n in res["passed"].items()))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m marl_viv.bench", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -185,7 +223,21 @@ def main(argv: list[str] | None = None) -> int:
     tp.add_argument("--threads", type=int, default=1)
     tp.add_argument("--device", default="cpu")
     tp.add_argument("--json", action="store_true")
+    up = sub.add_parser("underactuated", help="the main job and the inline asymmetric case against the best "
+                                              "classical law, per seed")
+    up.add_argument("--seeds", default="0,1,2,3,4", help="comma-separated seeds")
+    up.add_argument("--cases", default="main,inline", help="comma-separated: main (staggered_2stage), inline")
+    up.add_argument("--jobs", type=int, default=1, help="trainings run at the same time (one CPU thread each)")
+    up.add_argument("--out", default=None, help="folder of the runs, logs and baselines (default "
+                                                "runs/bench-underactuated-<time>)")
+    up.add_argument("--ratio", type=float, default=0.95, help="pass: score >= ratio x the baseline's score")
+    up.add_argument("--budget", choices=("full", "quick"), default="full", help="the baseline search's budget")
+    up.add_argument("--train-overrides", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="extra key=value overrides for every training (default none: the shipped commands)")
+    up.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.what == "underactuated":
+        return main_underactuated(args)
     cpu_threads(args.device, args.threads, key="--device")
     if args.what == "train":
         algos = [a for a in args.algos.split(",") if a]
@@ -199,12 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, AssertionError):
             raise ConfigError(f"--eval-every {args.eval_every!r} must be two integers >= 1, 'ppo,sb3_ppo' (for "
                               f"example 2,5: every 2nd ppo iteration and every 5th sb3_ppo episode).") from None
-        try:
-            seeds = [int(v) for v in args.seeds.split(",") if v.strip()]
-            assert seeds and min(seeds) >= 0 and len(set(seeds)) == len(seeds)
-        except (ValueError, AssertionError):
-            raise ConfigError(f"--seeds {args.seeds!r} must be a comma-separated list of distinct integers >= 0 "
-                              f"(for example 0,1,2; one seed: --seeds 0).") from None
+        seeds = parse_seeds(args.seeds)
         ppo_ov = list(args.ppo_overrides)
         results = [time_to_target(a, args.target, eval_every=every[a == "sb3_ppo"], seed=seed, device=args.device,
                                   overrides=ppo_ov if a != "sb3_ppo" else ()) for seed in seeds for a in algos]

@@ -82,8 +82,8 @@ def _circ(degrees) -> str:
     return f"{math.degrees(math.atan2(s, c)) % 360:.0f} ± {sd:.0f}"
 
 
-def table(results: list[dict], budget: int) -> str:
-    """The comparison as markdown."""
+def table(results: list[dict], budget: int, classical: dict | None = None) -> str:
+    """The comparison as markdown; ``classical``: the best law of marl_viv.baseline, as a last row."""
     lines = [f"Fully actuated, inline, U = 7; {budget} env-steps per run on 64 batched envs; "
              f"{len({r['seed'] for r in results})} seeds. Delta from the deterministic 1000-step deployment; "
              f"'to 0.9' = first training iteration whose finished episodes average Delta >= 0.9 on both cylinders.",
@@ -100,6 +100,11 @@ def table(results: list[dict], budget: int) -> str:
             f"{_ms([h['wall_s'] for h in hit])} | {_ms([r['wall_s'] for r in rs])} | "
             f"{_ms([r['dominant_freq_hz'][0] for r in rs])} / {_ms([r['dominant_freq_hz'][1] for r in rs])} | "
             f"{_circ([r['phase_deg'] for r in rs])} |")
+    if classical is not None:
+        c = classical
+        lines.append(f"| best classical law ({c['family']}: {c['law']}) | {100 * c['delta_u']:.1f} | "
+                     f"{100 * c['delta_d']:.1f} | - | - | {c['env_steps']} (search) | - | {c['wall_s']:.0f} (search) | "
+                     f"{c['dominant_freq_hz'][0]:.2f} / {c['dominant_freq_hz'][1]:.2f} | - |")
     return "\n".join(lines) + "\n"
 
 
@@ -160,7 +165,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"wall {r['wall_s']:.0f} s", flush=True)
             results.append(r)
     (out / "compare.json").write_text(json.dumps(results, indent=1, default=float))
-    md = table(results, budget)
+    from marl_viv import baseline
+
+    task = load_config(files=["fully_actuated"], overrides=overrides)
+    classical = baseline.best_laws(task, "quick" if args.quick else "full", log=lambda *a: None)[0]
+    md = table(results, budget, classical)
     (out / "compare.md").write_text("# Centralised vs joint vs independent PPO\n\n" + md +
                                     f"\nCommand: `python -m marl_viv.compare {' '.join(argv or [])}`\n")
     plot(results, out / "learning_curves.png")

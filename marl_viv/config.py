@@ -24,7 +24,7 @@ import inspect
 import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Optional, Sequence
 
 from marl_viv.errors import ConfigError
 
@@ -177,6 +177,10 @@ class EnvCfg:
     """Control steps per episode (0.1 s each); an episode ends by truncation."""
     reset_plant: str = knob("never", choices=("never", "uncontrolled", "randomised"))
     """Plant at episode start: never (runs on, as the rig), uncontrolled (developed state) or randomised."""
+    uncontrolled_fraction: float = knob(0.0, 0.0, 1.0)
+    """With reset_plant=never: this fraction of the batch (its first round(fraction * num_envs) envs) restarts
+    every episode from the developed uncontrolled state, as a deployment does, while the others run on; training
+    then sees the states a deployment starts from (not on a rig, which cannot be reset)."""
     safety_limit: float = knob(2.5, 0.05, 100.0)
     """|Y/D| above this terminates the episode (safety abort) [D]."""
     randomised_pool: int = knob(64, 1, 100_000)
@@ -247,7 +251,11 @@ class TrainCfg:
     clip: float = knob(0.2, 0.0, 10.0)
     """PPO clip range."""
     entropy_coef: float = knob(0.01, 0.0, 10.0)
-    """Entropy bonus coefficient."""
+    """Entropy bonus coefficient (at the start of the run or curriculum stage, with entropy_coef_end)."""
+    entropy_coef_end: Optional[float] = knob(None, 0.0, 10.0)
+    """ppo, mappo, ippo: anneal the entropy bonus linearly from entropy_coef to this value over the run (over each
+    curriculum stage: its episode budget); null keeps it constant. Exploring widely first and ending nearly
+    deterministic makes the last training episodes behave like the deterministic deployment."""
     init_std: float = knob(1.0, 1e-3, 10.0)
     """Initial standard deviation of the Gaussian policy."""
     max_grad_norm: float = knob(0.5, 0.0, 1000.0)
@@ -257,6 +265,18 @@ class TrainCfg:
     mini-batch when the policy's KL divergence leaves [desired_kl / 2, 2 desired_kl]; bounded to [1e-5, 1e-2])."""
     desired_kl: float = knob(0.01, 1e-6, 10.0)
     """Target KL divergence of lr_schedule=adaptive."""
+    std_cap_end: Optional[float] = knob(None, 1e-3, 10.0)
+    """ppo, mappo, ippo: an upper bound on the policy's standard deviation, lowered linearly from init_std to this
+    value over the run (over each curriculum stage); null: no bound. Without it an entropy bonus can grow the noise
+    until the stochastic policy works through its noise and the deterministic one (the deployment) does not."""
+    squash_mean: bool = False
+    """ppo, mappo, ippo: tanh on the actor's mean, so the deterministic command stays inside [-1, 1]. Without it a
+    mean that drifts far past a bound is clipped for every sample (all noise included), its advantage signal
+    vanishes and the policy stays saturated (a steady full-speed rotation, Delta ~ 0)."""
+    noise_tau_s: float = knob(0.0, 0.0, 100.0)
+    """ppo, mappo, ippo: correlation time of the rollout exploration noise [s]: an AR(1) (discrete Ornstein-Uhlenbeck)
+    process per env and action, unit variance, so PPO's Gaussian log-probabilities are unchanged (marl_viv.algo.noise);
+    0 = white noise (rsl-rl's own). Slow actuation laws (0.3-0.7 Hz) are explored far more often with tau ~ 1 s."""
     obs_normalization: bool = False
     """Empirical observation normalisation in the actor and critic (ppo, mappo)."""
     device: str = "cpu"
@@ -439,6 +459,8 @@ def _range_text(meta: dict) -> str:
 def check_value(key: str, value: Any, meta: dict) -> None:
     """Raise ConfigError if ``value`` is outside the field's range or choices (a tensor is checked elementwise)."""
     choices, lo, hi = meta.get("choices"), meta.get("lo"), meta.get("hi")
+    if value is None and choices is None:
+        return                         # an optional field left unset
     if isinstance(value, list) and not value and (lo is not None or hi is not None):
         raise ConfigError(f"Config key '{key}' is an empty list; give at least one value.")
     if choices is not None and value not in choices:

@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 
 from marl_viv.curriculum import Curriculum, RuleState
+from marl_viv.progress import StageProgress
 from marl_viv.run_dir import atomic_save, checkpoints
 
 
@@ -74,13 +75,17 @@ def run_rsl(cur: Curriculum, cfgs, run: Path, resume: bool, stop, writer, init=N
         if on_stage_start is not None:
             on_stage_start(si, tr)
         done = bool(rule.reason)
+        budget = stage.advance.episodes if stage.advance.metric is None else stage.advance.max_episodes
+        bar = StageProgress(f"stage {si + 1}/{len(cur.stages)} {stage.name}", budget,
+                            int(rule.episodes / cfg.env.num_envs), "episode")
         while not done and stop.signum is None:
             ep0 = tr.episodes
+            tr.progress = rule.episodes / (budget * cfg.env.num_envs)
             tr.iterate()
             done = rule.update(tr.episodes - ep0, tr.last_log)
             if writer is not None:
                 writer.add_scalar("Curriculum/stage", si, tr.iteration - 1)
-            print(_status(cur, si, tr, rule, t0), flush=True)
+            bar.update(int(rule.episodes / cfg.env.num_envs), tr.last_log, _status(cur, si, tr, rule, t0))
             if done:
                 stage_ends.append({"stage": stage.name, "index": si, "iteration": tr.iteration,
                                    "episodes_per_env": rule.episodes / cfg.env.num_envs, "env_steps": tr.env_steps,
@@ -88,6 +93,7 @@ def run_rsl(cur: Curriculum, cfgs, run: Path, resume: bool, stop, writer, init=N
                 if writer is not None:
                     writer.add_text("curriculum/stage_end", f"{stage.name}: {rule.reason} at iteration "
                                     f"{tr.iteration}", tr.iteration)
+                bar.close(tr.last_log, f"{rule.reason}; {tr.env_steps:,} env-steps so far")
             if done or stop.signum is not None or tr.iteration % cfg.train.save_interval == 0:
                 info = {"curriculum": {"name": cur.name, "stage_index": si, "stage_name": stage.name,
                                        "rule_state": rule.as_dict(), "stage_ends": list(stage_ends)}}
@@ -142,8 +148,11 @@ def run_sb3(cur: Curriculum, cfgs, run: Path, resume: bool, stop, init=None, sta
         rule_state = None
         if on_stage_start is not None:
             on_stage_start(si, tr)
+        budget = stage.advance.episodes if stage.advance.metric is None else stage.advance.max_episodes
+        bar = StageProgress(f"stage {si + 1}/{len(cur.stages)} {stage.name}", budget,
+                            int(rule.episodes / cfg.env.num_envs), "episode")
 
-        def on_episode(t, rule=rule, stage=stage, si=si):
+        def on_episode(t, rule=rule, stage=stage, si=si, bar=bar):
             if rule.update(1, t.last_log):
                 stage_ends.append({"stage": stage.name, "index": si, "episodes": t.episodes,
                                    "episodes_per_env": rule.episodes / cfg.env.num_envs,
@@ -152,7 +161,10 @@ def run_sb3(cur: Curriculum, cfgs, run: Path, resume: bool, stop, init=None, sta
             t.logger_stage = si
             if stop.signum is not None:
                 t.stop_requested = True
-            print(_status(cur, si, t, rule, t0, counter="episode"), flush=True)
+            bar.update(int(rule.episodes / cfg.env.num_envs), t.last_log,
+                       _status(cur, si, t, rule, t0, counter="episode"))
+            if rule.reason:
+                bar.close(t.last_log, f"{rule.reason}; {t.env_steps:,} env-steps so far")
             if rule.reason or t.stop_requested or t.episodes % cfg.train.save_interval == 0:
                 path = run / "checkpoints" / f"ckpt-{t.episodes}.zip"
                 t.save(path)
@@ -164,7 +176,6 @@ def run_sb3(cur: Curriculum, cfgs, run: Path, resume: bool, stop, init=None, sta
                 atomic_write_text(path.with_suffix(".json"), json.dumps(info))
         tr.on_episode = on_episode
         if not rule.reason:
-            budget = stage.advance.episodes if stage.advance.metric is None else stage.advance.max_episodes
             tr.learn(max(1, budget - int(rule.episodes / cfg.env.num_envs)) + 1)
         if stop.signum is not None:
             break

@@ -25,8 +25,9 @@ TAIL_S = 40.0
 COMMAND_BINS = 10   # bins of the deployment command histogram over [-1, 1]
 
 
-def deploy(cfg, act, steps: int, seed: int = 12345) -> dict:
-    """Run ``act`` (core -> actions (num_envs, num_actions)) for ``steps`` steps on a fresh core.
+def deploy(cfg, act, steps: int, seed: int = 12345, plant=None) -> dict:
+    """Run ``act`` (core -> actions (num_envs, num_actions)) for ``steps`` steps on a fresh core (over ``plant``,
+    e.g. a rig, if given; else a fresh surrogate).
 
     Returns:
         metrics (floats, per cylinder lists) and the traces ``t`` (steps,), ``y`` (steps, 2), ``rpm`` (steps, 2),
@@ -35,14 +36,16 @@ def deploy(cfg, act, steps: int, seed: int = 12345) -> dict:
     ecfg = copy.deepcopy(cfg)
     ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.reset_plant = 1, steps + 1, "never"
     ecfg.env.device = "cpu"           # one env: the CPU plant (policies on a GPU get their observations moved)
-    core = TandemCore(ecfg)
+    core = TandemCore(ecfg, plant=plant)
     core.reset(seed=seed)
     ys, rpms, acts = [], [], []
     for _ in range(steps):
         a = act(core)
         res = core.step(a)
         ys.append(core.ywin[0, -1].double().clone())
-        rpms.append(core.plant.rpm[0].double().clone())
+        # the surrogate's noise-free motor speed; a rig's measured one (what the core logged for this step)
+        rpm = core.plant.rpm[0] if hasattr(core.plant, "rpm") else core.ep_rpm[0, int(core.ep_len[0]) - 1]
+        rpms.append(rpm.double().clone())
         acts.append(core.last_action[0].double().clone())
         if bool(res.terminated[0]):
             break
@@ -164,15 +167,77 @@ def evaluate_run(run: Path, steps: int | None = None, seed: int = 12345, plots: 
     return out
 
 
+def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig: str | None = None,
+                    rig_overrides=(), out_dir: Path | None = None, plots: bool = True) -> dict:
+    """Deploy an exported policy file (python -m marl_viv.export) from it and its sidecar alone, on the surrogate
+    or on a rig; write ``eval.json`` (and the PNGs) into ``out_dir`` (default: beside the file)."""
+    import numpy as np
+
+    from marl_viv.export import config_of, load_policy
+    from marl_viv.run_dir import atomic_write_text
+
+    meta, run_policy = load_policy(path)
+    cfg = config_of(meta)
+    out_dir = Path(out_dir) if out_dir else Path(path).with_name(Path(path).name + ".eval")
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    def act(core):
+        a = run_policy(core.observation().float().cpu().numpy())
+        return torch.as_tensor(np.asarray(a), dtype=core.dtype)
+    plant = None
+    if rig is not None:
+        from marl_viv.config import load_rig_config
+        from marl_viv.rig.plant import RigPlant
+        from marl_viv.rig.train_rig import effective_plant_cfg
+
+        plant = RigPlant(load_rig_config(rig, rig_overrides), run=out_dir, plant_cfg=effective_plant_cfg(cfg),
+                         seed=cfg.seed, episode_steps=(steps or cfg.train.eval_steps) + 1)
+    try:
+        res = deploy(cfg, act, steps or cfg.train.eval_steps, seed, plant=plant)
+    finally:
+        if plant is not None:
+            plant.close()
+    if plots:
+        figures(res, out_dir)
+    result = {k: v for k, v in res.items() if not k.startswith("_")}
+    result.update({"policy": str(path), "format": meta["format"], "plant": rig or "surrogate"})
+    atomic_write_text(out_dir / "eval.json", json.dumps(result, indent=2))
+    return result
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m marl_viv.evaluate", description=__doc__.split("\n\n")[0])
-    ap.add_argument("run", help="run directory written by python -m marl_viv.train")
+    ap.add_argument("run", nargs="?", help="run directory written by python -m marl_viv.train")
+    ap.add_argument("--policy", default=None, metavar="FILE",
+                    help="deploy an exported policy file (python -m marl_viv.export) instead of a run's checkpoint")
+    ap.add_argument("--rig", default=None, metavar="NAME",
+                    help="with --policy: deploy on this rig of rigs/ (e.g. emulator); override its keys with "
+                         "rig.KEY=VALUE")
+    ap.add_argument("--out", default=None, help="with --policy: folder for eval.json and the figures "
+                                                "(default FILE.eval/)")
     ap.add_argument("--steps", type=int, default=None, help="deployment length (default: train.eval_steps)")
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--no-plots", action="store_true")
-    args = ap.parse_args(argv)
+    ap.add_argument("overrides", nargs="*", help="rig.KEY=VALUE overrides of the rig file (with --rig)")
+    args = ap.parse_intermixed_args(argv)
+    if args.run is not None and "=" in args.run:          # argparse gave the first KEY=VALUE to the optional run
+        args.overrides, args.run = [args.run, *args.overrides], None
     cpu_threads()
-    out = evaluate_run(Path(args.run), args.steps, args.seed, not args.no_plots)
+    if args.rig is not None and args.policy is None:
+        raise ConfigError("--rig needs --policy FILE: export the run first (python -m marl_viv.export RUN), then "
+                          "deploy the file on the rig.")
+    if (args.run is None) == (args.policy is None):
+        raise ConfigError("Give either a run directory (python -m marl_viv.evaluate RUN) or --policy FILE (an "
+                          "exported policy), not both and not neither.")
+    bad = [o for o in args.overrides if not o.startswith("rig.") or "=" not in o]
+    if bad or (args.overrides and args.rig is None):
+        raise ConfigError(f"Overrides {args.overrides!r}: evaluate takes only rig.KEY=VALUE overrides, and only "
+                          f"with --rig (for example rig.time_scale=5).")
+    if args.policy is not None:
+        out = evaluate_policy(Path(args.policy), args.steps, args.seed, args.rig,
+                              [o[len("rig."):] for o in args.overrides], args.out, not args.no_plots)
+    else:
+        out = evaluate_run(Path(args.run), args.steps, args.seed, not args.no_plots)
     print(json.dumps(out))
     return 0
 

@@ -186,13 +186,56 @@ def metrics(run: Path) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------------- runners
+def trial_counts(specs: list[dict]) -> tuple[int, int, int]:
+    """(done, running, left) of the trials on disk: done = finished, running = started (config.yaml written)."""
+    done = running = 0
+    for spec in specs:
+        run = trial_dir(Path(spec["out"]), Trial(**spec["trial"]))
+        if finished(run):
+            done += 1
+        elif (run / "config.yaml").exists():
+            running += 1
+    return done, running, len(specs) - done - running
+
+
+def _counts_text(specs: list[dict]) -> str:
+    done, running, left = trial_counts(specs)
+    return f"trials: {done} done, {running} running, {left} left"
+
+
+class TrialMonitor:
+    """While Ray runs the trials, print the done / running / left counts whenever they change (polls the disk)."""
+
+    def __init__(self, specs: list[dict], every_s: float = 5.0):
+        import threading
+
+        self.specs, self.every_s, self._stop = specs, every_s, threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        last = None
+        while not self._stop.wait(self.every_s):
+            text = _counts_text(self.specs)
+            if text != last:
+                print(text, flush=True)
+                last = text
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=2 * self.every_s)
+
+
 def run_sequential(specs: list[dict]) -> list[dict]:
     results = []
     for i, spec in enumerate(specs):
         t0 = time.time()
         r = run_trial(spec)
         print(f"[{i + 1}/{len(specs)}] {spec['trial']['study']}/{r['trial']}: "
-              f"{'ok' if r['ok'] else 'FAILED'} ({time.time() - t0:.0f} s)", flush=True)
+              f"{'ok' if r['ok'] else 'FAILED'} ({time.time() - t0:.0f} s); {_counts_text(specs)}", flush=True)
         results.append(r)
     return results
 
@@ -219,7 +262,8 @@ def run_ray(specs: list[dict], out: Path, workers: int, address: str | None) -> 
                            tune_config=tune.TuneConfig(max_concurrent_trials=workers),
                            run_config=RunConfig(name="study", storage_path=str((out / "ray").resolve()),
                                                 verbose=0))
-        tuner.fit()
+        with TrialMonitor(specs):
+            tuner.fit()
     finally:
         ray.shutdown()
     results = []
@@ -394,6 +438,33 @@ def _trial_line(t: Trial, r: dict) -> str:
             f"{m[0]:+.0f} / {m[1]:+.0f} rpm, saturated {sat[0]:.2f} / {sat[1]:.2f}")
 
 
+BASELINE_TASKS = {"fully_actuated": ["fully_actuated"], "staggered": ["staggered_2stage"],
+                  "underactuated_inline": ["underactuated_inline_equal", "underactuated_inline_asym"]}
+
+
+def baseline_lines(study: str, out: Path, quick: bool) -> list[str]:
+    """Table rows of the best classical laws (marl_viv.baseline) for a study's tasks, cached in OUT/baselines/."""
+    from marl_viv import baseline
+
+    lines = []
+    for task in BASELINE_TASKS.get(study, []):
+        path = out / "baselines" / f"{task}{'-quick' if quick else ''}.json"
+        if path.exists():
+            laws = json.loads(path.read_text())
+        else:
+            cfg, _ = baseline.resolve_task(task, ["train.eval_steps=20"] if quick else [])
+            laws = baseline.best_laws(cfg, "quick" if quick else "full", log=lambda *a: None)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(laws, indent=1))
+        b = laws[0]
+        f, m, sat = (b[k] for k in ("dominant_freq_hz", "mean_rpm", "saturated"))
+        lines.append(f"| best classical law, {task} | search ({b['family']}) | - | - | - | {100 * b['delta_u']:.1f} % | "
+                     f"{100 * b['delta_d']:.1f} % | {f[0]:.2f} / {f[1]:.2f} | - | {m[0]:+.0f} / {m[1]:+.0f} | "
+                     f"{sat[0]:.2f} / {sat[1]:.2f} | {sum(r['wall_s'] for r in laws):.0f} | score {b['score']:.1f}: "
+                     f"{b['law']} |")
+    return lines
+
+
 def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: list[str], quick: bool) -> Path:
     """Regenerate OUT/results.md (and its PNGs) from every finished trial, with OUT/discussion/<study>.md."""
     total, ran = _invocations(out)
@@ -436,6 +507,7 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
                          f"{_pm([r.get('eval_mean_rpm') for r in rs], 1.0, '', 0)} | "
                          f"{_pm([r.get('eval_saturated') for r in rs], 1.0, '', 2)} | "
                          f"{_pm([r.get('wall_s') for r in rs], 1.0, '', 0)} | {verdict(study, row[0], rs)} |")
+        lines += baseline_lines(study, out, quick)
         per_trial = [_trial_line(t, results[t.name]) for t in ts
                      if results.get(t.name, {}).get("ok") and results[t.name].get("eval_delta_u") is not None]
         if per_trial:

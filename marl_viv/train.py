@@ -25,6 +25,7 @@ from pathlib import Path
 from marl_viv.cli import check_device, cpu_threads, run_cli
 from marl_viv.config import ALGO_PRESETS, Cfg, field_docs, iter_fields, load_config
 from marl_viv.errors import ConfigError
+from marl_viv.progress import StageProgress, set_quiet
 
 
 def config_help() -> str:
@@ -63,8 +64,11 @@ def parse(argv):
                     help="warm-start the first trained stage from this checkpoint (with --stage)")
     ap.add_argument("--device", default=None, help="torch device of learner and plant: cpu, cuda or cuda:N "
                                                     "(the same as train.device=... env.device=...; default cpu)")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar or lines, no build messages: only the run "
+                                                           "directory, one summary line per stage and the evaluation")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE config overrides")
     args = ap.parse_intermixed_args(argv)   # KEY=VALUE overrides may come before or after the flags
+    set_quiet(args.quiet)
     if args.device is not None:
         args.overrides += [f"train.device={args.device}", f"env.device={args.device}"]
     return args
@@ -111,6 +115,9 @@ def resolve_rig(args, cfg: Cfg, run: Path | None):
     if cfg.env.reset_plant != "never":
         raise ConfigError(f"env.reset_plant = {cfg.env.reset_plant!r}, but a rig cannot be reset: use "
                           f"env.reset_plant=never with --rig.")
+    if cfg.env.uncontrolled_fraction > 0:
+        raise ConfigError(f"env.uncontrolled_fraction = {cfg.env.uncontrolled_fraction}, but a rig cannot be reset "
+                          f"to its uncontrolled state between episodes: use env.uncontrolled_fraction=0 with --rig.")
     return rig
 
 
@@ -223,13 +230,16 @@ def train_rsl(cfg: Cfg, run: Path, resume: bool, stop: StopFlag) -> dict:
         tr.writer.add_text("hyperparameters", hyperparameter_text(cfg))
     t0, start = time.time(), tr.iteration
     total = cfg.train.iterations
+    bar = StageProgress("training", total, start, "it")
     while tr.iteration < total and stop.signum is None:
+        tr.progress = tr.iteration / total
         tr.iterate()
-        print(status(tr.iteration, total, tr, t0, start), flush=True)
+        bar.update(tr.iteration, tr.last_log, status(tr.iteration, total, tr, t0, start))
         if tr.iteration % cfg.train.save_interval == 0 or tr.iteration == total or stop.signum is not None:
             tr.save(run / "checkpoints" / f"ckpt-{tr.iteration}.pt")
     if not checkpoints(run, ".pt"):
         tr.save(run / "checkpoints" / f"ckpt-{tr.iteration}.pt")
+    bar.close(tr.last_log, f"{tr.env_steps:,} env-steps")
     tr.close()
     return {"iterations": tr.iteration, "episodes": tr.episodes, "env_steps": tr.env_steps,
             "wall_s": round(time.time() - t0, 2), "last_log": tr.last_log}
@@ -251,9 +261,10 @@ def train_sb3(cfg: Cfg, run: Path, resume: bool, stop: StopFlag) -> dict:
             w.add_text("hyperparameters", hyperparameter_text(cfg))
     t0, start = time.time(), tr.episodes
     total = cfg.train.episodes
+    bar = StageProgress("training", total, start, "episode")
 
     def on_episode(t):
-        print(status(t.episodes, total, t, t0, start), flush=True)
+        bar.update(t.episodes, t.last_log, status(t.episodes, total, t, t0, start))
         if t.episodes % cfg.train.save_interval == 0 or t.episodes >= total or stop.signum is not None:
             t.stop_requested = t.stop_requested or stop.signum is not None
             t.save(run / "checkpoints" / f"ckpt-{t.episodes}.zip")
@@ -261,6 +272,7 @@ def train_sb3(cfg: Cfg, run: Path, resume: bool, stop: StopFlag) -> dict:
     if tr.episodes < total:
         tr.learn(total - tr.episodes)
     tr.save(run / "checkpoints" / f"ckpt-{tr.episodes}.zip")
+    bar.close(tr.last_log, f"{tr.env_steps:,} env-steps")
     return {"episodes": tr.episodes, "env_steps": tr.env_steps, "wall_s": round(time.time() - t0, 2),
             "last_log": tr.last_log}
 

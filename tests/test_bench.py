@@ -74,3 +74,31 @@ def test_bench_train_reports_both_algorithms_and_the_speedup_per_seed():
 def test_bench_bad_arguments_are_one_paragraph_errors(args, needle):
     res = _bench(*args, timeout=120)
     assert res.returncode == 2 and needle in res.stderr and "Traceback" not in res.stderr, res.stderr[-2000:]
+
+
+def test_bench_underactuated_json_schema(tmp_path):
+    """Tiny trainings through the real commands: the JSON has every field, scores are w-weighted deployments."""
+    tiny = ["env.num_envs=2", "env.episode_steps=8", "train.num_steps_per_env=8", "train.hidden=[16,16]",
+            "train.eval_steps=30"]
+    cmd = [sys.executable, "-m", "marl_viv.bench", "underactuated", "--seeds", "0", "--json", "--budget", "quick",
+           "--out", str(tmp_path / "b"), "--train-overrides", *tiny]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path,
+                         env=dict(os.environ, OMP_NUM_THREADS="1"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout)
+    assert set(out["passed"]) == {"main", "inline"} and all(0 <= n <= 1 for n in out["passed"].values())
+    assert [(r["case"], r["seed"]) for r in out["results"]] == [("main", 0), ("inline", 0)]
+    for r in out["results"]:
+        assert {"case", "seed", "delta_u", "delta_d", "score", "baseline_score", "ratio", "wall_s",
+                "env_steps"} <= set(r)
+        assert r["score"] == pytest.approx(100 * (0.2 * r["delta_u"] + 0.8 * r["delta_d"]), abs=0.01)
+        assert r["ratio"] == pytest.approx(r["score"] / r["baseline_score"], abs=1e-3)
+        assert r["passed"] == (r["ratio"] >= 0.95 and r["delta_d"] >= 0.85)
+    from marl_viv import curriculum
+
+    for r, name in zip(out["results"], ("staggered_2stage", "inline_asym")):   # every stage's episodes, 8 steps, 2 envs
+        assert r["env_steps"] == sum(st.advance.episodes for st in curriculum.load(name).stages) * 8 * 2
+    assert (tmp_path / "b" / "main-s0" / "eval.json").exists()
+    bad = subprocess.run([sys.executable, "-m", "marl_viv.bench", "underactuated", "--cases", "main,stagered"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--cases" in bad.stderr and "Traceback" not in bad.stderr

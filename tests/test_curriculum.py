@@ -42,8 +42,13 @@ def test_shipped_curricula_load_and_validate():
         assert required in names
     cur = curriculum.load("staggered_2stage")
     assert [s.name for s in cur.stages] == ["downstream_only", "both_weighted"]
-    assert [s.advance.episodes for s in cur.stages] == [200, 200]
+    assert [s.advance.episodes for s in cur.stages] == [200, 85]
     cfgs = curriculum.stage_configs(cur, "ppo")
+    # stage 2 trains on deployment-like starts with 60 s episodes; the main job stays within 10 million env-steps
+    assert (cfgs[1].env.uncontrolled_fraction, cfgs[1].env.episode_steps, cfgs[0].env.uncontrolled_fraction) == \
+        (0.25, 600, 0.0)
+    steps = sum(st.advance.episodes * c.env.episode_steps * c.env.num_envs for st, c in zip(cur.stages, cfgs))
+    assert steps == 200 * 256 * 64 + 85 * 600 * 64 <= 10_000_000
     assert (cfgs[0].reward.w_u, cfgs[0].reward.w_d, cfgs[1].reward.w_u, cfgs[1].reward.w_d) == (0.0, 1.0, 0.2, 0.8)
     assert all(c.env.arrangement == "staggered" and c.env.actuation == "underactuated" for c in cfgs)
     for name in names:

@@ -213,3 +213,39 @@ def test_bad_input_is_a_clear_error():
     core = TandemCore(load_config(overrides=["env.num_envs=2"]))
     with pytest.raises(ActionError, match=r"expected \(2, 2\)"):
         core.step(torch.zeros(3, 2))
+
+
+def test_uncontrolled_fraction_restarts_only_its_envs_from_the_developed_state():
+    """env.uncontrolled_fraction: the first round(f N) envs restart from a developed uncontrolled state at each
+    episode end (as deployments start); the others run on; each restarted env equals a fresh developed reset."""
+    cfg = load_config(files=["underactuated_inline_asym"],
+                      overrides=["env.num_envs=4", "env.episode_steps=20", "env.uncontrolled_fraction=0.5"])
+    core = TandemCore(cfg)
+    core.reset(seed=0)
+    assert core.uncontrolled_envs.tolist() == [True, True, False, False]
+    for _ in range(20):
+        res = core.step(torch.ones(4, 1))
+    assert bool(res.truncated.all())
+    before = core.plant.x.clone()
+    core.reset_envs(res.truncated)
+    ref = TandemCore(cfg)                             # the same plant, reset by hand with the same stream
+    ref.reset(seed=0)
+    for _ in range(20):
+        ref.step(torch.ones(4, 1))
+    ref.plant.reset(torch.tensor([0, 1]))
+    assert torch.equal(core.plant.x, ref.plant.x)
+    assert not torch.equal(core.plant.x[:, :2], before[:, :2]) and torch.equal(core.plant.x[:, 2:], before[:, 2:])
+    h = core.hist
+    assert torch.equal(h[:2, 2:], torch.zeros_like(h[:2, 2:]))            # restarted: no past commands
+    assert bool((h[:2, 0:2] == h[:2, 0:2, :1]).all())                    # and a constant displacement history
+    assert bool((h[2:, 2] == 1.0).all())                                 # the others keep their history
+    assert core.ep_restarted.tolist() == [True, True, False, False]      # episode metrics tell them apart
+    for _ in range(20):
+        res = core.step(torch.ones(4, 1))
+    assert res.episode["restarted"].tolist() == [True, True, False, False]
+    from marl_viv.envs.rsl_rl_env import episode_log
+
+    log = episode_log(res.episode)
+    assert log["VIV/steady_delta_downstream"] == pytest.approx(float(res.episode["delta"][2:, 1].mean()))
+    never = TandemCore(load_config(files=["underactuated_inline_asym"], overrides=["env.num_envs=4"]))
+    assert not bool(never.uncontrolled_envs.any())

@@ -114,3 +114,29 @@ def test_gpu_compile_path_traces_whole_and_matches_the_packages_on_cpu():
             torch.testing.assert_close(jit.x, ref.x, rtol=1e-5, atol=1e-6)
             torch.testing.assert_close(got.y_over_d, want.y_over_d, rtol=0, atol=1e-6)
             torch.testing.assert_close(got.rpm, want.rpm, rtol=0, atol=1e-3)
+
+
+def test_a_first_build_says_what_it_builds_and_a_cached_one_is_silent(tmp_path):
+    """First start on a machine: one line before (what, why, where cached, how long roughly) and one after; the next
+    process loads the package without a word; MARL_VIV_QUIET=1 silences the first one too."""
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "probe_mod.py").write_text("def double(x):\n    return x * 2.0 + 1.0\n")
+    code = ("import sys, torch; sys.path.insert(0, %r); import probe_mod; from marl_viv.plant import aot; "
+            "f = aot.load('probe', probe_mod.double, (torch.zeros(4, 3),), (0,), {}); "
+            "print(float(f(torch.ones(2, 3)).sum()))" % str(tmp_path))
+
+    def start(**env):
+        full = dict(os.environ, MARL_VIV_CACHE=str(tmp_path / "cache"), OMP_NUM_THREADS="1")
+        full.pop("MARL_VIV_QUIET", None)
+        full.update(env)
+        return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env=full)
+    quiet = start(MARL_VIV_QUIET="1", MARL_VIV_CACHE=str(tmp_path / "cache_q"))
+    assert quiet.returncode == 0 and "marl_viv:" not in quiet.stderr
+    first, second = start(), start()
+    assert first.returncode == 0 and first.stdout.strip() == "18.0", first.stderr[-2000:]
+    assert "compiling the plant's 'probe' graph ahead of time" in first.stderr and "cached in" in first.stderr
+    assert "'probe' graph compiled in" in first.stderr
+    assert second.returncode == 0 and "marl_viv:" not in second.stderr

@@ -23,8 +23,10 @@ def test_quick_study_runs_reports_and_skips_finished_trials(tmp_path):
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     md = (out / "results.md").read_text()
     assert "## fully_actuated" in md and "--quick" in md
-    for row in ("| sb3_ppo | paper |", "| ppo | fast |", "| mappo | fast |"):
+    for row in ("| sb3_ppo | paper |", "| ppo | fast |", "| mappo | fast |",
+                "| best classical law, fully_actuated | search ("):
         assert row in md
+    assert (out / "baselines" / "fully_actuated-quick.json").exists()
     assert (out / "fully_actuated_curves.png").stat().st_size > 1000
     assert (out / "fully_actuated_commands.png").stat().st_size > 1000      # deployment command histograms
     assert "vs paper |" in md and md.count("- sb3_ppo (paper) seed 0: ") == 1   # per-trial control laws
@@ -36,6 +38,7 @@ def test_quick_study_runs_reports_and_skips_finished_trials(tmp_path):
     mtimes = [(r / "summary.json").stat().st_mtime for r in runs]
     again = study("fully_actuated", "--quick", "--seeds", "0", "--out", str(out), "--no-ray")
     assert again.returncode == 0 and "3/3 trials finished" in again.stdout
+    assert "trials: 3 done, 0 running, 0 left" in again.stdout and "trials: 1 done, 0 running, 2 left" in res.stdout
     assert [(r / "summary.json").stat().st_mtime for r in runs] == mtimes     # finished trials were skipped
     inv = [json.loads(x) for x in (out / "invocations.jsonl").read_text().splitlines()]
     assert len(inv) == 2 and inv[1]["trials_todo"] == 0 and not inv[1]["interrupted"]

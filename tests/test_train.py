@@ -119,24 +119,26 @@ def _params(tr):
     return [t.clone() for alg in tr.algs for t in (*alg.actor.parameters(), *alg.critic.parameters())]
 
 
-def test_same_seed_same_run_and_resume_continues_exactly(tmp_path):
-    """rsl-rl samples from torch's global generator: the trainer seeds it and checkpoints it."""
+@pytest.mark.parametrize("extra", [(), ("train.noise_tau_s=1.0",)])
+def test_same_seed_same_run_and_resume_continues_exactly(tmp_path, extra):
+    """rsl-rl samples from torch's global generator: the trainer seeds it and checkpoints it (and the AR(1) state
+    of correlated exploration)."""
     from marl_viv.algo.rsl_trainer import RslTrainer
 
     runs = []
     for seed in (3, 3, 4):
-        tr = RslTrainer(_cfg("ppo", f"seed={seed}"))
+        tr = RslTrainer(_cfg("ppo", f"seed={seed}", *extra))
         tr.iterate()
         tr.iterate()
         runs.append(_params(tr))
     assert all(torch.equal(x, y) for x, y in zip(runs[0], runs[1]))          # same seed: bit-identical
     assert not all(torch.equal(x, y) for x, y in zip(runs[0], runs[2]))      # another seed: another run
-    a = RslTrainer(_cfg("ppo", "seed=3"))
+    a = RslTrainer(_cfg("ppo", "seed=3", *extra))
     a.iterate()
     a.save(tmp_path / "c.pt")
     torch.manual_seed(12345)            # whatever happened to the generator in between
     a.iterate()
-    b = RslTrainer(_cfg("ppo", "seed=3"))
+    b = RslTrainer(_cfg("ppo", "seed=3", *extra))
     b.restore_counters(b.load(tmp_path / "c.pt"))
     b.iterate()
     assert b.iteration == 2 and all(torch.equal(x, y) for x, y in zip(_params(b), runs[0]))
@@ -171,6 +173,11 @@ def test_unknown_algo_and_rig_are_clear_errors(tmp_path):
     res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--config", "fully_actuatd"],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "Did you mean 'fully_actuated'" in res.stderr
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--rig", "emulator", "--run-dir",
+                          str(tmp_path / "y"), "env.uncontrolled_fraction=0.5"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "env.uncontrolled_fraction = 0.5" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "y").exists()
 
 
 def test_compare_quick_writes_table_and_plot(tmp_path):
@@ -179,6 +186,7 @@ def test_compare_quick_writes_table_and_plot(tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     md = (tmp_path / "cmp" / "compare.md").read_text()
     assert "| ppo |" in md and "| mappo |" in md and "Delta_u" in md
+    assert "| best classical law (open_loop: a_0 = " in md or "| best classical law (feedback: a_0 = " in md
     assert (tmp_path / "cmp" / "learning_curves.png").stat().st_size > 1000
     rows = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert {(r["algo"], r["seed"]) for r in rows} == {("ppo", 0), ("ppo", 1), ("mappo", 0), ("mappo", 1)}
@@ -225,3 +233,90 @@ def test_adaptive_lr_schedule_reaches_rsl_rl():
     assert 1e-5 <= lr < 3e-3                         # a tiny target KL: every mini-batch divides it by 1.5
     steps = math.log(3e-3 / lr, 1.5)
     assert abs(steps - round(steps)) < 1e-6 or lr == 1e-5
+
+
+def test_correlated_noise_and_entropy_schedule_through_the_cli(tmp_path):
+    """The new exploration options travel through the CLI, config.yaml, TensorBoard and --resume."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    opts = ["train.noise_tau_s=1.0", "train.entropy_coef=0.01", "train.entropy_coef_end=0.0", "train.init_std=1.0",
+            "train.std_cap_end=0.2", "train.squash_mean=true", "env.uncontrolled_fraction=0.5"]
+    run, res = _train(tmp_path, "n", "train.iterations=3", *opts, "--no-eval")
+    saved = load_config(files=[run / "config.yaml"])
+    assert (saved.train.noise_tau_s, saved.train.entropy_coef, saved.train.entropy_coef_end) == (1.0, 0.01, 0.0)
+    assert saved.train.std_cap_end == 0.2 and saved.train.squash_mean and saved.env.uncontrolled_fraction == 0.5
+    ck = torch.load(run / "checkpoints" / "ckpt-3.pt", weights_only=False)
+    assert ck["noise"][0] is not None and ck["noise"][0].shape == (4, 2)     # (num_envs, actions): AR(1) state
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--resume", str(run), "train.iterations=4",
+                          "--no-eval"], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    values, cap, std = {}, {}, {}
+    for ev in run.rglob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(ev))
+        acc.Reload()
+        if "Policy/entropy_coef" in acc.Tags()["scalars"]:
+            values.update({e.step: e.value for e in acc.Scalars("Policy/entropy_coef")})
+            cap.update({e.step: e.value for e in acc.Scalars("Policy/std_cap")})
+            std.update({e.step: e.value for e in acc.Scalars("Policy/mean_std")})
+    # linear from 0.01 to 0 over 4 iterations after the resume (3 before it over a budget of 3)
+    assert sorted(values) == [0, 1, 2, 3]
+    assert [round(values[k], 5) for k in (0, 1, 2)] == [0.01, 0.00667, 0.00333]
+    assert values[3] == pytest.approx(0.01 * (1 - 3 / 4), abs=1e-6)
+    # the std bound falls linearly from init_std 1.0 to 0.2, and the policy's std obeys it
+    assert [round(cap[k], 4) for k in (0, 1, 2)] == [1.0, 0.7333, 0.4667] and cap[3] == pytest.approx(0.4)
+    assert all(std[k] <= cap[k] + 1e-6 for k in cap) and std[2] < 0.5
+
+
+def test_squashed_mean_keeps_a_saturating_policy_inside_the_bounds():
+    """train.squash_mean: a last-layer bias far past -1 still gives commands inside (-1, 1), with a gradient."""
+    from marl_viv.algo.rsl_trainer import RslTrainer
+    from marl_viv.envs.rsl_rl_env import observation_groups
+
+    for squash in (False, True):
+        tr = RslTrainer(_cfg("ppo", f"train.squash_mean={str(squash).lower()}"))
+        actor = tr.algs[0].actor
+        last = [m for m in actor.mlp if isinstance(m, torch.nn.Linear)][-1]
+        with torch.no_grad():
+            last.bias.fill_(-3.0)
+        obs = observation_groups(tr.env.core)
+        mean = actor(obs)                                   # the deterministic output, before the view's clip
+        if squash:
+            assert bool((mean > -1).all()) and float(mean.max()) < -0.99
+            mean.sum().backward()
+            assert float(last.bias.grad.abs().sum()) > 0     # tanh'(-3) ~ 0.01: small, never zero
+        else:
+            assert float(mean.max()) < -2.9                 # clipped to -1 for every sample: no signal left
+
+
+def test_progress_plain_lines_quiet_and_terminal_bar(tmp_path):
+    """Without a terminal: a line for the first iterations, about every 5 % and the last, then one summary line;
+    --quiet keeps only the summary; on a terminal, a tqdm bar with the paper's figures in its postfix."""
+    import pty
+
+    run, res = _train(tmp_path, "plain", "train.iterations=40", "--no-eval")
+    lines = [x for x in res.stdout.splitlines() if x.startswith("[") and "/40]" in x]
+    assert [x.split("]")[0] for x in lines[:3]] == ["[1/40", "[2/40", "[4/40"] and lines[-1].startswith("[40/40]")
+    assert len(lines) == 21                                  # 1, 2, then every 2nd up to 40
+    assert "training: 40 its in" in res.stdout and "Delta_d" in res.stdout.splitlines()[-1]
+    run, res = _train(tmp_path, "quiet", "train.iterations=40", "--no-eval", "--quiet")
+    assert "/40]" not in res.stdout and "training: 40 its in" in res.stdout
+    master, slave = pty.openpty()
+    cmd = [sys.executable, "-m", "marl_viv.train", "--config", "fully_actuated", "--algo", "ppo", "--run-dir",
+           str(tmp_path / "tty"), *TINY, "train.iterations=3", "--no-eval"]
+    proc = subprocess.Popen(cmd, stdout=slave, stderr=subprocess.DEVNULL, cwd=tmp_path,
+                            env=dict(os.environ, OMP_NUM_THREADS="1", COLUMNS="200"))
+    os.close(slave)
+    out = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:                                      # the child closed the terminal
+            break
+        if not chunk:
+            break
+        out += chunk
+    proc.wait(timeout=300)
+    os.close(master)
+    text = out.decode(errors="replace")
+    assert proc.returncode == 0 and "3/3" in text and "%|" in text and "Delta_u" in text   # tqdm's bar
+    assert "[1/3]" not in text                               # no plain lines on a terminal

@@ -11,10 +11,12 @@ def runner_cfg(num_steps_per_env: int = 64, hidden=(256, 256), activation: str =
                clip_param: float = 0.2, entropy_coef: float = 0.01, init_std: float = 0.6, schedule: str = "fixed",
                actor_groups=("policy",), critic_groups=("critic",), obs_normalization: bool = False,
                save_interval: int = 10**9, actor_class: str = "rsl_rl.models.MLPModel", actor_extra: dict | None = None,
-               max_grad_norm: float = 1.0, desired_kl: float = 0.01) -> dict:
+               max_grad_norm: float = 1.0, desired_kl: float = 0.01, noise_rho: float = 0.0) -> dict:
     """A fresh OnPolicyRunner config dict (the paper's PPO settings by default, tanh MLPs)."""
     dist = {"class_name": "rsl_rl.modules.distribution.GaussianDistribution", "init_std": init_std,
             "std_type": "scalar"}
+    if noise_rho > 0.0:   # temporally correlated rollout noise (marl_viv.algo.noise)
+        dist.update({"class_name": "marl_viv.algo.noise.CorrelatedGaussianDistribution", "rho": noise_rho})
     actor = {"class_name": actor_class, "hidden_dims": list(hidden), "activation": activation,
              "obs_normalization": obs_normalization, "distribution_cfg": dist, **(actor_extra or {})}
     critic = {"class_name": "rsl_rl.models.MLPModel", "hidden_dims": list(hidden), "activation": activation,

@@ -25,6 +25,7 @@ from types import SimpleNamespace
 import torch
 from torch import nn
 
+from marl_viv.algo.noise import rho_of
 from marl_viv.algo.rsl_ppo import runner_cfg
 from marl_viv.envs.rsl_rl_env import TandemRslRlEnv
 
@@ -39,6 +40,20 @@ def orthogonal_init(model: nn.Module, out_gain: float) -> None:
     for lin in [m for m in model.modules() if isinstance(m, nn.Linear)]:
         nn.init.orthogonal_(lin.weight, gain=out_gain if id(lin) in heads else math.sqrt(2.0))
         nn.init.zeros_(lin.bias)
+
+
+def squash_mean(actor: nn.Module) -> None:
+    """train.squash_mean: a Tanh after the last layer of the actor's MLP (of each per-agent MLP for mappo), so the
+    Gaussian's mean, the deterministic command, lies in (-1, 1); parameters and checkpoints are unchanged."""
+    nets = actor.mlp.nets if hasattr(actor.mlp, "nets") else [actor.mlp]
+    for net in nets:
+        net.add_module(str(len(net)), nn.Tanh())
+
+
+def _noise_state(alg):
+    """The AR(1) exploration state of a learner (marl_viv.algo.noise), or None with white noise."""
+    noise = getattr(alg.actor.distribution, "noise", None)
+    return None if noise is None else noise.clone()
 
 
 class ClippedActions(TandemRslRlEnv):
@@ -89,12 +104,15 @@ class RslTrainer:
                               entropy_coef=t.entropy_coef, init_std=t.init_std, actor_groups=spec["actor"],
                               critic_groups=spec["critic"], obs_normalization=t.obs_normalization,
                               actor_class=spec["actor_class"], max_grad_norm=t.max_grad_norm,
-                              schedule=t.lr_schedule, desired_kl=t.desired_kl)
+                              schedule=t.lr_schedule, desired_kl=t.desired_kl,
+                              noise_rho=rho_of(t.noise_tau_s, cfg.plant.dt_s * cfg.plant.substeps))
             view = SimpleNamespace(num_envs=self.env.num_envs, num_actions=len(spec["cols"]))
             with contextlib.redirect_stdout(io.StringIO()):   # rsl-rl prints the model architectures
                 alg = PPO.construct_algorithm(obs, view, rcfg, t.device)
             orthogonal_init(alg.actor, 0.01)
             orthogonal_init(alg.critic, 1.0)
+            if t.squash_mean:
+                squash_mean(alg.actor)
             self.algs.append(alg)
         self.num_steps = t.num_steps_per_env
         self.iteration = 0           # iterations completed
@@ -105,12 +123,14 @@ class RslTrainer:
         self.writer = None
         self.step_offset = 0         # TensorBoard x of iteration 0 (curricula continue one timeline)
         self.after_update = None     # called after each update, still inside a rig's hold (its checkpoint)
+        self.progress = 0.0          # fraction of the run (or curriculum stage) done, set by the loop: schedules
         self._obs = None
 
     # -- checkpoints -------------------------------------------------------------------------------------------
     def state(self) -> dict:
         st = {"algs": [alg.save() for alg in self.algs], "iter": self.iteration, "episodes": self.episodes,
-              "env_steps": self.env_steps, "env": self.env.core.state_dict(), "torch_rng": torch.get_rng_state()}
+              "env_steps": self.env_steps, "env": self.env.core.state_dict(), "torch_rng": torch.get_rng_state(),
+              "noise": [_noise_state(alg) for alg in self.algs]}
         device = torch.device(self.cfg.train.device)
         if device.type == "cuda":           # a learner on a GPU draws its action noise from that GPU's generator
             st["cuda_rng"] = torch.cuda.get_rng_state(device)
@@ -140,6 +160,9 @@ class RslTrainer:
         if "env" in loaded:
             self.env.core.load_state_dict(loaded["env"])
             self._obs = None
+        for alg, noise in zip(self.algs, loaded.get("noise", [])):
+            if noise is not None:          # correlated exploration continues its AR(1) state
+                alg.actor.distribution.noise = noise.clone().to(self.cfg.train.device)
         if "torch_rng" in loaded:     # checkpoints from before it was saved resume with a freshly seeded generator
             torch.set_rng_state(loaded["torch_rng"].cpu())
         device = torch.device(self.cfg.train.device)
@@ -158,6 +181,7 @@ class RslTrainer:
             self._obs = env.get_observations()
             for alg in self.algs:
                 alg.train_mode()
+        self._schedule()          # before the rollout: rollout and update see the same std bound
         t0 = time.time()
         logs = []
         with torch.inference_mode():
@@ -182,14 +206,29 @@ class RslTrainer:
             if self.after_update is not None:
                 self.after_update(self)
         if logs:
-            self.last_log = {k: sum(d[k] for d in logs) / len(logs) for k in logs[-1]}
+            keys = dict.fromkeys(k for d in logs for k in d)      # some tags come only with some episodes
+            self.last_log = {k: sum(d[k] for d in logs if k in d) / sum(k in d for d in logs) for k in keys}
         self.last_log["steps_per_s"] = self.num_steps * env.num_envs / (collect + learn)
         for i, loss in enumerate(losses):
             suffix = f"_{env.core.agents[i]}" if len(losses) > 1 else ""
             self.last_log.update({f"Loss/{k}{suffix}": float(v) for k, v in loss.items()})
             self.last_log[f"Policy/mean_std{suffix}"] = float(self.algs[i].get_policy().output_std.detach().mean())
+        if self.cfg.train.entropy_coef_end is not None:
+            self.last_log["Policy/entropy_coef"] = float(self.algs[0].entropy_coef)
+        if self.cfg.train.std_cap_end is not None:
+            self.last_log["Policy/std_cap"] = float(self.algs[0].actor.distribution.std_range[1])
         self._write(logs)
         return self.last_log
+
+    def _schedule(self) -> None:
+        """train.entropy_coef_end and train.std_cap_end: linear in the progress of the run or stage."""
+        t = self.cfg.train
+        p = min(max(float(self.progress), 0.0), 1.0)
+        for alg in self.algs:
+            if t.entropy_coef_end is not None:
+                alg.entropy_coef = t.entropy_coef + (t.entropy_coef_end - t.entropy_coef) * p
+            if t.std_cap_end is not None:   # rsl-rl's Gaussian clamps its std to std_range in every forward pass
+                alg.actor.distribution.std_range[1] = t.init_std + (t.std_cap_end - t.init_std) * p
 
     def _write(self, logs: list) -> None:
         if self.run is None:

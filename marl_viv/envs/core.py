@@ -24,11 +24,13 @@ one shared team reward in the multi-agent case.
 Episodes: ``env.episode_steps`` steps (256 = 25.6 s), ended by truncation; ``terminated`` only for a safety abort
 (|Y/D| > ``env.safety_limit``), which costs the rest of the episode at the limit (``reward.abort_penalty``):
 otherwise, with negative rewards, driving a cylinder past the limit would be a way to end an episode cheaply. At episode end the plant follows ``env.reset_plant``: ``never`` (runs on, as the
-rig), ``uncontrolled`` (developed uncontrolled state) or ``randomised`` (a pre-warmed randomised parameter set).
+rig), ``uncontrolled`` (developed uncontrolled state) or ``randomised`` (a pre-warmed randomised parameter set); with
+``never``, ``env.uncontrolled_fraction`` of the batch restarts from the developed uncontrolled state each episode.
 
 Metrics, per finished episode and cylinder: RMS(Y/D), Delta = 1 - RMS / RMS_baseline (the uncontrolled RMS of the
 same parameters, from the plant's reset bank), mean and dominant frequency of each motor's rpm (FFT), phase lag of
-the downstream motor behind the upstream one (Hilbert transform), fraction of saturated commands.
+the downstream motor behind the upstream one (Hilbert transform), fraction of saturated commands, and whether the
+episode began from a reset of the plant (``restarted``) or ran on from the previous one.
 """
 
 from __future__ import annotations
@@ -112,6 +114,10 @@ class TandemCore:
         self.baseline = torch.ones(n, 2, dtype=self.dtype, device=self.device)
         self._pool = None
         self._started = False
+        # env.uncontrolled_fraction: these envs restart from the developed uncontrolled state at every episode end
+        n_unc = int(round(env.uncontrolled_fraction * n)) if env.reset_plant == "never" else 0
+        self.uncontrolled_envs = torch.arange(n, device=self.device) < n_unc
+        self.ep_restarted = torch.ones(n, dtype=torch.bool, device=self.device)   # episode began from a reset
         self.last_action = torch.zeros(n, 2, dtype=self.dtype, device=self.device)
 
     # ---------------------------------------------------------------------------------------------- dimensions
@@ -168,6 +174,7 @@ class TandemCore:
             out = self.plant.step(zeros)
             self._push(out.y_over_d, zeros)
         self._clear_episode(ids)
+        self.ep_restarted[:] = True
         return self.observation()
 
     def reset_envs(self, done: torch.Tensor) -> None:
@@ -176,15 +183,18 @@ class TandemCore:
         if ids.numel() == 0:
             return
         policy = self.cfg.env.reset_plant
-        if policy != "never":
+        fresh = (done if policy != "never" else done & self.uncontrolled_envs).nonzero().flatten()
+        if fresh.numel():
             if policy == "randomised":
-                self._randomise(ids)
-            out = self.plant.reset(ids)
-            self._refresh_baseline(ids)
-            self.hist[ids, 0:2] = out.y_over_d[ids].to(self.dtype)[:, :, None]      # constant history
-            self.hist[ids, 2:4] = 0.0
-            self.ywin[ids] = out.y_over_d[ids].to(self.dtype)[:, None, :]
+                self._randomise(fresh)
+            out = self.plant.reset(fresh)
+            self._refresh_baseline(fresh)
+            self.hist[fresh, 0:2] = out.y_over_d[fresh].to(self.dtype)[:, :, None]      # constant history
+            self.hist[fresh, 2:4] = 0.0
+            self.ywin[fresh] = out.y_over_d[fresh].to(self.dtype)[:, None, :]
         self._clear_episode(ids)
+        self.ep_restarted[ids] = False
+        self.ep_restarted[fresh] = True
 
     def _clear_episode(self, ids: torch.Tensor) -> None:
         self.ep_len[ids] = 0
@@ -276,7 +286,8 @@ class TandemCore:
         return CoreStep(self.observation(), r, terminated, truncated, episode)
 
     # ---------------------------------------------------------------------------------------------- checkpoints
-    _STATE = ("hist", "ywin", "ep_len", "ep_y", "ep_rpm", "ep_sat", "ep_reward", "baseline", "last_action")
+    _STATE = ("hist", "ywin", "ep_len", "ep_y", "ep_rpm", "ep_sat", "ep_reward", "baseline", "last_action",
+              "ep_restarted")
 
     def state_dict(self) -> dict:
         """The core's and its plant's state: a resumed run continues exactly where it stopped."""
@@ -288,7 +299,8 @@ class TandemCore:
     def load_state_dict(self, d: dict) -> None:
         self.plant.load_state_dict(d["plant"])
         for k in self._STATE:
-            setattr(self, k, d[k].clone().to(self.device))
+            if k in d:                     # checkpoints from before ep_restarted keep the fresh core's value
+                setattr(self, k, d[k].clone().to(self.device))
         self._started = bool(d["started"])
 
     # ---------------------------------------------------------------------------------------------- metrics
@@ -305,6 +317,7 @@ class TandemCore:
             "env_ids": ids, "length": length, "reward": self.ep_reward[ids], "rms": rms,
             "delta": 1.0 - rms / self.baseline[ids], "mean_rpm": mean_rpm, "dominant_freq_hz": freq,
             "phase_deg": phase, "saturated": self.ep_sat[ids] / length[:, None],
+            "restarted": self.ep_restarted[ids],
         }
 
 

@@ -17,7 +17,8 @@ from marl_viv.envs.core import TandemCore
 
 
 def episode_log(episode: dict, agents=None) -> dict[str, float]:
-    """Scalar means of finished-episode metrics under stable TensorBoard tags ``VIV/<metric>[_<cylinder>]``."""
+    """Scalar means of finished-episode metrics under stable TensorBoard tags ``VIV/<metric>[_<cylinder>]``; with
+    some envs restarting each episode, ``VIV/steady_delta_<cylinder>`` averages only those that ran on."""
     if not episode:
         return {}
     log = {"VIV/reward": episode["reward"].mean(), "VIV/phase_deg": episode["phase_deg"].mean()}
@@ -27,6 +28,10 @@ def episode_log(episode: dict, agents=None) -> dict[str, float]:
         log[f"VIV/mean_rpm_{cyl}"] = episode["mean_rpm"][:, j].mean()
         log[f"VIV/freq_hz_{cyl}"] = episode["dominant_freq_hz"][:, j].mean()
         log[f"VIV/saturated_{cyl}"] = episode["saturated"][:, j].mean()
+    steady = ~episode["restarted"]
+    if bool(steady.any()) and not bool(steady.all()):   # some envs restart (env.uncontrolled_fraction): the others
+        for j, cyl in enumerate(("upstream", "downstream")):   # are in steady state, like a deployment's tail
+            log[f"VIV/steady_delta_{cyl}"] = episode["delta"][steady, j].mean()
     return {k: float(v) for k, v in log.items()}
 
 

@@ -159,8 +159,13 @@ def load(name: str, fn: Callable, example: Sequence[torch.Tensor], batch_dims: S
                 except Exception:          # a damaged package (e.g. a full disk once): build it again
                     path.unlink()
             if runner is None:
+                from marl_viv.progress import announce
+
                 how = "compiled"
+                announce(f"compiling the plant's '{name}' graph ahead of time for this machine, dtype and torch "
+                         f"version (once: it is cached in {cache_dir()}; about 15 s to 2 min) ...")
                 _build(name, fn, example, batch_dims, constants, path)
+                announce(f"'{name}' graph compiled in {time.perf_counter() - t0:.0f} s")
                 runner = torch._inductor.aoti_load_package(str(path))
     except OSError as exc:
         raise MarlVivError(f"The compiled-graph cache {cache_dir()} is not usable ({exc.strerror or exc}). Set "

@@ -223,6 +223,12 @@ def load():
         return _EXT[key]
     build = aot.cache_dir().parent / "simd" / key
     t0 = time.perf_counter()
+    fresh = not (build / f"{key}.so").exists()
+    if fresh:
+        from marl_viv.progress import announce
+
+        announce(f"building the plant's AVX-512 control-step kernel for this machine and torch {torch.__version__} "
+                 f"(once: it is cached in {build}; about 25 s to 1 min) ...")
     try:
         build.mkdir(parents=True, exist_ok=True)
         ext = load_inline(key, cpp_sources=src, functions=["step"], build_directory=str(build),
@@ -234,5 +240,9 @@ def load():
             f"{(str(exc).splitlines() or [''])[0][:300]}). Set plant.kernel=package to use the compiled graphs "
             f"instead (or plant.compile=false for eager torch); the kernel needs gcc and glibc's libmvec.") from exc
     EVENTS.append((key, time.perf_counter() - t0))
+    if fresh:
+        from marl_viv.progress import announce
+
+        announce(f"kernel built in {time.perf_counter() - t0:.0f} s")
     _EXT[key] = ext
     return ext

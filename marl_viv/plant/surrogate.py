@@ -193,11 +193,7 @@ class SurrogatePlant:
         self.p = torch.empty(dyn.NUM_PARAMS, num_envs, dtype=self.dtype, device=self.device)
         for i, name in enumerate(dyn.PHYSICAL_FIELDS):
             self.p[i] = float(getattr(cfg, name))
-        self._simd = _simd_kernel(cfg, self.dtype, self.device)
-        args = (cfg.compile, self.dtype, self.device, _chunk(self.substeps), self.dt_sub)
-        # with the kernel, the chunk graph is only loaded if something asks for it (benchmarks, tests)
-        self._fn = _step_function(*args) if self._simd is None else _lazy(_step_function, *args)
-        self._sensor_fn = _sensor_function(cfg.compile, self.dtype, self.device)
+        self._build_functions()
         self.x = torch.zeros(dyn.NUM_STATE, num_envs, dtype=self.dtype, device=self.device)
         self.buf = torch.zeros(dyn.NUM_DELAYED, 1, num_envs, dtype=self.dtype, device=self.device)
         self.head = 0
@@ -207,12 +203,42 @@ class SurrogatePlant:
         self.reset_count = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self.clip_count = torch.zeros(num_envs, 2, dtype=torch.int64, device=self.device)
         self.time_s = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
-        self._bank = _BANKS.setdefault(
-            (str(self.device), cfg.dtype, cfg.substeps, cfg.dt_s, cfg.warmup_s, cfg.bank_extra_s, cfg.bank_snapshots),
-            {})
+        self._bank = _BANKS.setdefault(self._bank_key(), {})
         self._k = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self.set_params(**dict(per_env or {}))
         self.reset(mode="initial")
+
+    def _build_functions(self) -> None:
+        """The compiled step and sensor functions (loaded from the per-machine cache, built there once)."""
+        cfg = self.cfg
+        self._simd = _simd_kernel(cfg, self.dtype, self.device)
+        args = (cfg.compile, self.dtype, self.device, _chunk(self.substeps), self.dt_sub)
+        # with the kernel, the chunk graph is only loaded if something asks for it (benchmarks, tests)
+        self._fn = _step_function(*args) if self._simd is None else _lazy(_step_function, *args)
+        self._sensor_fn = _sensor_function(cfg.compile, self.dtype, self.device)
+
+    def _bank_key(self) -> tuple:
+        cfg = self.cfg
+        return (str(self.device), cfg.dtype, cfg.substeps, cfg.dt_s, cfg.warmup_s, cfg.bank_extra_s,
+                cfg.bank_snapshots)
+
+    # ------------------------------------------------------------------------------------------------ pickling
+    _NOT_PICKLED = ("_simd", "_fn", "_sensor_fn", "_bank")
+
+    def __getstate__(self) -> dict:
+        """Everything but the compiled functions (modules and C++ handles), which a copy loads again from the
+        cache; the reset bank travels with it, so a copy in another process resets without a new warm-up."""
+        d = {k: v for k, v in self.__dict__.items() if k not in self._NOT_PICKLED}
+        d["_bank_entries"] = dict(self._bank)
+        return d
+
+    def __setstate__(self, d: dict) -> None:
+        bank = d.pop("_bank_entries")
+        self.__dict__.update(d)
+        self._build_functions()
+        self._bank = _BANKS.setdefault(self._bank_key(), {})
+        for key, entry in bank.items():
+            self._bank.setdefault(key, entry)
 
     # ------------------------------------------------------------------------------------------------ parameters
     def params(self, name: str) -> torch.Tensor:

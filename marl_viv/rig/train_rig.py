@@ -182,6 +182,7 @@ def _train_rsl(cfg, run, core, plant, ck, stop, status, t0):
     tr.after_update = lambda t: _checkpoint(t, run, plant, ".pt")
     total, start = cfg.train.iterations, tr.iteration
     while tr.iteration < total and stop.signum is None:
+        tr.progress = tr.iteration / total
         tr.iterate()
         if status is not None:
             print(status(tr.iteration, total, tr, t0, start), flush=True)

@@ -1,0 +1,324 @@
+"""``python -m marl_viv.baseline --config NAME``: what a classical engineer gets without learning.
+
+Searches two families of control laws on the batched surrogate, for any config or the last stage of a curriculum,
+and reports the best law of each with Delta_u, Delta_d and the reward-weighted score ``w_u Delta_u + w_d Delta_d``
+(the config's reward weights), plus the search's cost (simulated env-steps, wall time).
+
+**Open-loop periodic laws** (``open_loop``), per actuated motor i::
+
+    a_i(t) = clip(b_i + A_i w(2 pi f_i t - phi_i) + B_i w(2 pi g_i t - psi_i), -1, 1)
+
+with ``w = sin`` or ``w = sign(sin)`` (square, bang-bang), sampled at the 10 Hz control instants. ``phi_0 = 0``; with
+two motors ``phi_1`` is the lag of the downstream motor behind the upstream one. A grid over (bias, amplitude,
+frequency[, lag]) with one harmonic comes first; CMA-ES (the ``cma`` package) then refines the full vector from the
+best grid points, each generation one batch of plants.
+
+**Delayed displacement feedback** (``feedback``), per actuated motor::
+
+    a_i(t) = clip(b_i + k_ui Y_u(t - d_ui)/D + k_di Y_d(t - d_di)/D, -1, 1)
+
+on the measured displacements, with integer delays ``d`` in control steps within the observation history
+(``obs.history``): a law a PPO actor with that observation can represent. Tuned by CMA-ES.
+
+**Protocol** (the deployment's, :func:`marl_viv.evaluate.deploy`): ``train.eval_steps`` (1000) steps from the
+developed uncontrolled state; Delta_i = 1 - RMS(Y_i/D, last 40 s) / RMS_uncontrolled. The search scores candidates
+in batches (env k of a batch starts from its own developed state); the best law of each family is then re-run by
+``deploy`` itself, from the same start as every trained policy's deployment, and that is the figure reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from marl_viv.cli import cpu_threads, run_cli
+from marl_viv.config import Cfg, load_config
+from marl_viv.envs.core import TandemCore
+from marl_viv.errors import ConfigError
+
+TAIL_S = 40.0
+FREQ_RANGE_HZ = (0.05, 4.5)       # below Nyquist (5 Hz) at the 10 Hz control rate
+WAVES = ("sine", "square")
+
+
+# ------------------------------------------------------------------------------------------------------- laws
+@dataclass
+class OpenLoopFamily:
+    """Per motor (bias, amp, freq, phase, amp2, freq2, phase2); phase of motor 0's first harmonic fixed at 0.
+
+    Vectors are in natural units: bias and amplitudes in PWM units, frequencies in Hz, phases in degrees.
+    """
+
+    motors: int
+    wave: str = "sine"
+    name: str = "open_loop"
+    per_motor = ("bias", "amp", "freq_hz", "phase_deg", "amp2", "freq2_hz", "phase2_deg")
+
+    def labels(self) -> list[str]:
+        return [f"{k}_{m}" for m in range(self.motors) for k in self.per_motor]
+
+    def bounds(self, history: int) -> tuple[np.ndarray, np.ndarray]:
+        lo = [-1.0, 0.0, FREQ_RANGE_HZ[0], 0.0, 0.0, FREQ_RANGE_HZ[0], 0.0] * self.motors
+        hi = [1.0, 1.5, FREQ_RANGE_HZ[1], 360.0, 1.0, FREQ_RANGE_HZ[1], 360.0] * self.motors
+        return np.array(lo), np.array(hi)
+
+    def actions(self, theta: torch.Tensor, k: int, core: TandemCore) -> torch.Tensor:
+        """Commands at control step ``k`` for a batch of laws ``theta`` (M, 7 motors) -> (M, motors)."""
+        t = k * core.plant.control_dt
+        th = theta.view(theta.shape[0], self.motors, 7)
+        w = torch.sin if self.wave == "sine" else (lambda x: torch.sign(torch.sin(x)))
+        ph1 = 2 * math.pi * th[..., 2] * t - torch.deg2rad(th[..., 3])
+        ph2 = 2 * math.pi * th[..., 5] * t - torch.deg2rad(th[..., 6])
+        a = th[..., 0] + th[..., 1] * w(ph1) + th[..., 4] * w(ph2)
+        return a.clamp(-1.0, 1.0)
+
+    def describe(self, theta: np.ndarray) -> str:
+        th = np.asarray(theta).reshape(self.motors, 7)
+        parts = []
+        for m, (b, a, f, ph, a2, f2, ph2) in enumerate(th):
+            s = f"a_{m} = {b:+.2f} {a:+.2f} {self.wave}(2pi {f:.3f} Hz t" + (f" - {ph:.0f} deg)" if m else ")")
+            if a2 >= 0.02:
+                s += f" {a2:+.2f} {self.wave}(2pi {f2:.3f} Hz t - {ph2:.0f} deg)"
+            parts.append(s + ", clipped to [-1, 1]")
+        return "; ".join(parts)
+
+    def grid(self, history: int) -> np.ndarray:
+        """One-harmonic grid: bias x amplitude x frequency (x lag of motor 1 when both act)."""
+        biases = np.linspace(-1.0, 1.0, 11)
+        amps = np.array([0.25, 0.5, 0.75, 1.0])
+        freqs = np.array([0.2, 0.35, 0.5, 0.7, 1.0, 1.6, 2.0, 2.27, 2.5, 3.0])
+        lags = np.array([0.0, 90.0, 180.0, 270.0])
+        rows = []
+        if self.motors == 1:
+            for b in biases:
+                for a in amps:
+                    for f in freqs:
+                        rows.append([b, a, f, 0.0, 0.0, 1.0, 0.0])
+        else:   # the same frequency on both motors, zero bias on the downstream one
+            for b in biases[::2]:
+                for a in amps:
+                    for f in freqs:
+                        for lag in lags:
+                            rows.append([b, a, f, 0.0, 0.0, 1.0, 0.0, 0.0, a, f, lag, 0.0, 1.0, 0.0])
+        return np.array(rows)
+
+
+@dataclass
+class FeedbackFamily:
+    """Per motor (bias, gain on Y_u, delay of Y_u, gain on Y_d, delay of Y_d); delays in control steps."""
+
+    motors: int
+    name: str = "feedback"
+    per_motor = ("bias", "k_u", "d_u_steps", "k_d", "d_d_steps")
+
+    def labels(self) -> list[str]:
+        return [f"{k}_{m}" for m in range(self.motors) for k in self.per_motor]
+
+    def bounds(self, history: int) -> tuple[np.ndarray, np.ndarray]:
+        lo = [-1.0, -20.0, 0.0, -20.0, 0.0] * self.motors
+        hi = [1.0, 20.0, history - 1.0, 20.0, history - 1.0] * self.motors
+        return np.array(lo), np.array(hi)
+
+    def actions(self, theta: torch.Tensor, k: int, core: TandemCore) -> torch.Tensor:
+        th = theta.view(theta.shape[0], self.motors, 5)
+        t = core.history
+        rows = torch.arange(theta.shape[0])[:, None]
+        # core.hist[:, c, t - 1 - d] is channel c (0: Y_u, 1: Y_d) d steps ago
+        du = (t - 1 - th[..., 2].round().long()).clamp(0, t - 1)
+        dd = (t - 1 - th[..., 4].round().long()).clamp(0, t - 1)
+        yu = core.hist[:, 0].to(theta.dtype)[rows, du]
+        yd = core.hist[:, 1].to(theta.dtype)[rows, dd]
+        return (th[..., 0] + th[..., 1] * yu + th[..., 3] * yd).clamp(-1.0, 1.0)
+
+    def describe(self, theta: np.ndarray) -> str:
+        th = np.asarray(theta).reshape(self.motors, 5)
+        return "; ".join(f"a_{m} = {b:+.2f} {ku:+.2f} Y_u(t - {round(du)} steps)/D {kd:+.2f} Y_d(t - {round(dd)} "
+                         f"steps)/D, clipped" for m, (b, ku, du, kd, dd) in enumerate(th))
+
+    def grid(self, history: int) -> np.ndarray:
+        """64 random laws in the bounds (the CMA-ES starts from the best)."""
+        rng = np.random.default_rng(0)
+        lo, hi = self.bounds(history)
+        return lo + (hi - lo) * rng.random((64, lo.size))
+
+
+# ------------------------------------------------------------------------------------------------------- simulation
+def _eval_cfg(cfg: Cfg, num_envs: int, steps: int, seed: int) -> Cfg:
+    ecfg = copy.deepcopy(cfg)
+    ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.reset_plant = num_envs, steps + 1, "never"
+    ecfg.env.device = "cpu"
+    ecfg.seed = seed
+    return ecfg
+
+
+def simulate(cfg: Cfg, family, thetas: np.ndarray, steps: int, seed: int = 0) -> np.ndarray:
+    """Delta (M, 2) of M laws, one env each, run together in one batch from developed uncontrolled states.
+
+    Args:
+        cfg: the task; family: OpenLoopFamily or FeedbackFamily; thetas: (M, n_params) in natural units.
+        steps: control steps (the tail of 40 s is scored); seed: env k of the batch is seeded seed + k.
+    """
+    m = thetas.shape[0]
+    core = TandemCore(_eval_cfg(cfg, m, steps, seed))
+    core.reset(seed=seed)
+    theta = torch.as_tensor(thetas, dtype=torch.float64)
+    tail = min(steps, int(round(TAIL_S / core.plant.control_dt)))
+    sq = torch.zeros(m, 2, dtype=torch.float64)
+    alive = torch.ones(m, dtype=torch.bool)
+    for k in range(steps):
+        res = core.step(family.actions(theta, k, core).to(core.dtype))
+        alive &= ~res.terminated
+        if k >= steps - tail:
+            sq += core.ywin[:, -1].double().pow(2)
+    delta = 1.0 - (sq / tail).sqrt() / core.baseline.double()
+    delta[~alive] = -10.0            # a law that trips the safety limit is out
+    return delta.numpy()
+
+
+def score_of(delta: np.ndarray, cfg: Cfg) -> np.ndarray:
+    """Reward-weighted score w_u Delta_u + w_d Delta_d, normalised by w_u + w_d [%]. Shape (M,)."""
+    w = np.array([cfg.reward.w_u, cfg.reward.w_d])
+    return 100.0 * (delta @ w) / max(w.sum(), 1e-12)
+
+
+def deploy_law(cfg: Cfg, family, theta: np.ndarray, seed: int = 12345) -> dict:
+    """The law run by the deployment protocol itself (marl_viv.evaluate.deploy, one env from the same start)."""
+    from marl_viv.evaluate import deploy
+
+    th = torch.as_tensor(np.asarray(theta)[None], dtype=torch.float64)
+    k = [0]
+
+    def act(core):
+        a = family.actions(th, k[0], core)
+        k[0] += 1
+        return a.to(core.dtype)
+    res = deploy(cfg, act, cfg.train.eval_steps, seed)
+    return {key: v for key, v in res.items() if not key.startswith("_")}
+
+
+# ------------------------------------------------------------------------------------------------------- search
+def search(cfg: Cfg, family, generations: int = 25, popsize: int = 24, starts: int = 2, steps: int | None = None,
+           seed: int = 0, finalists: int = 8, repeats: int = 4, log=print) -> dict:
+    """Grid, then CMA-ES from the ``starts`` best grid points; then the ``finalists`` best laws seen are re-scored
+    from ``repeats`` fresh developed starts each and the best mean wins (one noisy score picks lucky laws).
+
+    Returns:
+        the winning law ``theta`` (natural units), its mean re-scored score, and the search's cost.
+    """
+    import cma
+
+    steps = steps or cfg.train.eval_steps
+    t0, env_steps = time.time(), 0
+    lo, hi = family.bounds(cfg.obs.history)
+    span = hi - lo
+    seen_th, seen_s = [], []
+
+    def run(th: np.ndarray, batch_seed: int) -> np.ndarray:
+        nonlocal env_steps
+        s = score_of(simulate(cfg, family, th, steps, batch_seed), cfg)
+        env_steps += th.shape[0] * steps
+        seen_th.append(th)
+        seen_s.append(s)
+        return s
+
+    grid = family.grid(cfg.obs.history)
+    s = run(grid, seed)
+    order = np.argsort(-s)
+    label = f"{family.name}" + (f"/{family.wave}" if hasattr(family, "wave") else "")
+    log(f"  {label}: grid of {grid.shape[0]} laws, best score {s[order[0]]:.1f}")
+    for start in order[:starts]:
+        es = cma.CMAEvolutionStrategy((grid[start] - lo) / span, 0.15,      # CMA-ES in the unit box
+                                      {"bounds": [0, 1], "popsize": popsize, "seed": seed + 1 + int(start),
+                                       "verbose": -9})
+        for g in range(generations):
+            xs = np.array(es.ask())
+            es.tell(list(xs), list(-run(lo + xs * span, seed + 1000 * (g + 1) + int(start))))
+        log(f"  {label}: CMA-ES from grid law {int(start)}: best score seen {np.concatenate(seen_s).max():.1f}")
+    all_th, all_s = np.concatenate(seen_th), np.concatenate(seen_s)
+    top = all_th[np.argsort(-all_s)[:finalists]]
+    again = score_of(simulate(cfg, family, np.repeat(top, repeats, axis=0), steps, seed + 7), cfg)
+    env_steps += top.shape[0] * repeats * steps
+    mean = again.reshape(top.shape[0], repeats).mean(1)
+    i = int(np.argmax(mean))
+    log(f"  {label}: {top.shape[0]} finalists re-scored from {repeats} starts each: best mean {mean[i]:.1f}")
+    return {"family": family, "theta": top[i], "search_score": float(mean[i]), "env_steps": env_steps,
+            "wall_s": time.time() - t0}
+
+
+def best_laws(cfg: Cfg, budget: str = "full", seed: int = 0, log=print) -> list[dict]:
+    """Search both families; every best law re-run by the deployment protocol. Sorted by deployed score."""
+    motors = 2 if cfg.env.actuation == "fully_actuated" else 1
+    gens, pop, starts = {"full": (25, 24, 2), "quick": (6, 12, 1)}[budget]
+    found = []
+    for fam in [OpenLoopFamily(motors, w) for w in WAVES] + [FeedbackFamily(motors)]:
+        found.append(search(cfg, fam, gens, pop, starts, seed=seed, log=log))
+    out = []
+    for f in found:
+        dep = deploy_law(cfg, f["family"], f["theta"])
+        delta = np.array([dep["delta_u"], dep["delta_d"]])
+        out.append({"family": f["family"].name, "wave": getattr(f["family"], "wave", None),
+                    "law": f["family"].describe(f["theta"]),
+                    "params": dict(zip(f["family"].labels(), np.round(f["theta"], 4).tolist())),
+                    "delta_u": float(delta[0]), "delta_d": float(delta[1]),
+                    "score": float(score_of(delta[None], cfg)[0]), "search_score": f["search_score"],
+                    "dominant_freq_hz": dep["dominant_freq_hz"], "mean_rpm": dep["mean_rpm"],
+                    "saturated": dep["saturated"], "env_steps": f["env_steps"], "wall_s": round(f["wall_s"], 2)})
+    return sorted(out, key=lambda r: -r["score"])
+
+
+# ------------------------------------------------------------------------------------------------------- CLI
+def resolve_task(name: str, overrides=()) -> tuple[Cfg, str]:
+    """A config file of configs/ or, failing that, the last stage of a curriculum of curricula/."""
+    from marl_viv import curriculum
+    from marl_viv.config import resolve_config_path
+
+    try:
+        resolve_config_path(name)
+        return load_config(files=[name], overrides=list(overrides)), f"config {name}"
+    except ConfigError as err:
+        if name not in curriculum.available():
+            raise ConfigError(f"--config {name!r}: {err} Curricula (their last stage is searched): "
+                              f"{', '.join(curriculum.available())}.") from None
+    cur = curriculum.load(name)
+    cfg = curriculum.stage_configs(cur, cur.algo, list(overrides))[-1]
+    return cfg, f"curriculum {name}, stage {cur.stages[-1].name}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m marl_viv.baseline", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", required=True, help="a file of configs/ or a curriculum of curricula/ (last stage)")
+    ap.add_argument("--budget", choices=("full", "quick"), default="full",
+                    help="full: 25 CMA-ES generations of 24 from the 2 best grid laws per family; quick: 6 x 12 from 1")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the search (the deployment start is fixed)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("overrides", nargs="*", help="KEY=VALUE config overrides")
+    args = ap.parse_args(argv)
+    cpu_threads()
+    cfg, what = resolve_task(args.config, args.overrides)
+    t0 = time.time()
+    log = (lambda *a: None) if args.json else print
+    log(f"searching control laws for {what} (w_u = {cfg.reward.w_u}, w_d = {cfg.reward.w_d})")
+    laws = best_laws(cfg, args.budget, args.seed, log=log)
+    out = {"config": args.config, "task": what, "w_u": cfg.reward.w_u, "w_d": cfg.reward.w_d,
+           "best": laws[0], "laws": laws, "env_steps": int(sum(r["env_steps"] for r in laws)),
+           "wall_s": round(time.time() - t0, 2)}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"{'family':<18} {'Delta_u':>8} {'Delta_d':>8} {'score':>6}  law")
+    for r in laws:
+        fam = r["family"] + (f"/{r['wave']}" if r["wave"] else "")
+        print(f"{fam:<18} {100 * r['delta_u']:7.1f}% {100 * r['delta_d']:7.1f}% {r['score']:6.1f}  {r['law']}")
+    print(f"search: {out['env_steps']:,} env-steps in {out['wall_s']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -1,0 +1,132 @@
+"""``python -m marl_viv.bench underactuated``: does learning reach what the best classical law reaches?
+
+For each case and seed it runs the shipped command as a user would (a subprocess of ``python -m marl_viv.train``):
+
+- ``main``: ``--curriculum staggered_2stage --seed S`` (the Quick start job: staggered, underactuated);
+- ``inline``: ``--curriculum inline_asym --seed S`` (the shipped one-stage recipe for the inline asymmetric config
+  ``underactuated_inline_asym``: inline, underactuated, weights 0.2 / 0.8);
+
+then reads the run's deterministic deployment (``eval.json``) and its last training episodes (``summary.json``:
+``train_delta_*`` over the episodes that ran on from the previous one, the steady state a deployment's last 40 s
+measures, where some envs restart from the uncontrolled state; ``train_all_delta_*`` over all of them),
+and sets the deployment's score ``w_u Delta_u + w_d Delta_d`` (the final reward weights) beside the score of the
+best law that :mod:`marl_viv.baseline` finds for the same task (searched once per case, deployed by the same
+protocol). A seed passes when its score is at least ``--ratio`` (0.95) of the baseline's and Delta_d >= 0.85. A
+(case, seed) whose run in ``--out`` finished is reused (the same command repeats a run exactly), so an interrupted
+bench goes on where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+
+from marl_viv.errors import ConfigError
+
+CASES = {
+    "main": {"args": ["--curriculum", "staggered_2stage"], "task": "staggered_2stage"},
+    "inline": {"args": ["--curriculum", "inline_asym"], "task": "inline_asym"},
+}
+DELTA_D_MIN = 0.85
+
+
+def baseline_score(task: str, out: Path, budget: str = "full", overrides=()) -> dict:
+    """The best law of marl_viv.baseline for ``task`` with the trainings' ``overrides`` (cached in
+    ``out/baseline-<task>.json``)."""
+    from marl_viv import baseline
+
+    path = out / f"baseline-{task}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    cfg, _ = baseline.resolve_task(task, overrides)
+    t0 = time.time()
+    laws = baseline.best_laws(cfg, budget, log=lambda *a: None)
+    res = {"task": task, "best": laws[0], "laws": laws, "wall_s": round(time.time() - t0, 2)}
+    path.write_text(json.dumps(res, indent=2))
+    return res
+
+
+def train_one(case: str, seed: int, out: Path, extra=()) -> dict:
+    """Run one case's command for one seed; its deployment and last training episodes."""
+    run = out / f"{case}-s{seed}"
+    cmd = [sys.executable, "-m", "marl_viv.train", *CASES[case]["args"], "--seed", str(seed), "--run-dir", str(run),
+           *extra]
+    done = run / "summary.json"
+    if done.exists() and "eval" in json.loads(done.read_text()):     # finished before (an interrupted bench):
+        summary = json.loads(done.read_text())                        # a run repeats itself, so it is reused
+        wall = None
+    else:
+        if run.exists():                  # a run killed half-way: start it again from nothing
+            import shutil
+
+            shutil.rmtree(run)
+        env = dict(os.environ, OMP_NUM_THREADS="1")
+        t0 = time.time()
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        wall = time.time() - t0
+        (out / f"{case}-s{seed}.log").write_text(res.stdout + res.stderr)
+        if res.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed ({res.returncode}): {res.stderr[-1500:]}")
+        summary = json.loads(done.read_text())
+    ev, last = summary["eval"], summary.get("last_log", {})
+    # the last training episodes that ran on from the one before (steady state, like the deployment's last 40 s);
+    # where none restart, every episode
+    steady = "VIV/steady_delta_upstream" in last
+    tag = "VIV/steady_delta_" if steady else "VIV/delta_"
+    return {"case": case, "seed": seed, "delta_u": ev["delta_u"], "delta_d": ev["delta_d"],
+            "train_delta_u": last.get(tag + "upstream"), "train_delta_d": last.get(tag + "downstream"),
+            "train_all_delta_u": last.get("VIV/delta_upstream"), "train_all_delta_d": last.get("VIV/delta_downstream"),
+            "dominant_freq_hz": ev["dominant_freq_hz"][0], "mean_rpm": ev["mean_rpm"][0],
+            "saturated": ev["saturated"][0], "wall_s": round(float(summary["wall_s"]), 1),
+            "command_s": None if wall is None else round(wall, 1), "env_steps": int(summary["env_steps"]),
+            "command": " ".join(["python", "-m", "marl_viv.train", *cmd[3:]])}
+
+
+def run(cases: list[str], seeds: list[int], out: Path, jobs: int = 1, ratio: float = 0.95, budget: str = "full",
+        extra=(), log=print) -> dict:
+    """Every (case, seed), ``jobs`` at a time; scores against each case's baseline; the passes per case."""
+    from marl_viv import baseline
+
+    out.mkdir(parents=True, exist_ok=True)
+    base = {}
+    for case in cases:
+        base[case] = baseline_score(CASES[case]["task"], out, budget, extra)
+        b = base[case]["best"]
+        log(f"{case}: best classical law scores {b['score']:.1f} ({b['law']})")
+    todo = [(c, s) for s in seeds for c in cases]
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(train_one, c, s, out, extra) for c, s in todo]
+        for f in as_completed(futures):
+            r = f.result()
+            log(f"finished {r['case']} seed {r['seed']} ({r['wall_s']:.0f} s of training)")
+        results = [f.result() for f in futures]
+    for r in results:
+        cfg, _ = baseline.resolve_task(CASES[r["case"]]["task"], extra)
+        w_u, w_d = cfg.reward.w_u, cfg.reward.w_d
+        r["score"] = round(100 * (w_u * r["delta_u"] + w_d * r["delta_d"]) / (w_u + w_d), 2)
+        r["baseline_score"] = round(base[r["case"]]["best"]["score"], 2)
+        r["ratio"] = round(r["score"] / r["baseline_score"], 3)
+        r["passed"] = bool(r["ratio"] >= ratio and r["delta_d"] >= DELTA_D_MIN)
+        gaps = [abs(r[k] - r["train_" + k]) for k in ("delta_u", "delta_d") if r["train_" + k] is not None]
+        r["deploy_gap_pts"] = round(100 * max(gaps), 1) if gaps else None
+        log(f"{r['case']:6s} seed {r['seed']}: deployed {100 * r['delta_u']:5.1f} / {100 * r['delta_d']:5.1f} % "
+            f"(training {100 * (r['train_delta_u'] or float('nan')):5.1f} / "
+            f"{100 * (r['train_delta_d'] or float('nan')):5.1f} %), score {r['score']:5.1f} = {r['ratio']:.2f} x "
+            f"baseline, {r['dominant_freq_hz']:.2f} Hz, {r['env_steps']:,} env-steps, {r['wall_s']:.0f} s training")
+    passed = {c: sum(r["passed"] for r in results if r["case"] == c) for c in cases}
+    return {"results": results, "passed": passed, "seeds": seeds, "ratio": ratio, "delta_d_min": DELTA_D_MIN,
+            "baselines": {c: base[c]["best"] for c in cases}}
+
+
+def parse_cases(text: str) -> list[str]:
+    cases = [c for c in text.split(",") if c]
+    bad = [c for c in cases if c not in CASES]
+    if bad or not cases:
+        raise ConfigError(f"--cases {text!r}: unknown {bad or 'empty'}; choose from {', '.join(CASES)} "
+                          f"(comma-separated, e.g. main,inline).")
+    return cases
