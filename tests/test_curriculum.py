@@ -165,3 +165,24 @@ def test_a_bad_init_checkpoint_is_refused_before_any_file_is_written(tmp_path):
                   "--run-dir", str(tmp_path / "run")], tmp_path)
     assert res.returncode == 2 and "is not a marl_viv rsl-rl checkpoint" in res.stderr
     assert "Traceback" not in res.stderr and not (tmp_path / "run").exists()
+
+
+def test_a_stage_learning_rate_reaches_the_carried_optimizer(tmp_path):
+    """A stage that sets train.learning_rate trains at that rate, even though the optimizer state it carries was
+    saved at the previous stage's rate (Adam's state dict holds the rate; loading it used to win)."""
+    from marl_viv.curriculum_run import run_rsl
+
+    cur = curriculum.load(str(_yaml(tmp_path, s2_extra=", train.learning_rate: 0.0003", episodes=(1, 1))))
+    cfgs = curriculum.stage_configs(cur, "ppo")
+    rates = {}
+
+    def on_start(si, tr):
+        rates[si] = (tr.algs[0].learning_rate, [g["lr"] for g in tr.algs[0].optimizer.param_groups])
+
+    class NoStop:
+        signum = None
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    run_rsl(cur, cfgs, run, False, NoStop(), None, on_stage_start=on_start)
+    assert rates[0] == (1e-3, [1e-3]) and rates[1] == (3e-4, [3e-4])

@@ -153,6 +153,12 @@ class RslTrainer:
                     "iteration": False}
         for alg, saved in zip(self.algs, loaded["algs"]):
             alg.load(copy.deepcopy(saved), load_cfg, strict=True)
+            if self.cfg.train.lr_schedule == "fixed":
+                # the loaded optimizer state carries the learning rate it was saved with; a fixed schedule means
+                # this config's (a curriculum stage may set its own); an adaptive one goes on from where it was
+                alg.learning_rate = self.cfg.train.learning_rate
+                for group in alg.optimizer.param_groups:
+                    group["lr"] = self.cfg.train.learning_rate
 
     def restore_counters(self, loaded: dict) -> None:
         """Continue a checkpointed run exactly: counters, and the environment (plant, histories, episodes)."""
