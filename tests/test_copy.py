@@ -96,6 +96,19 @@ def test_sb3_subproc_vec_env_by_id_learns(start, tmp_path):
         assert obs.shape == (2, 60) and np.isfinite(obs).all()
     finally:
         venv.close()
+    # an env built here and sent to the workers (pickled with its compiled plant): they step it on from its state
+    import gymnasium as gym
+
+    here = gym.make("marl_viv/TandemVIV-v0", episode_steps=32)
+    here.reset(seed=11)
+    ref = copy.deepcopy(here)
+    sent = SubprocVecEnv([lambda e=here: e], start_method=start)
+    try:
+        a = np.full((1, 2), 0.5, dtype=np.float32)
+        obs, *_ = sent.step(a)
+        np.testing.assert_array_equal(obs[0], ref.step(a[0])[0])
+    finally:
+        sent.close()
 
 
 @pytest.mark.parametrize("start", ["fork", "spawn"])
