@@ -281,11 +281,11 @@ def test_squashed_mean_keeps_a_saturating_policy_inside_the_bounds():
         obs = observation_groups(tr.env.core)
         mean = actor(obs)                                   # the deterministic output, before the view's clip
         if squash:
-            assert bool((mean > -1).all()) and float(mean.max()) < -0.99
+            assert bool((mean > -1).all()) and float(mean.detach().max()) < -0.99
             mean.sum().backward()
             assert float(last.bias.grad.abs().sum()) > 0     # tanh'(-3) ~ 0.01: small, never zero
         else:
-            assert float(mean.max()) < -2.9                 # clipped to -1 for every sample: no signal left
+            assert float(mean.detach().max()) < -2.9        # clipped to -1 for every sample: no signal left
 
 
 def test_progress_plain_lines_quiet_and_terminal_bar(tmp_path):
