@@ -49,7 +49,7 @@ def test_shipped_curricula_load_and_validate():
         (0.25, 600, 0.0)
     steps = sum(st.advance.episodes * c.env.episode_steps * c.env.num_envs for st, c in zip(cur.stages, cfgs))
     assert steps == 200 * 256 * 64 + 85 * 600 * 64 <= 10_000_000
-    assert (cfgs[0].reward.w_u, cfgs[0].reward.w_d, cfgs[1].reward.w_u, cfgs[1].reward.w_d) == (0.0, 1.0, 0.2, 0.8)
+    assert (cfgs[0].reward.w_u, cfgs[0].reward.w_d, cfgs[1].reward.w_u, cfgs[1].reward.w_d) == (0.1, 0.9, 0.2, 0.8)
     assert all(c.env.arrangement == "staggered" and c.env.actuation == "underactuated" for c in cfgs)
     for name in names:
         curriculum.stage_configs(curriculum.load(name), "ppo")
