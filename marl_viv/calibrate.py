@@ -17,7 +17,7 @@ import torch
 from marl_viv.cli import cpu_threads, run_cli
 from marl_viv.config import load_config
 
-# The paper's uncontrolled targets (../shared/docs/paper-facts.md), for the plot: (U, A/D).
+# The paper's uncontrolled targets (Sababha & Daqaq; docs/model.md, Calibration), for the plot: (U, A/D).
 PAPER_UPSTREAM = [(5.5, 0.65), (7.0, 0.60)]
 PAPER_DOWNSTREAM = [(6.5, 0.70), (7.0, 0.70)]
 

@@ -8,7 +8,7 @@ with the closest valid key ("Did you mean ...").
 
 Layout of the root config (``Cfg``)::
 
-    plant.*    the surrogate plant (PlantCfg): physics constants of ../shared/docs/surrogate-model.md §2.8
+    plant.*    the surrogate plant (PlantCfg): physics constants of the model (docs/model.md)
     env.*      the task (EnvCfg): actuation, arrangement, episode length, plant reset policy, safety limit
     obs.*      observation history (ObsCfg)
     reward.*   reward weights and RMS window (RewardCfg)

@@ -1,4 +1,4 @@
-"""The surrogate held to the paper (../shared/docs/paper-facts.md) and to the spec's behaviour table (§3.3, §6).
+"""The surrogate held to the paper (docs/model.md, Calibration) and to its design's behaviour table (docs/model.md).
 
 Uncontrolled: quasi-static up-sweep U = 4..12. Still water: free decay gives back f_n and zeta. Open loop at U = 7:
 the control behaviours Q1-Q4, Q7, Q8 with the tolerances of surrogate-model.md §6 item 2.
