@@ -320,3 +320,11 @@ def test_progress_plain_lines_quiet_and_terminal_bar(tmp_path):
     text = out.decode(errors="replace")
     assert proc.returncode == 0 and "3/3" in text and "%|" in text and "Delta_u" in text   # tqdm's bar
     assert "[1/3]" not in text                               # no plain lines on a terminal
+
+
+def test_sb3_ppo_says_which_rsl_rl_options_it_ignores(tmp_path):
+    run, res = _train(tmp_path, "sb3", "train.episodes=1", "train.batch_size=32", "train.noise_tau_s=1.0",
+                      "train.squash_mean=true", "--no-eval", algo="sb3_ppo")
+    assert "sb3_ppo ignores train.noise_tau_s=1.0, train.squash_mean=true" in res.stderr
+    run, res = _train(tmp_path, "sb3b", "train.episodes=1", "train.batch_size=32", "--no-eval", algo="sb3_ppo")
+    assert "ignores" not in res.stderr

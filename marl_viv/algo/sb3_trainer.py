@@ -15,6 +15,19 @@ import torch
 from marl_viv.envs.sb3_env import TandemSB3VecEnv
 
 
+def rsl_only_options(cfg) -> list[str]:
+    """The set exploration options that only the rsl-rl trainers implement (``key=value`` texts)."""
+    t, out = cfg.train, []
+    if t.noise_tau_s > 0:
+        out.append(f"train.noise_tau_s={t.noise_tau_s}")
+    for key in ("entropy_coef_end", "std_cap_end"):
+        if getattr(t, key) is not None:
+            out.append(f"train.{key}={getattr(t, key)}")
+    if t.squash_mean:
+        out.append("train.squash_mean=true")
+    return out
+
+
 def make_model(cfg, env, tensorboard_log: str | None):
     """An SB3 PPO over the batched SB3 view with the config's hyperparameters."""
     from stable_baselines3 import PPO
@@ -75,6 +88,11 @@ class SB3Trainer:
 
     def __init__(self, cfg, run=None, core=None):
         self.cfg, self.run = cfg, run
+        unused = rsl_only_options(cfg)
+        if unused and run is not None:      # a curriculum may set them for its rsl-rl runs: say so, do not fail
+            from marl_viv.progress import announce
+
+            announce(f"sb3_ppo ignores {', '.join(unused)} (options of the rsl-rl trainers ppo, mappo, ippo).")
         self.env = TandemSB3VecEnv(core if core is not None else cfg)
         self.model = make_model(cfg, self.env, str(run) if run is not None else None)
         self.episodes = 0
