@@ -110,34 +110,16 @@ def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: 
         evals["last"] = out
         return out["delta_u"] >= target and out["delta_d"] >= target
 
-    if algo == "sb3_ppo":
-        from marl_viv.algo.sb3_trainer import SB3Trainer
+    from marl_viv.runner import Plan, Runner, make_trainer
 
-        t_build = time.perf_counter()
-        tr = SB3Trainer(cfg)
-        res["setup_s"] = round(time.perf_counter() - t_build, 1)   # env, reset bank, compilation: not training
-        t_start = time.perf_counter()
-        budget = budget or cfg.train.episodes
-
-        def on_episode(t):
-            if t.episodes % eval_every == 0 and check(t):
-                res["reached"] = True
-                t.stop_requested = True
-        tr.on_episode = on_episode
-        tr.learn(budget)
-    else:
-        from marl_viv.algo.rsl_trainer import RslTrainer
-
-        t_build = time.perf_counter()
-        tr = RslTrainer(cfg)
-        res["setup_s"] = round(time.perf_counter() - t_build, 1)
-        t_start = time.perf_counter()
-        budget = budget or 300
-        while tr.iteration < budget:
-            tr.iterate()
-            if tr.iteration % eval_every == 0 and check(tr):
-                res["reached"] = True
-                break
+    t_build = time.perf_counter()
+    tr = make_trainer(cfg)
+    res["setup_s"] = round(time.perf_counter() - t_build, 1)   # env, reset bank, compilation: not training
+    t_start = time.perf_counter()
+    plan = Plan(budget or (cfg.train.episodes if tr.unit == "episode" else 300),
+                check=lambda t: t.count % eval_every == 0 and check(t))
+    res["reached"] = Runner(tr, progress="none").train(plan) and plan.reason == "target reached"
+    if tr.unit == "it":
         res["iterations"] = tr.iteration
     wall = time.perf_counter() - t_start - evals["s"]
     last = evals["last"] or {}
@@ -200,7 +182,8 @@ def main_underactuated(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m marl_viv.bench`` (subcommands plant, train, underactuated)."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.bench", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
     pp = sub.add_parser("plant", help="batched surrogate vs serial single-env plants")
@@ -235,41 +218,54 @@ def main(argv: list[str] | None = None) -> int:
     up.add_argument("--train-overrides", nargs="*", default=[], metavar="KEY=VALUE",
                     help="extra key=value overrides for every training (default none: the shipped commands)")
     up.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark the command line names; returns the exit code."""
+    args = parser().parse_args(argv)
     if args.what == "underactuated":
         return main_underactuated(args)
     cpu_threads(args.device, args.threads, key="--device")
-    if args.what == "train":
-        algos = [a for a in args.algos.split(",") if a]
-        bad = [a for a in algos if a not in ("ppo", "sb3_ppo", "mappo", "ippo")]
-        if bad:
-            raise ConfigError(f"--algos {args.algos!r}: unknown {bad}; choose from ppo, sb3_ppo, mappo, ippo "
-                              f"(the speedup needs ppo and sb3_ppo).")
-        try:
-            every = [int(v) for v in args.eval_every.split(",")]
-            assert len(every) == 2 and min(every) >= 1
-        except (ValueError, AssertionError):
-            raise ConfigError(f"--eval-every {args.eval_every!r} must be two integers >= 1, 'ppo,sb3_ppo' (for "
-                              f"example 2,5: every 2nd ppo iteration and every 5th sb3_ppo episode).") from None
-        seeds = parse_seeds(args.seeds)
-        ppo_ov = list(args.ppo_overrides)
-        results = [time_to_target(a, args.target, eval_every=every[a == "sb3_ppo"], seed=seed, device=args.device,
-                                  overrides=ppo_ov if a != "sb3_ppo" else ()) for seed in seeds for a in algos]
-        out = {"results": results, "target": args.target, "seeds": seeds, "threads": torch.get_num_threads(),
-               "device": args.device, "ppo_overrides": ppo_ov,
-               "eval_every": {"ppo": every[0], "sb3_ppo": every[1]}}
-        out.update(summarise(results, seeds))
-        if args.json:
-            print(json.dumps(out))
-        else:
-            for r in results:
-                print(f"seed {r['seed']:3d} {r['algo']:8s} reached={r['reached']} wall {r['wall_s']:8.2f} s  "
-                      f"env-steps {r['env_steps']:9d}  episodes {r['episodes']:6d}  Delta_u {r['delta_u']:.3f}  "
-                      f"Delta_d {r['delta_d']:.3f}")
-            if "speedup" in out:
-                print(f"speedup (sb3_ppo wall / ppo wall) by seed: {out['speedup_by_seed']}; median "
-                      f"{out['speedup']}, min {out['speedup_min']}")
-        return 0
+    return main_train(args) if args.what == "train" else main_plant(args)
+
+
+def main_train(args) -> int:
+    """``bench train``: time to the target, batched ppo against the paper's sb3_ppo, per seed."""
+    algos = [a for a in args.algos.split(",") if a]
+    bad = [a for a in algos if a not in ("ppo", "sb3_ppo", "mappo", "ippo")]
+    if bad:
+        raise ConfigError(f"--algos {args.algos!r}: unknown {bad}; choose from ppo, sb3_ppo, mappo, ippo "
+                          f"(the speedup needs ppo and sb3_ppo).")
+    try:
+        every = [int(v) for v in args.eval_every.split(",")]
+        assert len(every) == 2 and min(every) >= 1
+    except (ValueError, AssertionError):
+        raise ConfigError(f"--eval-every {args.eval_every!r} must be two integers >= 1, 'ppo,sb3_ppo' (for "
+                          f"example 2,5: every 2nd ppo iteration and every 5th sb3_ppo episode).") from None
+    seeds = parse_seeds(args.seeds)
+    ppo_ov = list(args.ppo_overrides)
+    results = [time_to_target(a, args.target, eval_every=every[a == "sb3_ppo"], seed=seed, device=args.device,
+                              overrides=ppo_ov if a != "sb3_ppo" else ()) for seed in seeds for a in algos]
+    out = {"results": results, "target": args.target, "seeds": seeds, "threads": torch.get_num_threads(),
+           "device": args.device, "ppo_overrides": ppo_ov,
+           "eval_every": {"ppo": every[0], "sb3_ppo": every[1]}}
+    out.update(summarise(results, seeds))
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for r in results:
+            print(f"seed {r['seed']:3d} {r['algo']:8s} reached={r['reached']} wall {r['wall_s']:8.2f} s  "
+                  f"env-steps {r['env_steps']:9d}  episodes {r['episodes']:6d}  Delta_u {r['delta_u']:.3f}  "
+                  f"Delta_d {r['delta_d']:.3f}")
+        if "speedup" in out:
+            print(f"speedup (sb3_ppo wall / ppo wall) by seed: {out['speedup_by_seed']}; median "
+                  f"{out['speedup']}, min {out['speedup_min']}")
+    return 0
+
+
+def main_plant(args) -> int:
+    """``bench plant``: the batched surrogate's env-steps per second against serial single-env plants."""
     try:
         sizes = [int(v) for v in args.num_envs.split(",") if v.strip()]
     except ValueError:

@@ -26,6 +26,7 @@ ALGOS = ("sb3_ppo", "ppo", "mappo", "ippo")
 def train_one(algo: str, seed: int, budget: int, overrides, target: float = 0.9) -> dict:
     """Train one (algo, seed) for ``budget`` env-steps; return its curve, time to target and evaluation."""
     from marl_viv.evaluate import deploy, policy_for_core
+    from marl_viv.runner import Plan, Runner, make_trainer
 
     cfg = load_config(files=["fully_actuated"], overrides=[f"train.algo={algo}", f"seed={seed}",
                                                            "env.num_envs=64", *overrides], base=ALGO_PRESETS[algo])
@@ -42,19 +43,9 @@ def train_one(algo: str, seed: int, budget: int, overrides, target: float = 0.9)
         if not reach and point["delta_u"] >= target and point["delta_d"] >= target:
             reach.update(point)
 
-    if algo == "sb3_ppo":
-        from marl_viv.algo.sb3_trainer import SB3Trainer
-
-        tr = SB3Trainer(cfg)
-        tr.on_episode = record
-        tr.learn(max(1, budget // (cfg.env.episode_steps * cfg.env.num_envs)))
-    else:
-        from marl_viv.algo.rsl_trainer import RslTrainer
-
-        tr = RslTrainer(cfg)
-        while tr.env_steps < budget:
-            tr.iterate()
-            record(tr)
+    tr = make_trainer(cfg)
+    Runner(tr, progress="none").train(Plan(1 << 62, check=lambda t: record(t) or t.env_steps >= budget,
+                                           reason="budget spent"))
     wall = time.perf_counter() - t0
     ev = deploy(cfg, policy_for_core(cfg, tr), cfg.train.eval_steps)
     return {"algo": algo, "seed": seed, "wall_s": wall, "env_steps": int(tr.env_steps), "curve": curve,

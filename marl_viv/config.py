@@ -42,7 +42,7 @@ def knob(default: Any, lo: float | None = None, hi: float | None = None, choices
 
 @dataclass
 class PlantCfg:
-    """The surrogate plant: every constant of surrogate-model.md §2.8 (symbols in brackets).
+    """The surrogate plant: every constant of docs/model.md (symbols in brackets).
 
     Any numeric field may also be given per env to the plant as a tensor of shape ``(num_envs,)``.
     """
@@ -321,7 +321,7 @@ class Cfg:
 
 @dataclass
 class FaultCfg:
-    """Seeded fault injection of the device emulator (rig-protocol.md §4.2); rates are per byte or per frame."""
+    """Seeded fault injection of the device emulator (docs/rig.md); rates are per byte or per frame."""
 
     seed: int = knob(0, 0, 2**31 - 1)
     """Seed of the fault stream (the same seed injects the same faults at the same bytes)."""

@@ -17,9 +17,9 @@ from pathlib import Path
 import torch
 
 from marl_viv.cli import cpu_threads, run_cli
-from marl_viv.config import load_config
 from marl_viv.envs.core import SATURATION, TandemCore, spectral_diagnostics
 from marl_viv.errors import ConfigError
+from marl_viv.runner import load_run
 
 TAIL_S = 40.0
 COMMAND_BINS = 10   # bins of the deployment command histogram over [-1, 1]
@@ -119,39 +119,9 @@ def figures(result: dict, out_dir: Path) -> list[Path]:
     return paths
 
 
-def load_run(run: Path):
-    """(cfg, trainer with the newest checkpoint loaded) of a run directory."""
-    from marl_viv import run_dir
-
-    if not (run / "config.yaml").exists():
-        raise ConfigError(f"{str(run)!r} is not a run directory (no config.yaml). Pass the directory that "
-                          f"python -m marl_viv.train created (see its --run-dir).")
-    cfg = load_config(files=[run / "config.yaml"])
-    small = copy.deepcopy(cfg)
-    small.env.num_envs = 1
-    # one env at 10 Hz: the deployment runs on the CPU, wherever the run trained (a GPU run evaluates anywhere)
-    small.env.device = small.train.device = "cpu"
-    if cfg.train.algo == "sb3_ppo":
-        from marl_viv.algo.sb3_trainer import SB3Trainer
-
-        tr = SB3Trainer(small)
-        tr.load(run_dir.latest_checkpoint(run, ".zip"))
-    else:
-        from marl_viv.algo.rsl_trainer import RslTrainer
-
-        tr = RslTrainer(small)
-        tr.load(run_dir.latest_checkpoint(run, ".pt"), parts=("actor",))
-    return cfg, tr
-
-
 def policy_for_core(cfg, trainer):
     """A ``core -> actions`` function of a trainer's deterministic policy."""
-    pol = trainer.policy()
-    if cfg.train.algo == "sb3_ppo":
-        return lambda core: pol(core.observation())
-    from marl_viv.envs.rsl_rl_env import observation_groups
-
-    return lambda core: pol(observation_groups(core))
+    return trainer.core_policy()
 
 
 def evaluate_run(run: Path, steps: int | None = None, seed: int = 12345, plots: bool = True) -> dict:

@@ -118,7 +118,7 @@ def sidecar(cfg, run: Path, ckpt: Path, fmt: str, file: Path, reads: list[dict])
 def export_run(run: Path, fmt: str = "onnx", out: Path | None = None) -> Path:
     """Write the policy file and its sidecar; returns the policy file's path."""
     from marl_viv import run_dir
-    from marl_viv.evaluate import load_run
+    from marl_viv.runner import load_run
     from marl_viv.run_dir import atomic_write_text
 
     if fmt not in FORMATS:

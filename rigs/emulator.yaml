@@ -1,4 +1,4 @@
-# The device emulator: the firmware rules of ../shared/docs/rig-protocol.md around the surrogate plant, on a
+# The device emulator: the firmware rules of docs/protocol.md around the surrogate plant, on a
 # pseudo-terminal, in real time. `--rig emulator` runs training through the whole real-time path (a dry run of a
 # rig session on any laptop). Faults are injected through emulator_faults (rates) or the emulator's control channel.
 port: emulator

@@ -75,7 +75,7 @@ def test_a_stage_that_changes_the_observation_size_is_refused(tmp_path):
 
 @pytest.mark.parametrize("algo", ["ppo", "mappo"])
 def test_first_stage2_policy_equals_last_stage1_policy(tmp_path, algo):
-    from marl_viv.curriculum_run import run_rsl
+    from marl_viv.curriculum_run import run_curriculum
 
     cur = curriculum.load(str(_yaml(tmp_path)))
     cfgs = curriculum.stage_configs(cur, algo)
@@ -86,12 +86,9 @@ def test_first_stage2_policy_equals_last_stage1_policy(tmp_path, algo):
             {k: v.clone() for k, v in tr.algs[0].critic.state_dict().items()}, \
             copy.deepcopy(tr.algs[0].optimizer.state_dict()["state"])
 
-    class NoStop:
-        signum = None
-
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
-    out = run_rsl(cur, cfgs, run, False, NoStop(), None, on_stage_start=on_start)
+    out = run_curriculum(cur, cfgs, run, False, on_stage_start=on_start)
     end_of_s1 = torch.load(run / "checkpoints" / f"ckpt-{out['stage_ends'][0]['iteration']}.pt", weights_only=False)
     actor, critic, opt = seen[1]
     saved = end_of_s1["algs"][0]
@@ -170,7 +167,7 @@ def test_a_bad_init_checkpoint_is_refused_before_any_file_is_written(tmp_path):
 def test_a_stage_learning_rate_reaches_the_carried_optimizer(tmp_path):
     """A stage that sets train.learning_rate trains at that rate, even though the optimizer state it carries was
     saved at the previous stage's rate (Adam's state dict holds the rate; loading it used to win)."""
-    from marl_viv.curriculum_run import run_rsl
+    from marl_viv.curriculum_run import run_curriculum
 
     cur = curriculum.load(str(_yaml(tmp_path, s2_extra=", train.learning_rate: 0.0003", episodes=(1, 1))))
     cfgs = curriculum.stage_configs(cur, "ppo")
@@ -179,10 +176,7 @@ def test_a_stage_learning_rate_reaches_the_carried_optimizer(tmp_path):
     def on_start(si, tr):
         rates[si] = (tr.algs[0].learning_rate, [g["lr"] for g in tr.algs[0].optimizer.param_groups])
 
-    class NoStop:
-        signum = None
-
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
-    run_rsl(cur, cfgs, run, False, NoStop(), None, on_stage_start=on_start)
+    run_curriculum(cur, cfgs, run, False, on_stage_start=on_start)
     assert rates[0] == (1e-3, [1e-3]) and rates[1] == (3e-4, [3e-4])

@@ -10,7 +10,7 @@ from marl_viv.plant import rng
 
 
 def test_random_bang_bang_stays_finite_and_bounded(plant_cfg):
-    """Spec §2.9: plain RK4 gave NaN under random bang-bang at U = 12; the split scheme must not (300 s)."""
+    """Spec: plain RK4 gave NaN under random bang-bang at U = 12; the split scheme must not (300 s)."""
     u = torch.arange(4.0, 12.01, 0.5)
     n = len(u)
     plant = SurrogatePlant(plant_cfg, num_envs=2 * n, per_env={"u_reduced": torch.cat((u, u)),

@@ -1,7 +1,7 @@
 """The surrogate held to the paper (docs/model.md, Calibration) and to its design's behaviour table (docs/model.md).
 
 Uncontrolled: quasi-static up-sweep U = 4..12. Still water: free decay gives back f_n and zeta. Open loop at U = 7:
-the control behaviours Q1-Q4, Q7, Q8 with the tolerances of surrogate-model.md §6 item 2.
+the control behaviours Q1-Q4, Q7, Q8 with the tolerances of docs/model.md.
 """
 
 import math

@@ -1,4 +1,4 @@
-"""Wire protocol v1 (rig-protocol.md §2, §4.3): golden vectors, COBS/CRC properties, streaming resynchronisation."""
+"""Wire protocol v1 (docs/protocol.md): golden vectors, COBS/CRC properties, streaming resynchronisation."""
 
 import random
 
@@ -153,9 +153,9 @@ def test_minor_version_extension_bytes_are_accepted_and_kept():
 
 
 def test_jump_rule_flags_a_spike_the_motion_cannot_explain():
-    """rig-protocol.md §3, |dy| > v_max dt with dt on the device clock: at 10 D/s and 100 ms, 1.0 D is the most a
+    """docs/protocol.md, faults, |dy| > v_max dt with dt on the device clock: at 10 D/s and 100 ms, 1.0 D is the most a
     sample may move; the clock wraps at 2^32 us; a stale previous sample allows more; dt is at least 20 ms."""
-    from marl_viv.rig.plant import is_jump
+    from marl_viv.rig.checks import is_jump
 
     t0 = 47_700_000
     assert not is_jump(0.9, 0.0, t0 + 100_000, t0, 10.0)

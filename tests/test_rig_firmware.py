@@ -1,4 +1,4 @@
-"""The device rules (rig-protocol.md §2.4) as a stateful hypothesis test, plus the watchdog and pacer tests."""
+"""The device rules (docs/protocol.md) as a stateful hypothesis test, plus the watchdog and pacer tests."""
 
 import math
 
@@ -29,7 +29,7 @@ def mode(seq, m):
 
 
 class DeviceMachine(RuleBasedStateMachine):
-    """Rules: send_cmd(seq, pwm), advance(ms), set_mode, inject(fault). The invariants of §4.3."""
+    """Rules: send_cmd(seq, pwm), advance(ms), set_mode, inject(fault). The invariants of"""
 
     @initialize()
     def boot(self):

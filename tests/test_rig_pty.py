@@ -1,4 +1,4 @@
-"""Integration over a real pseudo-terminal with the real serial.Serial (rig-protocol.md §3, §4.3).
+"""Integration over a real pseudo-terminal with the real serial.Serial (docs/protocol.md).
 
 One device emulator process (the firmware rules around the surrogate) serves the whole module in real time (the
 margins of the contract are tens of ms, and this VM stalls whole processes for 20-90 ms now and then: at 5x those
@@ -17,7 +17,8 @@ from marl_viv.errors import ConfigError, RigError
 from marl_viv.rig import codec as C
 from marl_viv.rig.emulator import EmulatorProcess
 from marl_viv.rig.link import Clock, RigLink, SerialTransport
-from marl_viv.rig.plant import DiskError, RigPlant
+from marl_viv.errors import DiskError
+from marl_viv.rig.plant import RigPlant
 from marl_viv.rig.session import RunLock
 from marl_viv.rig.steplog import read_jsonl
 
@@ -338,7 +339,7 @@ def test_disk_full_disarms_first(emu, tmp_path):
     p = make(emu, tmp_path)
     steps(p, 3)
     p.log.opener = lambda path, mode: open("/dev/full", mode)
-    p._next_episode("train")                  # the next line opens a file on a full disk
+    p.rec.next_episode("train")               # the next line opens a file on a full disk
     with pytest.raises(DiskError, match="DISARMed"):
         steps(p, 10)
     assert emu.control("stats")["state"] != C.ARMED

@@ -1,4 +1,4 @@
-"""Training through the whole real-time rig path, via the CLI in subprocesses (rig-protocol.md §3, §4.3).
+"""Training through the whole real-time rig path, via the CLI in subprocesses (docs/protocol.md).
 
 - ``--rig emulator``: the CLI starts the device emulator itself (a dry run of a rig session), sb3_ppo and ppo.
 - SIGINT / SIGTERM mid-run: the episode ends at the next tick, the motors stop, exit 130 / 143, nothing lost.

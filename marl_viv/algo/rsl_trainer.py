@@ -77,11 +77,15 @@ def learner_specs(cfg, agents: list[str]) -> list[dict]:
 
 
 class RslTrainer:
-    """Iterations of rsl-rl PPO learners over one batched env, with checkpoints and TensorBoard.
+    """Iterations of rsl-rl PPO learners over one batched env, with checkpoints and TensorBoard (a
+    :class:`marl_viv.runner.Trainer`).
 
     Args:
         cfg: the root config (cfg.train.algo in {ppo, mappo, ippo}); run: the run directory (None: no files).
+        core: a ready TandemCore (a rig's); None builds one on the surrogate.
     """
+
+    suffix, unit = ".pt", "it"
 
     def __init__(self, cfg, run=None, core=None):
         from rsl_rl.algorithms import PPO
@@ -119,12 +123,18 @@ class RslTrainer:
         self.episodes = 0            # episodes completed (all envs)
         self.env_steps = 0
         self.last_log: dict = {}
-        self.stop_requested = False
         self.writer = None
         self.step_offset = 0         # TensorBoard x of iteration 0 (curricula continue one timeline)
         self.after_update = None     # called after each update, still inside a rig's hold (its checkpoint)
         self.progress = 0.0          # fraction of the run (or curriculum stage) done, set by the loop: schedules
+        self.stage_index = None      # the curriculum stage, logged as Curriculum/stage
+        self.interrupted = lambda: False   # a rollout always runs to its end here
         self._obs = None
+
+    @property
+    def count(self) -> int:
+        """Budget progress: PPO iterations."""
+        return self.iteration
 
     # -- checkpoints -------------------------------------------------------------------------------------------
     def state(self) -> dict:
@@ -160,9 +170,18 @@ class RslTrainer:
                 for group in alg.optimizer.param_groups:
                     group["lr"] = self.cfg.train.learning_rate
 
+    def warm_start(self, source: "RslTrainer", parts=("actor", "critic", "optimizer")) -> None:
+        """Take ``parts`` of another trainer (a curriculum's previous stage) and its counters."""
+        self.load_state(source.state(), parts=parts)
+        self.iteration, self.episodes, self.env_steps = source.iteration, source.episodes, source.env_steps
+
+    def take_counters(self, loaded: dict) -> None:
+        """The counters of a loaded checkpoint (a warm start from a file)."""
+        self.iteration, self.episodes, self.env_steps = loaded["iter"], loaded["episodes"], loaded["env_steps"]
+
     def restore_counters(self, loaded: dict) -> None:
         """Continue a checkpointed run exactly: counters, and the environment (plant, histories, episodes)."""
-        self.iteration, self.episodes, self.env_steps = loaded["iter"], loaded["episodes"], loaded["env_steps"]
+        self.take_counters(loaded)
         if "env" in loaded:
             self.env.core.load_state_dict(loaded["env"])
             self._obs = None
@@ -239,16 +258,27 @@ class RslTrainer:
     def _write(self, logs: list) -> None:
         if self.run is None:
             return
-        if self.writer is None:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.writer = SummaryWriter(str(self.run))
+        self._writer()
         x = self.step_offset + self.iteration - 1
         for k, v in self.last_log.items():
             if k.startswith("VIV/") and not logs:
                 continue               # no episode ended in this iteration: keep the curve honest
             self.writer.add_scalar(k if "/" in k else f"Perf/{k}", v, x)
         self.writer.add_scalar("Perf/env_steps", self.env_steps, x)
+        if self.stage_index is not None:
+            self.writer.add_scalar("Curriculum/stage", self.stage_index, x)
+
+    def _writer(self):
+        if self.writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(self.run))
+        return self.writer
+
+    def add_text(self, tag: str, text: str) -> None:
+        """A TensorBoard text in the run directory (nothing without one)."""
+        if self.run is not None:
+            self._writer().add_text(tag, text)
 
     def policy(self):
         """Deterministic policy: TensorDict observations -> actions (num_envs, num_actions), clipped."""
@@ -265,6 +295,13 @@ class RslTrainer:
                 out = [a(obs) for a in actors]
                 return (torch.cat(out, dim=1) if len(out) > 1 else out[0]).clamp(-1.0, 1.0)
         return act
+
+    def core_policy(self):
+        """The deterministic policy as ``core -> actions (num_envs, num_actions)`` (observation groups of the core)."""
+        from marl_viv.envs.rsl_rl_env import observation_groups
+
+        pol = self.policy()
+        return lambda core: pol(observation_groups(core))
 
     def close(self) -> None:
         if self.writer is not None:

@@ -7,7 +7,7 @@ to TensorBoard) from the ``episode_metrics`` info of the batched SB3 view.
 
 from __future__ import annotations
 
-import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -48,7 +48,8 @@ def _callback_class():
     from stable_baselines3.common.callbacks import BaseCallback
 
     class VivCallback(BaseCallback):
-        """Log VIV metrics per finished episode, checkpoint every save_interval episodes, honour stop requests."""
+        """Log VIV metrics per finished episode; at a rollout's end, hold a rig while PPO updates; honour a stop
+        request at an episode's end (the rollout then ends there, untrained, as it did in SB3's own loop)."""
 
         def __init__(self, trainer):
             super().__init__()
@@ -68,23 +69,32 @@ def _callback_class():
                         log[f"VIV/{name}_{cyl}"] = float(m[key][j])
                 for k, v in log.items():
                     self.logger.record(k, v)
-                if getattr(tr, "logger_stage", None) is not None:
-                    self.logger.record("Curriculum/stage", tr.logger_stage)
+                if tr.stage_index is not None:
+                    self.logger.record("Curriculum/stage", tr.stage_index)
                 tr.last_log = log
-                tr.on_episode(tr)
-            return not tr.stop_requested
-
-        def _on_rollout_start(self) -> None:
-            self.trainer.on_rollout_start(self.trainer)
+                if tr.interrupted():
+                    return False
+            return True
 
         def _on_rollout_end(self) -> None:
-            self.trainer.on_rollout_end(self.trainer)
+            hold = getattr(self.trainer.env.core.plant, "hold", None)
+            if hold is not None:          # a rig: keep it controlled (safe action) while the learner updates
+                self.trainer._hold = hold()
+                self.trainer._hold.__enter__()
 
     return VivCallback
 
 
 class SB3Trainer:
-    """The paper's protocol through Stable-Baselines3, episode by episode."""
+    """The paper's protocol through Stable-Baselines3 (a :class:`marl_viv.runner.Trainer`): one :meth:`iterate` is
+    one rollout of ``n_steps`` from every env (one 256-step episode with the paper's single env) and one update.
+
+    Args:
+        cfg: the root config (cfg.train.algo = sb3_ppo); run: the run directory (None: no files).
+        core: a ready TandemCore (a rig's); None builds one on the surrogate.
+    """
+
+    suffix, unit = ".zip", "episode"
 
     def __init__(self, cfg, run=None, core=None):
         self.cfg, self.run = cfg, run
@@ -94,14 +104,23 @@ class SB3Trainer:
 
             announce(f"sb3_ppo ignores {', '.join(unused)} (options of the rsl-rl trainers ppo, mappo, ippo).")
         self.env = TandemSB3VecEnv(core if core is not None else cfg)
-        self.model = make_model(cfg, self.env, str(run) if run is not None else None)
+        self.model = make_model(cfg, self.env, None)
+        self._set_logger()
         self.episodes = 0
         self.last_log: dict = {}
-        self.stop_requested = False
-        self.on_episode = lambda tr: None
-        self.on_rollout_start = lambda tr: None   # the rig: end the hold (and checkpoint) after each update
-        self.on_rollout_end = lambda tr: None     # the rig: hold the safe action while PPO updates
-        self._t0 = time.time()
+        self.progress = 0.0          # SB3's schedules are constant here; kept for the protocol
+        self.stage_index = None
+        self.after_update = None     # called after each update, inside a rig's hold (its checkpoint)
+        self.interrupted = lambda: False
+        self._hold = None
+        self._callback = _callback_class()(self)
+
+    def _set_logger(self) -> None:
+        """One SB3 logger for the trainer's life (``learn`` would otherwise open a new event file per update)."""
+        from stable_baselines3.common.logger import Logger, make_output_format
+
+        outputs = [] if self.run is None else [make_output_format("tensorboard", str(Path(self.run) / "sb3"))]
+        self.model.set_logger(Logger(folder=None if self.run is None else str(self.run), output_formats=outputs))
 
     @property
     def env_steps(self) -> int:
@@ -112,24 +131,85 @@ class SB3Trainer:
         """PPO updates so far (one per rollout of n_steps from every env)."""
         return int(self.model.num_timesteps // (self.model.n_steps * self.env.num_envs))
 
-    def learn(self, episodes: int) -> None:
-        """Train for ``episodes`` more episodes (continuing the timestep counter and TensorBoard curves)."""
-        steps = episodes * self.cfg.env.episode_steps * self.env.num_envs
-        self.model.learn(total_timesteps=steps, callback=_callback_class()(self), reset_num_timesteps=False,
-                         tb_log_name="sb3", progress_bar=False)
+    @property
+    def count(self) -> int:
+        """Budget progress: episodes of env.episode_steps per env, as ``train.episodes`` counts them (with the
+        paper's single env, the episodes)."""
+        return int(self.model.num_timesteps // (self.cfg.env.episode_steps * self.env.num_envs))
 
-    def save(self, path) -> None:
-        tmp = str(path) + ".tmp.zip"
-        self.model.save(tmp)
+    def iterate(self) -> dict:
+        """One rollout and one PPO update through SB3's own ``learn`` loop; returns last_log."""
+        before = self.iteration
+        try:
+            self.model.learn(total_timesteps=self.model.n_steps * self.env.num_envs, callback=self._callback,
+                             reset_num_timesteps=False, progress_bar=False)
+            if self.after_update is not None and self.iteration > before:
+                self.after_update(self)
+        finally:
+            if self._hold is not None:
+                hold, self._hold = self._hold, None
+                hold.__exit__(None, None, None)
+        return self.last_log
+
+    def learn(self, episodes: int) -> None:
+        """Train for ``episodes`` more episodes, update by update."""
+        goal = self.episodes + episodes
+        while self.episodes < goal and not self.interrupted():
+            self.iterate()
+
+    # -- checkpoints -------------------------------------------------------------------------------------------
+    def save(self, path, extra: dict | None = None) -> None:
+        """The SB3 zip, atomically; with ``extra``, a JSON sidecar (``path`` with .json) of the counters and it."""
+        import json
         import os
 
-        os.replace(tmp, path)
+        from marl_viv.run_dir import atomic_write_text
 
-    def load(self, path) -> None:
+        tmp = str(path) + ".tmp.zip"
+        self.model.save(tmp)
+        os.replace(tmp, path)
+        if extra is not None:
+            atomic_write_text(Path(path).with_suffix(".json"), json.dumps({"episodes": self.episodes, **extra}))
+
+    def load(self, path, parts=("actor", "critic", "optimizer")) -> dict:
+        """Copy the ``parts`` of a checkpoint into this trainer's model, which keeps this config's hyperparameters
+        (a curriculum stage may change them). Returns the checkpoint's counters and sidecar."""
+        import json
+
         from stable_baselines3 import PPO
 
-        self.model = PPO.load(path, env=self.env, device=self.cfg.train.device)
+        path = Path(path)
+        src = PPO.load(path, device=self.cfg.train.device)
+        self._take(src, parts)
+        side = path.with_suffix(".json")
+        infos = json.loads(side.read_text()) if side.exists() else {}
+        episodes = infos.get("episodes", int(path.stem.split("-")[1]) if path.stem.startswith("ckpt-") else 0)
+        return {"path": path, "infos": infos, "episodes": int(episodes), "num_timesteps": int(src.num_timesteps)}
 
+    def _take(self, src, parts) -> None:
+        """Copy the carried parts of another SB3 model (actor: policy net, action head, log std; critic: value)."""
+        sd = src.policy.state_dict()
+        keep = {k: v.clone() for k, v in sd.items()
+                if ("critic" in parts and "value_net" in k) or ("actor" in parts and "value_net" not in k)}
+        self.model.policy.load_state_dict(keep, strict=False)
+        if "optimizer" in parts:
+            self.model.policy.optimizer.load_state_dict(src.policy.optimizer.state_dict())
+
+    def restore_counters(self, loaded: dict) -> None:
+        """Continue a checkpointed run: the episode and timestep counters (the env starts a new episode)."""
+        self.take_counters(loaded)
+
+    def take_counters(self, loaded: dict) -> None:
+        """The counters of a loaded checkpoint (a warm start from a file)."""
+        self.episodes = int(loaded["episodes"])
+        self.model.num_timesteps = int(loaded["num_timesteps"])
+
+    def warm_start(self, source: "SB3Trainer", parts=("actor", "critic", "optimizer")) -> None:
+        """Take ``parts`` of another trainer (a curriculum's previous stage) and its counters."""
+        self._take(source.model, parts)
+        self.episodes, self.model.num_timesteps = source.episodes, source.model.num_timesteps
+
+    # -- use ---------------------------------------------------------------------------------------------------
     def policy(self):
         """Deterministic policy: joint observation (num_envs, 4T) tensor -> actions tensor."""
         def act(obs):
@@ -137,5 +217,19 @@ class SB3Trainer:
             return torch.as_tensor(a).clamp(-1.0, 1.0)
         return act
 
+    def core_policy(self):
+        """The deterministic policy as ``core -> actions (num_envs, 2)`` (the core's joint observation)."""
+        pol = self.policy()
+        return lambda core: pol(core.observation())
+
+    def add_text(self, tag: str, text: str) -> None:
+        """A TensorBoard text in the run directory (nothing without one)."""
+        if self.run is not None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            with SummaryWriter(str(self.run)) as w:
+                w.add_text(tag, text)
+
     def close(self) -> None:
-        pass
+        """Flush SB3's event file."""
+        self.model.logger.close()

@@ -49,7 +49,7 @@ AGENT_NAMES = ("cylinder_0", "cylinder_1")
 Y_BOUND = 10.0              # observation-space bound of Y/D [D]; the safety abort acts well before
 SATURATION = 0.99           # |a| at or above this counts as a saturated command
 _STREAM_POOL = 11
-# Domain-randomisation ranges (surrogate-model.md §6 item 1): (field, kind, low, high); kind "rel" scales the
+# Domain-randomisation ranges (docs/model.md): (field, kind, low, high); kind "rel" scales the
 # nominal value, "abs" adds to it.
 RANDOMISATION = (
     ("fn_up_hz", "rel", 0.97, 1.03), ("fn_down_hz", "rel", 0.97, 1.03), ("zeta_up", "rel", 0.5, 2.0),

@@ -1,4 +1,4 @@
-"""The surrogate's equations of motion, as pure batched tensor functions (surrogate-model.md §2.3-§2.6, §2.9).
+"""The surrogate's equations of motion, as pure batched tensor functions (docs/model.md).
 
 plant/simd.py mirrors these equations line for line in C++ (the default CPU path) and tests/test_plant_simd.py
 compares the two step by step: an edit here needs the same edit there.
@@ -6,7 +6,7 @@ compares the two step by step: an edit here needs the same edit there.
 Everything here is a function of packed tensors so that one control step (20 Strang-split RK4 substeps) compiles
 into a few fused kernels (ahead of time, see plant.aot):
 
-- state ``x``: Shape (15, num_envs). Rows, in this order (spec §2.2)::
+- state ``x``: Shape (15, num_envs). Rows, in this order (spec)::
 
       0 y_u   1 dy_u   2 q_u   3 dq_u   4 y_d   5 dy_d   6 q_d   7 dq_d      [D, D/s, -, 1/s]
       8 Om_u  9 Om_d   10 at_u 11 at_d  12 z    13 E     14 m_w              [rad/s, -, D, -, D]
@@ -70,7 +70,7 @@ def _Rows(p: torch.Tensor) -> _RowsTuple:
 
 
 def lift_factor(u: torch.Tensor, u_peak: torch.Tensor, w_lo: torch.Tensor, w_hi: torch.Tensor) -> torch.Tensor:
-    """lambda(U) = exp(-[ln(U/U_p)/w]^2), w = w_lo below U_p, w_hi above (spec §2.1). Elementwise."""
+    """lambda(U) = exp(-[ln(U/U_p)/w]^2), w = w_lo below U_p, w_hi above (spec). Elementwise."""
     w = torch.where(u < u_peak, w_lo, w_hi)
     return torch.exp(-torch.square(torch.log(torch.clamp(u, min=1e-6) / u_peak) / w))
 
@@ -99,18 +99,18 @@ def derive(p: torch.Tensor) -> torch.Tensor:
 
 
 def _shedding(at: torch.Tensor, r: _Rows) -> torch.Tensor:
-    """Intrinsic shedding strength s = clip(1 - |at/alpha_c|^p, -1, 1) (spec §2.4)."""
+    """Intrinsic shedding strength s = clip(1 - |at/alpha_c|^p, -1, 1) (spec)."""
     return torch.clamp(1.0 - torch.pow(torch.abs(at / r.shedding_alpha_crit), r.shedding_p), -1.0, 1.0)
 
 
 def _exposure(m_w: torch.Tensor, r: _Rows) -> torch.Tensor:
-    """Slow exposure G_m = exp(-((m_w - h)/b_G)^2) (spec §2.6)."""
+    """Slow exposure G_m = exp(-((m_w - h)/b_G)^2) (spec)."""
     return torch.exp(-torch.square((m_w - r.offset_over_d) / r.wake_halfwidth_bg))
 
 
 def rhs(x: Sequence[torch.Tensor], d: Sequence[torch.Tensor], cmd: Sequence[torch.Tensor],
         r: _RowsTuple) -> tuple[torch.Tensor, ...]:
-    """Time derivative of the state without the van der Pol damping terms (they are split off, spec §2.9).
+    """Time derivative of the state without the van der Pol damping terms (they are split off, spec).
 
     Args:
         x: the 15 state rows, each Shape (N,).
@@ -124,7 +124,7 @@ def rhs(x: Sequence[torch.Tensor], d: Sequence[torch.Tensor], cmd: Sequence[torc
     """
     yu, vu, qu, wu, yd, vd, qd, wd, om_u, om_d, at_u, at_d, z, e, m_w = x
     qu_l, yu_l, atu_l, cu_l, su_l = d
-    # -- actuators (§2.3): first-order motors; alpha = Omega / (2 U_inf/D)
+    # -- actuators (): first-order motors; alpha = Omega / (2 U_inf/D)
     dom_u = (cmd[0] - om_u) / r.motor_tau_s
     dom_d = (cmd[1] - om_d) / r.motor_tau_s
     alpha_d = om_d * r.inv_2ud
@@ -134,10 +134,10 @@ def rhs(x: Sequence[torch.Tensor], d: Sequence[torch.Tensor], cmd: Sequence[torc
     cm_d = r.magnus_k * r.magnus_alpha_sat * torch.tanh(at_d / r.magnus_alpha_sat)
     rot_u = r.rotation_forcing_cr * r.ud * dom_u * r.inv_2ud   # c_r U_inf/D dalpha/dt
     rot_d = r.rotation_forcing_cr * r.ud * dom_d * r.inv_2ud
-    # -- upstream cylinder (§2.5): Facchinetti structure + wake with acceleration coupling
+    # -- upstream cylinder (): Facchinetti structure + wake with acceleration coupling
     acc_u = -r.damp_u * vu - r.w_u2 * yu + r.force_p * (0.5 * r.lift_cl0 * r.lam_u * qu + cm_u)
     dwu = -torch.square(r.om_f) * qu + r.coupling_a * (acc_u + rot_u)
-    # -- downstream station (§2.6): delayed, deflected upstream wake
+    # -- downstream station (): delayed, deflected upstream wake
     delta_w = -r.wake_deflection_k * atu_l
     gap = yd - (r.centreline_cy * yu_l + delta_w - r.offset_over_d)      # Delta = y_d - y_c
     g_prox = torch.exp(-torch.square(gap / r.wake_halfwidth_bg))
@@ -163,7 +163,7 @@ def rhs(x: Sequence[torch.Tensor], d: Sequence[torch.Tensor], cmd: Sequence[torc
 
 
 def _vdp_factors(x: Sequence[torch.Tensor], r: _RowsTuple, half_dt: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Factors of the exact van der Pol damping sub-flow over dt/2, exp(-eps Om (q^2 - s) dt/2) (spec §2.9).
+    """Factors of the exact van der Pol damping sub-flow over dt/2, exp(-eps Om (q^2 - s) dt/2) (spec).
 
     During the sub-flow only dq changes, so its coefficient is constant: the second half-step of one substep
     and the first half-step of the next use the same factor, computed once per substep boundary.
@@ -195,7 +195,7 @@ def delayed_row(x: Sequence[torch.Tensor], r: _RowsTuple) -> tuple[torch.Tensor,
 
 def substeps_chunk(x: torch.Tensor, rows: torch.Tensor, cmd: torch.Tensor, p: torch.Tensor, n: int,
                    dt: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Advance ``n`` Strang-split RK4 substeps of ``dt`` seconds (spec §2.9); the unit that is compiled and fused.
+    """Advance ``n`` Strang-split RK4 substeps of ``dt`` seconds (spec); the unit that is compiled and fused.
 
     Delayed inputs are piecewise linear in time: the RK4 stages at t, t+dt/2, t+dt read rows j, (j + j+1)/2, j+1.
 

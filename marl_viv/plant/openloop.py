@@ -1,4 +1,4 @@
-"""Batched open-loop forcing experiments (surrogate-model.md §3.3): sines, bang-bang and bias on either motor.
+"""Batched open-loop forcing experiments (docs/model.md): sines, bang-bang and bias on either motor.
 
 Each row of a forcing table is one env: ``a_i(t) = bias_i + amp_i * w(2 pi f_i t - lag_i)`` with ``w = sin`` or
 ``sign(sin)`` (bang-bang), sampled at the 10 Hz control instants (zero-order hold), starting from the developed

@@ -6,7 +6,7 @@ rows, the RK4 stages and the parameters in registers over all substeps, reads th
 ring buffer and writes the new ones back, and uses two squares for |a|^4 in the lanes whose shedding exponent is 4
 (the spec's value; other lanes keep pow). Measured on this 2-core CPU at 4096 envs: see README "Speed".
 
-The equations are those of :mod:`marl_viv.plant.dynamics` (Strang-split RK4, spec §2.9), line for line; the
+The equations are those of :mod:`marl_viv.plant.dynamics` (Strang-split RK4, spec), line for line; the
 tests compare the two. One call advances one control step: ``step(x, buf, head, k, cmd, p, substeps, dt)``
 returns the new state (15, N) and writes rows head+1..head+substeps (mod K) of ``buf`` (5, K, N) in place.
 Each block of 16 envs reads all its delayed rows before it writes any, so a short ring buffer is safe.

@@ -1,4 +1,4 @@
-"""The batched surrogate plant: two elastically mounted, motor-driven tandem cylinders (surrogate-model.md §2).
+"""The batched surrogate plant: two elastically mounted, motor-driven tandem cylinders (docs/model.md).
 
 Shapes: every tensor that crosses the public API has ``num_envs`` as its first dimension. Units: displacements in
 cylinder diameters (Y/D), motor speeds in rpm, time in seconds. One control step is 0.1 s (20 substeps of 5 ms).
@@ -168,7 +168,7 @@ def _index(env_ids, num_envs: int, device) -> torch.Tensor:
 
 
 class SurrogatePlant:
-    """Batched reduced-order model of the tandem-cylinder rig (spec §2), on CPU or CUDA.
+    """Batched reduced-order model of the tandem-cylinder rig (spec), on CPU or CUDA.
 
     Args:
         cfg: scalar parameters (PlantCfg); per-env values override them through ``per_env``.
@@ -249,7 +249,7 @@ class SurrogatePlant:
         """Change physical parameters of some envs (None = all) mid-run; the state carries over.
 
         Values are scalars or tensors of shape (M,) for the M selected envs. Envs whose wake delay changes get a
-        constant-history delay line (spec §2.9).
+        constant-history delay line (spec).
 
         Raises:
             ConfigError: unknown field, out-of-range value, or a wake delay shorter than one control step.
@@ -316,7 +316,7 @@ class SurrogatePlant:
         self.head = (self.head + self.substeps) % k_len
 
     def _measure(self) -> PlantStep:
-        """Sensor model (spec §2.7): y_obs = round((y + n)/dq) dq, n ~ N(0, sigma^2); rpm quantised."""
+        """Sensor model (spec): y_obs = round((y + n)/dq) dq, n ~ N(0, sigma^2); rpm quantised."""
         y, rpm = self._sensor_fn(self.x, self.p, self.seeds, self.step_count)
         return PlantStep(y, rpm, self.control_dt)
 
@@ -402,7 +402,7 @@ class SurrogatePlant:
         """Uncontrolled RMS of Y/D (upstream, downstream) for the envs' parameters, cached with the reset bank.
 
         It is the RMS of the noise-free displacement over the last 30 s of the bank's uncontrolled warm-up (the
-        baseline of surrogate-model.md §3.3). Shape (M, 2).
+        baseline of docs/model.md). Shape (M, 2).
         """
         ids = _index(env_ids, self.num_envs, self.device)
         keys, inverse = self._bank_keys(ids)

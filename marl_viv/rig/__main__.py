@@ -4,8 +4,8 @@
     python -m marl_viv.rig bench --rig myrig --seconds 60 --run-dir runs/rig-bench    # before the first training run
 
 ``bench`` connects (handshake, ARM), runs the 10 Hz loop with the safe action (PWM 0) for ``--seconds`` of physical
-time, then probes the pure round trip with PING/PONG, DISARMs and prints the timing table of rig-protocol.md §5.3 /
-§4.4 (wake lateness p50/p95/p99/max, period mean and sd, obs age, command round trip, PING RTT, device-side command
+time, then probes the pure round trip with PING/PONG, DISARMs and prints the timing table of docs/rig.md /
+ (wake lateness p50/p95/p99/max, period mean and sd, obs age, command round trip, PING RTT, device-side command
 inter-arrival sd, deadline misses, overruns) and the link counters. With ``--run-dir`` the table, the step log and
 run_summary.json stay there.
 """

@@ -1,4 +1,4 @@
-"""The rig's wire protocol v1 (rig-protocol.md §2): COBS framing, CRC-16/CCITT-FALSE, message layouts, a streaming
+"""The rig's wire protocol v1 (docs/protocol.md): COBS framing, CRC-16/CCITT-FALSE, message layouts, a streaming
 decoder that resynchronises after any damage.
 
 Wire frame = ``COBS(body || crc16_le(body)) || 0x00``; body = ``ver:u8 type:u8 seq:u32`` + the type's fields,
@@ -48,7 +48,7 @@ Q15_FIELDS = {"pwm_u", "pwm_d", "pwm_u_out", "pwm_d_out", "pwm_max"}
 STRUCTS = {t: struct.Struct(fmt) for t, (_, fmt, _) in LAYOUTS.items()}
 BODY_LEN = {t: HEADER.size + s.size for t, s in STRUCTS.items()}
 
-# device states, SET_MODE modes, CMD flags, TLM status bits, NACK reasons (§2.3, §2.4)
+# device states, SET_MODE modes, CMD flags, TLM status bits, NACK reasons (,)
 BOOT, DISARMED, ARMED, FAULT = 0, 1, 2, 3
 STATE_NAMES = {BOOT: "BOOT", DISARMED: "DISARMED", ARMED: "ARMED", FAULT: "FAULT"}
 MODE_DISARM, MODE_ARM, MODE_CLEAR_FAULT = 0, 1, 2
@@ -87,7 +87,7 @@ def status_names(status: int) -> list[str]:
 
 class Message(NamedTuple):
     """A decoded frame: message type (int), its name, the sender's seq, the fields by name, and the extra trailing
-    bytes a newer minor version appended (ignored, per §2.2)."""
+    bytes a newer minor version appended (ignored, per)."""
 
     type: int
     name: str
@@ -118,7 +118,7 @@ def encode(msg_type: int, seq: int, **fields) -> bytes:
 
 @dataclasses.dataclass
 class DecodeCounters:
-    """What the decoder dropped, by cause (rig-protocol.md §2.8, §4.4)."""
+    """What the decoder dropped, by cause (docs/protocol.md)."""
 
     frames: int = 0          # good frames
     bad_cobs: int = 0

@@ -1,4 +1,4 @@
-"""A handle on the device emulator process (marl_viv.plant.rig_emulator): start it on a pty, talk to its control
+"""A handle on the device emulator process (marl_viv.rig.emulator_process): start it on a pty, talk to its control
 channel, stop it. Used by ``--rig emulator``, the rig bench and the tests."""
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from marl_viv.errors import RigError
 
 
 class EmulatorProcess:
-    """The device emulator (marl_viv.plant.rig_emulator) in its own process, on a pty under the symlink ``link``.
+    """The device emulator (marl_viv.rig.emulator_process) in its own process, on a pty under the symlink ``link``.
 
     ``control(op, **kw)`` sends one control line and returns the emulator's reply (see the emulator's docstring).
     """
@@ -31,7 +31,7 @@ class EmulatorProcess:
         self.spec_path = self.link.with_name(self.link.name + ".spec.json")
         self.spec_path.write_text(json.dumps(spec))
         env = {**os.environ, "OMP_NUM_THREADS": "1"}
-        self.proc = subprocess.Popen([sys.executable, "-m", "marl_viv.plant.rig_emulator", "--spec",
+        self.proc = subprocess.Popen([sys.executable, "-m", "marl_viv.rig.emulator_process", "--spec",
                                       str(self.spec_path)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.DEVNULL, text=True, env=env, start_new_session=True)
         self.lines: queue.Queue = queue.Queue()

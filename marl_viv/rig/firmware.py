@@ -1,6 +1,6 @@
-"""The device rules of rig-protocol.md §2.4-§2.5 as a pure state machine on a virtual clock.
+"""The device rules of docs/protocol.md as a pure state machine on a virtual clock.
 
-The same class is the firmware model inside the emulator (marl_viv.plant.rig_emulator) and the object of the
+The same class is the firmware model inside the emulator (marl_viv.rig.emulator_process) and the object of the
 stateful hypothesis tests: no threads, no I/O, time is an argument. Every method takes ``now_us`` (device time in
 microseconds, an int that only grows; the wire carries it mod 2**32).
 

@@ -1,12 +1,12 @@
-"""Host side of the serial link: clock, transport, reader thread, sequence rules, handshake (rig-protocol.md §2).
+"""Host side of the serial link: clock, transport, reader thread, sequence rules, handshake (docs/protocol.md).
 
 - :class:`Clock`: physical time = ``time_scale`` x ``time.monotonic()`` (never ``time.time()``, which jumps).
 - :class:`Transport`: the one small interface a rig's I/O sits behind (open / read / write / reset_input / close);
   :class:`SerialTransport` is the serial implementation over ``serial.serial_for_url`` (a DAQ- or Phidget-based rig
   implements the same five methods and reuses the loop).
-- :class:`RigLink`: a reader thread that decodes frames, applies the TLM sequence rules (§2.6), keeps the newest
-  telemetry with its host receive time, confirms commands (``cmd_seq``), and counts everything of §4.4; ``send``
-  writes one frame under the write lock (the supervisor thread's DISARM shares it); ``handshake`` is §2.5.
+- :class:`RigLink`: a reader thread that decodes frames, applies the TLM sequence rules (), keeps the newest
+  telemetry with its host receive time, confirms commands (``cmd_seq``), and counts everything of; ``send``
+  writes one frame under the write lock (the supervisor thread's DISARM shares it); ``handshake`` is
 """
 
 from __future__ import annotations
@@ -17,12 +17,8 @@ import threading
 import time
 
 from marl_viv.config import RigCfg
-from marl_viv.errors import RigError
+from marl_viv.errors import LinkDown, RigError
 from marl_viv.rig import codec as C
-
-
-class LinkDown(RigError):
-    """The link failed (I/O error, write timeout, disconnect): reconnect."""
 
 
 class Clock:
@@ -112,7 +108,7 @@ class SerialTransport(Transport):
 
 @dataclasses.dataclass
 class LinkCounters:
-    """Host-side link counters of rig-protocol.md §4.4."""
+    """Host-side link counters of docs/rig.md."""
 
     tx_frames: int = 0
     tx_cmd: int = 0
@@ -302,7 +298,7 @@ class RigLink:
         return False
 
     def handshake(self, allow_clear: set[str]) -> dict:
-        """§2.5: resync, HELLO until HELLO_ACK, identity checks, fault handling, 3 DISARMED TLMs, ARM.
+        """: resync, HELLO until HELLO_ACK, identity checks, fault handling, 3 DISARMED TLMs, ARM.
 
         Args:
             allow_clear: fault causes the host may clear by itself (names of latched status bits, e.g. WDT_TRIP).
@@ -310,6 +306,25 @@ class RigLink:
         Returns: {"boot_id", "rebooted", "cleared": [...], "status": [...]}.
         Raises: RigError (wrong device, firmware, protocol; a fault that needs the operator); LinkDown.
         """
+        f = self._hello()
+        self._check_identity(f)
+        rebooted = self.boot_id is not None and f["boot_id"] != self.boot_id
+        if rebooted:
+            self.counters.reboots += 1
+            self.on_event("device_reboot", how="boot_id")
+        self.boot_id = f["boot_id"]
+        self.rebooted = False
+        if not self.wait_tlm(lambda t: True, 1, 1.0):
+            raise LinkDown("no telemetry after HELLO_ACK")
+        cleared = self._clear_fault(allow_clear)
+        ok = self.wait_tlm(lambda t: t["state"] == C.DISARMED and not t["status"] & (
+            C.ST_SENSOR_U_INVALID | C.ST_SENSOR_D_INVALID), 3, 2.0)
+        if not ok:
+            raise LinkDown("no 3 valid DISARMED telemetry frames after the handshake")
+        return {"boot_id": self.boot_id, "rebooted": rebooted, "cleared": cleared}
+
+    def _hello(self) -> dict:
+        """Resync, then HELLO every 0.25 s until HELLO_ACK; returns its fields."""
         cfg = self.cfg
         self.transport.reset_input()
         with self.write_lock:
@@ -329,8 +344,11 @@ class RigLink:
                 raise RigError(f"The device at {cfg.port!r} refused HELLO (NACK): it does not speak protocol "
                                f"{C.PROTO_MAJOR}.x. Update the firmware or marl_viv; nothing was armed.")
             raise LinkDown(f"no HELLO_ACK within {cfg.handshake_timeout_s} s")
-        f = self.hello_ack.fields
-        problems = []
+        return self.hello_ack.fields
+
+    def _check_identity(self, f: dict) -> None:
+        """Refuse a device whose HELLO_ACK does not match the rig config (RigError, nothing armed)."""
+        cfg, problems = self.cfg, []
         if f["proto_major"] != C.PROTO_MAJOR:
             problems.append(f"protocol {f['proto_major']}.{f['proto_minor']} (marl_viv speaks {C.PROTO_MAJOR}.x)")
         if f["device_id"] != cfg.device_id:
@@ -350,38 +368,28 @@ class RigLink:
             raise RigError(f"Refusing the device at {cfg.port!r}: it reports " + "; ".join(problems) +
                            ". Check that the port is the right rig and that rigs/<rig>.yaml matches its firmware; "
                            "nothing was armed.")
-        rebooted = self.boot_id is not None and f["boot_id"] != self.boot_id
-        if rebooted:
-            self.counters.reboots += 1
-            self.on_event("device_reboot", how="boot_id")
-        self.boot_id = f["boot_id"]
-        self.rebooted = False
-        if not self.wait_tlm(lambda t: True, 1, 1.0):
-            raise LinkDown("no telemetry after HELLO_ACK")
-        cleared = []
+
+    def _clear_fault(self, allow_clear: set[str]) -> list[str]:
+        """A device in FAULT: clear the allowed latched causes (waiting for the cause to go), else RigError."""
         tlm = self.newest[0].fields
-        if tlm["state"] == C.FAULT:
-            names = C.status_names(tlm["status"] & C.ST_LATCHED)
-            self.on_event("device_fault_at_connect", status=names)
-            if not set(names) <= allow_clear:
-                need = sorted(set(names) - allow_clear)
-                raise RigError(f"The device is in FAULT with {', '.join(need)}, which needs the operator: remove "
-                               f"the cause (e-stop, displacement past the hard limit, a stalled motor), then clear "
-                               f"the fault on the rig and run again; marl_viv only clears {sorted(allow_clear)}.")
-            cleared = names
-            end_clear = self.clock.now() + self.cfg.fault_clear_wait_s
-            while True:     # the firmware leaves FAULT only once the cause is gone (a displacement settling)
-                self.set_mode(C.MODE_CLEAR_FAULT)
-                if self.wait_tlm(lambda t: t["state"] != C.FAULT, 1, 0.5) or self.clock.now() > end_clear:
-                    break
-            if self.newest[0].fields["state"] == C.FAULT:
-                raise RigError(f"The device stayed in FAULT ({', '.join(names)}) after CLEAR_FAULT: its cause is "
-                               f"still present. Check the rig before running again.")
-        ok = self.wait_tlm(lambda t: t["state"] == C.DISARMED and not t["status"] & (
-            C.ST_SENSOR_U_INVALID | C.ST_SENSOR_D_INVALID), 3, 2.0)
-        if not ok:
-            raise LinkDown("no 3 valid DISARMED telemetry frames after the handshake")
-        return {"boot_id": self.boot_id, "rebooted": rebooted, "cleared": cleared}
+        if tlm["state"] != C.FAULT:
+            return []
+        names = C.status_names(tlm["status"] & C.ST_LATCHED)
+        self.on_event("device_fault_at_connect", status=names)
+        if not set(names) <= allow_clear:
+            need = sorted(set(names) - allow_clear)
+            raise RigError(f"The device is in FAULT with {', '.join(need)}, which needs the operator: remove "
+                           f"the cause (e-stop, displacement past the hard limit, a stalled motor), then clear "
+                           f"the fault on the rig and run again; marl_viv only clears {sorted(allow_clear)}.")
+        end_clear = self.clock.now() + self.cfg.fault_clear_wait_s
+        while True:     # the firmware leaves FAULT only once the cause is gone (a displacement settling)
+            self.set_mode(C.MODE_CLEAR_FAULT)
+            if self.wait_tlm(lambda t: t["state"] != C.FAULT, 1, 0.5) or self.clock.now() > end_clear:
+                break
+        if self.newest[0].fields["state"] == C.FAULT:
+            raise RigError(f"The device stayed in FAULT ({', '.join(names)}) after CLEAR_FAULT: its cause is "
+                           f"still present. Check the rig before running again.")
+        return names
 
     def arm(self, timeout_s: float = 1.0) -> None:
         """SET_MODE ARM and wait for state ARMED (LinkDown if it does not come)."""

@@ -1,4 +1,4 @@
-"""A fixed-rate pacer on absolute deadlines with skip-forward on overrun (rig-protocol.md §5.1-§5.2).
+"""A fixed-rate pacer on absolute deadlines with skip-forward on overrun (docs/rig.md).
 
 Deadlines are ``t_k = t0 + k T`` on a monotonic clock: the loop sleeps ``max(0, t_k - now)``, so work never
 accumulates as drift. If the loop wakes a whole period late (``now >= t_k + T``), it skips forward to

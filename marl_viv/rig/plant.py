@@ -9,8 +9,8 @@ allowed CLEAR_FAULT, the soft-limit settling wait, ARM). A supervisor thread DIS
 every tick logged as ``hold``) on its own thread while the learner updates, so the rig is never uncontrolled and
 those steps never enter a training batch.
 
-Each tick becomes one line of ``RUN/episodes/NNNNN.jsonl`` (timestamps of rig-protocol.md §5.5, obs, action,
-reward, flags, TLM seq and device time); ``run_summary.json`` holds the counters of §4.4.
+Each tick becomes one line of ``RUN/episodes/NNNNN.jsonl`` (timestamps of docs/rig.md, obs, action,
+reward, flags, TLM seq and device time); ``run_summary.json`` holds the counters of
 
 Example::
 
@@ -22,7 +22,6 @@ Example::
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import gc
 import json
@@ -30,7 +29,6 @@ import shutil
 import sys
 import tempfile
 import threading
-import time
 from pathlib import Path
 
 import torch
@@ -40,18 +38,21 @@ from marl_viv.errors import ActionError, ConfigError
 from marl_viv.plant.surrogate import PlantStep
 from marl_viv.rig import codec as C
 from marl_viv.rig.emulator import EmulatorProcess
-from marl_viv.rig.link import Clock, LinkDown, RigLink, SerialTransport
+from marl_viv.errors import DiskError, LinkDown
+from marl_viv.rig.checks import TelemetryChecks
+from marl_viv.rig.hold import HoldLoop
+from marl_viv.rig.link import Clock, RigLink, SerialTransport
 from marl_viv.rig.pacer import Pacer
-from marl_viv.rig.safety import DiskError, RigLost, RigSafety
+from marl_viv.rig.recorder import EpisodeRecorder
+from marl_viv.rig.safety import RigSafety
 from marl_viv.rig.steplog import StepLog
 from marl_viv.rig.timing import pct, timing_table
 
-
-def is_jump(y: float, y_last: float, t_us: int, t_last_us: int, v_max: float) -> bool:
-    """rig-protocol.md §3: a sample is invalid if |y - y_last| > v_max dt [D, D/s], dt the time between the two
-    samples on the device's 32-bit microsecond clock (wraps; a stale previous sample is older; at least 20 ms)."""
-    dt = max(((t_us - t_last_us) & 0xFFFFFFFF) / 1e6, 0.02)
-    return abs(y - y_last) > v_max * dt
+COUNTERS = ("steps_executed", "steps_held", "steps_logged", "steps_lost", "steps_orphaned", "host_watchdog_stops",
+            "device_watchdog_trips", "soft_limit_stops", "hard_limit_stops", "estops", "encoder_faults",
+            "invalid_samples", "obs_stale_steps", "overruns", "overrun_steps", "recoveries", "reconnects",
+            "checkpoints_written", "checkpoints_failed", "resumes", "physical_episodes", "disk_errors")
+TIMING = ("lateness_ms", "period_ms", "obs_age_ms", "rtt_ms", "compute_ms", "cmd_dev_dt_ms")
 
 
 class RigPlant(RigSafety):
@@ -83,62 +84,22 @@ class RigPlant(RigSafety):
         self.seeds = torch.zeros(1, dtype=torch.int64)
         self.reset_count = torch.zeros(1, dtype=torch.int64)
         self.clip_count = torch.zeros(1, 2, dtype=torch.int64)
-        self._own_tmp = None
-        self.emulator = emulator
-        url = rig.port
-        if rig.port == "emulator" and emulator is None:
-            self._own_tmp = Path(tempfile.mkdtemp(prefix="marl_viv_rig_"))
-            self.emulator = EmulatorProcess(self._own_tmp / "rig", self.plant_cfg, rig, seed=seed)
-        if rig.port == "emulator":
-            url = str(self.emulator.link)
-        self.url = url
+        self.url = self._start_emulator(emulator, seed)
         self.log = StepLog(self.run, rig.fsync_every) if self.run is not None else None
         if self.run is not None:
             self._preflight()
-        self.link = RigLink(rig, lambda: SerialTransport(url, rig.baud, rig.time_scale), self.clock, self._event)
+        self.link = RigLink(rig, lambda: SerialTransport(self.url, rig.baud, rig.time_scale), self.clock, self._event)
         self.pacer = Pacer(self.control_dt, self.clock.now, self.clock.sleep)
         self.baseline = self._baseline()
-        y_hard_d = rig.y_hard_um / rig.y_um_per_d
-        self.soft_limit = rig.soft_limit_frac * y_hard_d
-        self.counters = {"steps_executed": 0, "steps_held": 0, "steps_logged": 0, "steps_lost": 0,
-                         "steps_orphaned": 0, "aborts": {}, "host_watchdog_stops": 0, "device_watchdog_trips": 0,
-                         "soft_limit_stops": 0, "hard_limit_stops": 0, "estops": 0, "encoder_faults": 0,
-                         "invalid_samples": 0, "obs_stale_steps": 0, "overruns": 0, "overrun_steps": 0,
-                         "recoveries": 0, "reconnects": 0, "disconnected_s": 0.0, "checkpoints_written": 0,
-                         "checkpoints_failed": 0, "resumes": 0, "physical_episodes": 0, "disk_errors": 0}
-        self.timing = {k: [] for k in ("lateness_ms", "period_ms", "obs_age_ms", "rtt_ms", "compute_ms",
-                                       "cmd_dev_dt_ms")}
-        self._loop_lock = threading.RLock()
-        self._armed = False
-        self._need_recover: str | None = None
-        self._wdt_tripped = False
-        self._busy = False
-        self._wake = self.clock.now()
-        self._last_wake = None
-        self._stale_run = 0
-        self._overrun_run = 0
-        self._late_cmd = False
-        self._seen_latched = 0
-        self._last_cmd_t: float | None = None
-        self._cleared_limit = False
-        self._invalid_run = [0, 0]
-        self._last_y = [0.0, 0.0]
-        self._last_valid_t = [None, None]
-        self._last_rpm = [0.0, 0.0]
-        self._last_dev_cmd = None
-        self._rec: dict | None = None
-        self._prev_reward: float | None = None
-        self._prev_cmd: tuple | None = None
-        self._ep_steps = 0
-        self._ep_overruns = 0
-        self._stop_requested = False
-        self._stop_counted = False
-        self._closed = False
+        self.soft_limit = rig.soft_limit_frac * rig.y_hard_um / rig.y_um_per_d
+        self.counters = {k: 0 for k in COUNTERS}
+        self.counters.update(aborts={}, disconnected_s=0.0)
+        self.timing = {k: [] for k in TIMING}
+        self._init_loop_state()
+        self.checks = TelemetryChecks(rig, self.soft_limit, self.counters, self.timing, self._count_fault)
         self.global_step = self._last_logged_step() + 1 if self.run is not None else 0   # continuous across resumes
-        self.episode_index = first_episode if first_episode is not None else self._next_episode_index()
-        self.train_episode = 0
-        self._kind = "train"
-        self._open_episode("train")
+        self.rec = EpisodeRecorder(self.log, self.run, rig.min_free_gib, self.counters, self.timing, self.link,
+                                   self._event, self._disk_failure, first_episode)
         self._super_stop = threading.Event()
         self._super = threading.Thread(target=self._supervise, name="rig-supervisor", daemon=True)
         self._super.start()
@@ -148,13 +109,47 @@ class RigPlant(RigSafety):
         gc.collect()
         gc.freeze()   # torch's and the trainer's objects leave the collector: a full collection took ~100+ ms
 
-    # ------------------------------------------------------------------------------------------------ setup
-    def _next_episode_index(self) -> int:
-        if self.run is None:
-            return 0
-        idx = [int(p.stem) for p in (self.run / "episodes").glob("*.jsonl") if p.stem.isdigit()]
-        return max(idx) + 1 if idx else 0
+    def _start_emulator(self, emulator: EmulatorProcess | None, seed: int) -> str:
+        """The link's URL: rig.port, or the pty of the device emulator (started here unless one was given)."""
+        self._own_tmp = None
+        self.emulator = emulator
+        if self.cfg.port != "emulator":
+            return self.cfg.port
+        if emulator is None:
+            self._own_tmp = Path(tempfile.mkdtemp(prefix="marl_viv_rig_"))
+            self.emulator = EmulatorProcess(self._own_tmp / "rig", self.plant_cfg, self.cfg, seed=seed)
+        return str(self.emulator.link)
 
+    def _init_loop_state(self) -> None:
+        """The state of the loop and its safety actions (shared with the supervisor thread)."""
+        self._loop_lock = threading.RLock()
+        self._armed = False
+        self._need_recover: str | None = None
+        self._wdt_tripped = False
+        self._busy = False
+        self._wake = self.clock.now()
+        self._last_wake = None
+        self._overrun_run = 0
+        self._late_cmd = False
+        self._seen_latched = 0
+        self._last_cmd_t: float | None = None
+        self._cleared_limit = False
+        self._rec: dict | None = None
+        self._stop_requested = False
+        self._stop_counted = False
+        self._closed = False
+
+    @property
+    def episode_index(self) -> int:
+        """The current physical episode (its step-log file number)."""
+        return self.rec.episode_index if hasattr(self, "rec") else 0
+
+    @property
+    def train_episode(self) -> int:
+        """Agent episodes finished in this process."""
+        return self.rec.train_episode
+
+    # ------------------------------------------------------------------------------------------------ setup
     def _last_logged_step(self) -> int:
         """The highest step number in this run's step logs (-1 for a new run)."""
         from marl_viv.rig.steplog import read_jsonl
@@ -192,33 +187,6 @@ class RigPlant(RigSafety):
         if self.log is not None:
             self.log.event(kind, t=self.clock.now(), step=self.global_step, episode=self.episode_index, **fields)
 
-    def _open_episode(self, kind: str) -> None:
-        """Start a physical episode; its file is created with its first line (no empty files)."""
-        self._kind = kind
-        self._ep_steps = 0
-        self._ep_overruns = 0
-        self._ep_written = False
-        if kind == "train":
-            gc.disable()          # no collector pauses inside a controlled episode (rig-protocol.md §5.4)
-        else:
-            gc.enable()           # young generations only: everything older was frozen at connect
-
-    def _next_episode(self, kind: str) -> None:
-        if not self._ep_written:   # nothing was logged in this one: it simply changes its kind
-            self._open_episode(kind)
-            return
-        if self.log is not None:
-            self.log.end_episode()
-            if self.run is not None and shutil.disk_usage(self.run).free / 2 ** 30 < self.cfg.min_free_gib:
-                self._disk_failure(OSError(f"less than rig.min_free_gib = {self.cfg.min_free_gib} GiB free"))
-            # the counters so far, so that a process killed later still leaves them (run_summary.json is
-            # written at a clean exit only)
-            c = {k: v for k, v in self.counters.items()}
-            c["frames"] = {**dataclasses.asdict(self.link.counters), **vars(self.link.decoder.counters)}
-            self._event("counters", **c)
-        self.episode_index += 1
-        self._open_episode(kind)
-
     # ------------------------------------------------------------------------------------------------ API
     def baseline_rms(self, env_ids=None) -> torch.Tensor:
         """The rig's uncontrolled RMS of Y/D (upstream, downstream), Shape (1, 2) (from the rig config)."""
@@ -233,7 +201,7 @@ class RigPlant(RigSafety):
         if self._need_recover is not None:
             self._recover()
         self.link.wait_tlm(lambda f: True, 1, 1.0)
-        y, rpm, _ = self._measure(self.clock.now(), 0, check=False)
+        y, rpm, _ = self.checks.measure(self.link, self.clock.now(), check=False)
         return PlantStep(torch.tensor([y], dtype=self.dtype), torch.tensor([rpm], dtype=self.dtype), self.control_dt)
 
     def step(self, action) -> PlantStep:
@@ -260,48 +228,28 @@ class RigPlant(RigSafety):
 
     def note(self, reward: float, done: bool) -> None:
         """The core's reward for the last transition (logged with the next tick's line), and its episode end."""
-        self._prev_reward = float(reward)
+        self.rec.prev_reward = float(reward)
         if done:
-            if self.log is not None and self._ep_written:
-                self._log_line({"episode_end": self.episode_index, "end_step": self.global_step - 1,
-                                "last_reward": self._prev_reward})
-                self._prev_reward = None
-            self.train_episode += 1
-            self._next_episode("train")
+            self.rec.end_train_episode(self.global_step - 1)
 
     def request_stop(self) -> None:
         """Ctrl-C / SIGTERM: the next tick ends the episode with ``interrupted`` and DISARMs."""
         self._stop_requested = True
 
-    @contextlib.contextmanager
-    def hold(self):
-        """Keep the rig controlled (safe action, logged as ``hold``, never trained on) while the learner updates."""
-        self._next_episode("hold")
-        stop = threading.Event()
-        error: list[BaseException] = []
+    def hold(self) -> HoldLoop:
+        """Keep the rig controlled (safe action, logged as ``hold``, never trained on) while the learner updates:
+        ``with rig.hold(): learner.update()``."""
+        return HoldLoop(lambda: self._step([0.0, 0.0], held=True), self._loop_lock,
+                        enter=lambda: self.rec.next_episode("hold"), leave=self._end_hold)
 
-        def loop():
-            try:
-                while not stop.is_set():
-                    with self._loop_lock:
-                        self._step([0.0, 0.0], held=True)
-            except BaseException as err:   # surfaced to the trainer's thread below
-                error.append(err)
-        th = threading.Thread(target=loop, name="rig-hold", daemon=True)
-        th.start()
-        try:
-            yield
-        finally:
-            stop.set()
-            th.join()
-            self._next_episode("train")
-            self._busy = True
-            self._wake = self.clock.now()   # the learner's first action is computed now
-        if error:
-            raise error[0]
+    def _end_hold(self) -> None:
+        self.rec.next_episode("train")
+        self._busy = True
+        self._wake = self.clock.now()   # the learner's first action is computed now
 
     # ------------------------------------------------------------------------------------------------ the tick
     def _step(self, a: list[float], held: bool) -> PlantStep:
+        """One tick: command (unless stopping), the line on disk, sleep to the deadline, measure and check."""
         if self.log is not None and self.log.error is not None:
             self._disk_failure(self.log.error)
         abort = None
@@ -313,62 +261,69 @@ class RigPlant(RigSafety):
             if not self._armed:
                 self._arm()
         if self._rec is None:      # the first tick of this plant: the record of the observation it acts on
-            y0, rpm0, _ = self._measure(self.clock.now(), 0, check=False)
+            y0, rpm0, _ = self.checks.measure(self.link, self.clock.now(), check=False)
             self._rec = {"step": self.global_step, "k": 0, "t_wake": self._wake, "y_over_d": y0, "rpm": rpm0,
                          "flags": ["first"], "held": held}
         rec = self._rec
-        if abort is not None:
-            pass
-        elif self._wdt_tripped:
-            abort = "host_wdt"
-        else:
-            pwm = [a[0] * self.cfg.pwm_scale[0], a[1] * self.cfg.pwm_scale[1]]
-            try:
-                seq, t_tx = self.link.send_cmd(*pwm)
-                self._last_cmd_t = t_tx
-                rec.update(action=a, cmd_seq=seq, t_cmd_tx=t_tx)
-                compute = t_tx - self._wake
-                self.timing["compute_ms"].append(compute * 1e3)
-                if compute > self.control_dt:      # the command went out after the next deadline: an overrun
-                    rec.setdefault("flags", []).append("overrun")
-                    self._late_cmd = True
-            except LinkDown as err:
-                abort = "link_down"
-                self._event("link_down", why=str(err))
+        if abort is None:
+            abort = "host_wdt" if self._wdt_tripped else self._command(rec, a)
         if abort is not None and "abort" not in rec:
             rec["abort_before_cmd"] = abort
-        self._write(rec)          # this tick is executed: its line is on disk before the loop sleeps
+        self.rec.tick(rec)          # this tick is executed: its line is on disk before the loop sleeps
         self._busy = False
         tick = self.pacer.wait()
         self._wake = tick.wake
         self._busy = not held
+        return self._after_wake(tick, held, abort)
+
+    def _command(self, rec: dict, a: list[float]) -> str | None:
+        """Send this tick's PWM command; returns "link_down" if it could not be sent."""
+        pwm = [a[0] * self.cfg.pwm_scale[0], a[1] * self.cfg.pwm_scale[1]]
+        try:
+            seq, t_tx = self.link.send_cmd(*pwm)
+        except LinkDown as err:
+            self._event("link_down", why=str(err))
+            return "link_down"
+        self._last_cmd_t = t_tx
+        rec.update(action=a, cmd_seq=seq, t_cmd_tx=t_tx)
+        compute = t_tx - self._wake
+        self.timing["compute_ms"].append(compute * 1e3)
+        if compute > self.control_dt:      # the command went out after the next deadline: an overrun
+            rec.setdefault("flags", []).append("overrun")
+            self._late_cmd = True
+        return None
+
+    def _overrun_flags(self, tick) -> list[str]:
+        """Count an overrun (a skipped deadline or a late command) of this tick."""
+        late, self._late_cmd = tick.skipped or self._late_cmd, False
+        if not late:
+            self._overrun_run = 0
+            return []
+        self.counters["overruns"] += tick.skipped
+        self.counters["overrun_steps"] += 1
+        self.rec.ep_overruns += 1
+        self._overrun_run += 1
+        return ["overrun"]
+
+    def _after_wake(self, tick, held: bool, abort: str | None) -> PlantStep:
+        """Timing, the measurement and its checks at the wake-up; the record of the next tick; the abort."""
         self.counters["steps_held"] += int(held)
         self.global_step += 1
-        self._ep_steps += 1
-        lateness = (tick.wake - tick.deadline) * 1e3
-        self.timing["lateness_ms"].append(lateness)
+        self.rec.ep_steps += 1
+        self.timing["lateness_ms"].append((tick.wake - tick.deadline) * 1e3)
         if self._last_wake is not None:
             self.timing["period_ms"].append((tick.wake - self._last_wake) * 1e3)
         self._last_wake = tick.wake
-        flags = []
-        if tick.skipped or self._late_cmd:
-            self.counters["overruns"] += tick.skipped
-            self.counters["overrun_steps"] += 1
-            self._ep_overruns += 1
-            self._overrun_run += 1
-            flags.append("overrun")
-        else:
-            self._overrun_run = 0
-        self._late_cmd = False
-        y, rpm, info = self._measure(tick.wake, tick.skipped)
+        flags = self._overrun_flags(tick)
+        y, rpm, info = self.checks.measure(self.link, tick.wake)
         flags += info["flags"]
         abort = abort or info["abort"]
-        if abort is None and (self._overrun_run >= 3 or self._ep_overruns > max(2, 0.02 * self.episode_steps)):
+        if abort is None and (self._overrun_run >= 3 or self.rec.ep_overruns > max(2, 0.02 * self.episode_steps)):
             abort = "overrun"
-        self._rec = {"step": self.global_step, "k": self._ep_steps, "t_deadline": tick.deadline, "t_wake": tick.wake, "skipped": tick.skipped,
-                     "t_obs_rx": info.get("t_obs_rx"), "tlm_seq": info.get("tlm_seq"),
-                     "t_dev_us": info.get("t_dev_us"), "y_over_d": y, "rpm": rpm, "obs_valid": info["valid"],
-                     "flags": flags, "held": held}
+        self._rec = {"step": self.global_step, "k": self.rec.ep_steps, "t_deadline": tick.deadline,
+                     "t_wake": tick.wake, "skipped": tick.skipped, "t_obs_rx": info.get("t_obs_rx"),
+                     "tlm_seq": info.get("tlm_seq"), "t_dev_us": info.get("t_dev_us"), "y_over_d": y, "rpm": rpm,
+                     "obs_valid": info["valid"], "flags": flags, "held": held}
         if abort is not None:
             if abort != "interrupted" or not self._stop_counted:
                 self._stop_counted = self._stop_counted or abort == "interrupted"
@@ -377,115 +332,7 @@ class RigPlant(RigSafety):
         out = PlantStep(torch.tensor([y], dtype=self.dtype), torch.tensor([rpm], dtype=self.dtype), self.control_dt)
         return out._replace(abort=torch.tensor([abort is not None]), abort_reason=[abort])
 
-    def _measure(self, wake: float, skipped: int, check: bool = True) -> tuple[list, list, dict]:
-        """Y/D and rpm of the newest TLM, with the checks of rig-protocol.md §2.7 and §3."""
-        cfg, link = self.cfg, self.link
-        info = {"flags": [], "abort": None, "valid": [1, 1]}
-        cur = link.newest
-        if link.down:
-            info["abort"] = "link_down"
-        elif cur is None or link.last_rx is None or (wake - link.last_rx) * 1e3 > cfg.link_stale_ms:
-            info["abort"] = "link_stale"
-        if cur is None:
-            return list(self._last_y), list(self._last_rpm), info
-        msg, t_rx = cur
-        f = msg.fields
-        info.update(t_obs_rx=t_rx, tlm_seq=msg.seq, t_dev_us=f["t_dev_us"])
-        age = (wake - t_rx) * 1e3
-        self.timing["obs_age_ms"].append(age)
-        if check and age > cfg.obs_stale_ms:
-            info["flags"].append("obs_stale")
-            self.counters["obs_stale_steps"] += 1
-            self._stale_run += 1
-            if self._stale_run >= 3 and info["abort"] is None:
-                info["abort"] = "obs_stale"
-        else:
-            self._stale_run = 0
-        y = list(self._last_y)
-        for i, (key, bit) in enumerate((("y_u", C.ST_SENSOR_U_INVALID), ("y_d", C.ST_SENSOR_D_INVALID))):
-            raw = f[key]
-            ok = raw != C.INVALID_Y and not f["status"] & bit
-            val = (raw - cfg.y_offset_um[i]) / cfg.y_um_per_d if ok else None
-            if ok and check and self._last_valid_t[i] is not None:
-                if is_jump(val, self._last_y[i], f["t_dev_us"], self._last_valid_t[i], cfg.v_max_d_per_s):
-                    ok = False                                     # a spike: no fake values, hold the last
-            if ok:
-                y[i] = val
-                self._last_y[i] = val
-                self._last_valid_t[i] = f["t_dev_us"]
-                self._invalid_run[i] = 0
-            elif check:
-                info["valid"][i] = 0
-                self._invalid_run[i] += 1
-                self.counters["invalid_samples"] += 1
-                info["flags"].append(f"sensor_invalid_{'ud'[i]}")
-                if self._invalid_run[i] >= 3 and info["abort"] is None:
-                    info["abort"] = "sensor_invalid"
-        rpm = [f["rpm_u"] / 100.0, f["rpm_d"] / 100.0]
-        self._last_rpm = rpm
-        if not check:
-            return y, rpm, info
-        if info["abort"] is None:
-            if link.rebooted or f["status"] & C.ST_BOOT:
-                info["abort"] = "device_reboot"
-            elif f["state"] != C.ARMED:
-                names = C.status_names(f["status"] & C.ST_LATCHED)
-                info["abort"] = "device_fault" if f["state"] == C.FAULT else "device_disarmed"
-                info["status"] = names
-                self._count_fault(f["status"])
-            elif max(abs(y[0]), abs(y[1])) >= self.soft_limit:
-                info["abort"] = "safety_stop"
-                self.counters["soft_limit_stops"] += 1
-        return y, rpm, info
-
     # ------------------------------------------------------------------------------------------------ logging
-    def _prev_info(self) -> dict:
-        """What arrived for the previous line since it was written: its reward and its command's confirmation
-        (the first TLM with cmd_seq >= it), both carried by the next line so that no line waits."""
-        out = {}
-        if self._prev_reward is not None:
-            out["reward"] = self._prev_reward
-        seq = self._prev_cmd
-        if seq is not None:
-            ack = self.link.acks.get(seq[0])
-            if ack is not None:
-                out["t_cmd_ack"], out["t_cmd_dev_us"] = ack
-                self.timing["rtt_ms"].append((ack[0] - seq[1]) * 1e3)
-                if self._last_dev_cmd is not None:
-                    self.timing["cmd_dev_dt_ms"].append(((ack[1] - self._last_dev_cmd) & 0xFFFFFFFF) / 1e3)
-                self._last_dev_cmd = ack[1]
-        return out
-
-    def _write(self, rec: dict) -> None:
-        """Write one tick's line now, in the physical episode whose command it carries."""
-        rec["episode"], rec["kind"] = self.episode_index, self._kind
-        prev = self._prev_info()
-        if prev:
-            rec["prev"] = prev
-        self._prev_reward = None
-        self._prev_cmd = (rec["cmd_seq"], rec["t_cmd_tx"]) if "cmd_seq" in rec else None
-        self.counters["steps_executed"] += 1
-        self._log_line(rec, step=True)
-
-    def _log_line(self, rec: dict, step: bool = False) -> None:
-        if not self._ep_written:
-            self._ep_written = True
-            self.counters["physical_episodes"] += 1
-            if self.log is not None:
-                try:
-                    self.log.open_episode(self.episode_index, {"kind": self._kind,
-                                                               "train_episode": self.train_episode,
-                                                               "t_wall": time.time()})
-                except OSError as err:
-                    self._disk_failure(err)
-        if self.log is None:
-            self.counters["steps_logged"] += int(step)
-            return
-        try:
-            self.log.write(rec) if step else self.log.write_meta(rec)
-        except OSError as err:
-            self._disk_failure(err)
-
     def _disk_failure(self, err: OSError) -> None:
         self.counters["disk_errors"] += 1
         self.link.disarm()
@@ -547,7 +394,7 @@ class RigPlant(RigSafety):
         try:
             if self._rec:           # the last wake-up: its observation, no command
                 self._rec.setdefault("flags", []).append("final")
-                self._write(self._rec)
+                self.rec.tick(self._rec)
                 self._rec = None
         except DiskError:
             pass                    # already reported; the lines that could not be written count as lost
@@ -575,4 +422,4 @@ class RigPlant(RigSafety):
         return summary
 
 
-__all__ = ["RigPlant", "RigLost", "DiskError"]
+__all__ = ["RigPlant"]

@@ -1,34 +1,21 @@
 """The safety half of the rig loop: connect and handshake with backoff, ARM, abort, recover, the settling wait after a
-limit stop, fault counting, and the host watchdog thread (rig-protocol.md §2.5, §2.7, §3). A mixin of
+limit stop, fault counting, and the host watchdog thread (docs/protocol.md). A mixin of
 :class:`marl_viv.rig.plant.RigPlant`, whose state it uses (link, clock, counters, config)."""
 
 from __future__ import annotations
 
-from marl_viv.errors import RigError
+from marl_viv.errors import DiskError, LinkDown, RigError, RigLost
 from marl_viv.rig import codec as C
-from marl_viv.rig.link import LinkDown
 
-EXIT_LINK_LOST = 75
-EXIT_DISK = 74
-
-
-class RigLost(RigError):
-    """Reconnecting failed for ``reconnect_give_up_s``: the run checkpoints and exits 75."""
-
-    exit_code = EXIT_LINK_LOST
-
-
-class DiskError(RigError):
-    """The step log cannot be written (ENOSPC, EIO): the rig was DISARMed first; exit 74."""
-
-    exit_code = EXIT_DISK
+EXIT_LINK_LOST = RigLost.exit_code
+EXIT_DISK = DiskError.exit_code
 
 
 class RigSafety:
     """Connection, recovery and watchdog methods of RigPlant (see the module docstring)."""
 
     def _connect(self, first: bool = False) -> dict:
-        """Open the link and handshake (§2.5), leaving the device DISARMED. Reconnects with backoff."""
+        """Open the link and handshake (), leaving the device DISARMED. Reconnects with backoff."""
         start = self.clock.now()
         backoff = 0.5
         allow = self._allowed_clear()
@@ -113,9 +100,8 @@ class RigSafety:
             self._settle()
         self._cleared_limit = False
         self._wdt_tripped = False
-        self._stale_run = self._overrun_run = 0
-        self._invalid_run = [0, 0]
-        self._last_valid_t = [None, None]
+        self._overrun_run = 0
+        self.checks.reset_runs()
         self.counters["recoveries"] += 1
         self.counters["disconnected_s"] += self.clock.now() - t0
         self._event("recovered", reason=reason, took_s=self.clock.now() - t0)
@@ -146,7 +132,7 @@ class RigSafety:
                        f" D for {hold_s} s within {timeout_s:.0f} s; the rig stays DISARMED. Check it.")
 
     def _supervise(self) -> None:
-        """Host watchdog: a step still computing host_wdt_ms after its wake-up gets DISARMed (rig-protocol §2.7)."""
+        """Host watchdog: a step still computing host_wdt_ms after its wake-up gets DISARMed (docs/protocol.md)."""
         poll = max(0.001, 0.005 / self.clock.scale)
         limit = self.cfg.host_wdt_ms / 1e3
         # never later than shortly before the device watchdog: the command of the tick before the hang was sent
@@ -165,4 +151,4 @@ class RigSafety:
                 self._event("host_wdt", late_s=self.clock.now() - self._wake)
 
 
-__all__ = ["RigSafety", "RigLost", "DiskError"]
+__all__ = ["RigSafety"]

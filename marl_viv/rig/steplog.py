@@ -1,4 +1,4 @@
-"""Crash-safe step logs of a rig run (rig-protocol.md §3 "Logs and crash-resume").
+"""Crash-safe step logs of a rig run (docs/rig.md).
 
 ``RUN/episodes/NNNNN.jsonl`` holds one JSON line per control tick of one physical episode (a training episode, or a
 ``hold`` segment while the learner updates); ``RUN/events.jsonl`` holds events (aborts, reconnects, reboots,

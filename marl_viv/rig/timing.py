@@ -1,4 +1,4 @@
-"""The timing figures of a rig run (rig-protocol.md §4.4, §5.3, §5.5) from per-step samples."""
+"""The timing figures of a rig run (docs/rig.md) from per-step samples."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ def pct(xs: list[float], q: float) -> float:
 
 
 def timing_table(t: dict) -> dict:
-    """The timing figures of rig-protocol.md §4.4/§5.3 from per-step samples [ms, physical time]."""
+    """The timing figures of docs/rig.md from per-step samples [ms, physical time]."""
     def stats(xs):
         return {"p50": pct(xs, 50), "p95": pct(xs, 95), "p99": pct(xs, 99), "max": max(xs) if xs else float("nan")}
     period = t["period_ms"]

@@ -17,8 +17,10 @@ import json
 import time
 from pathlib import Path
 
-from marl_viv.rig.plant import DiskError, RigLost, RigPlant
+from marl_viv.errors import DiskError, RigLost
+from marl_viv.rig.plant import RigPlant
 from marl_viv.rig.session import RunLock, orphaned_steps, prepare_resume, write_checkpoint
+from marl_viv.runner import Plan, Runner, hyperparameter_text, make_trainer
 
 
 def effective_plant_cfg(cfg):
@@ -30,7 +32,7 @@ def effective_plant_cfg(cfg):
     return dataclasses.replace(cfg.plant, offset_over_d=offset)
 
 
-def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop, status=None) -> tuple[dict, int]:
+def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
     """Train ``cfg.train.algo`` on the rig. Returns (summary, exit code)."""
     from marl_viv.envs.core import TandemCore
 
@@ -44,11 +46,8 @@ def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop, status=None) -> tuple
     t0 = time.time()
     tr = None
     try:
-        core = TandemCore(cfg, plant=plant)
-        if cfg.train.algo == "sb3_ppo":
-            tr = _train_sb3(cfg, run, core, plant, ck, stop, status, t0)
-        else:
-            tr = _train_rsl(cfg, run, core, plant, ck, stop, status, t0)
+        tr = make_trainer(cfg, run, core=TandemCore(cfg, plant=plant))
+        _train(tr, cfg, run, plant, ck, stop)
     except RigLost as err:
         code, error = err.exit_code, str(err)
     except DiskError as err:
@@ -100,7 +99,7 @@ _WRITERS: dict = {}
 
 
 def _board(run, plant, update: int) -> None:
-    """TensorBoard Rig/* after each update (the counters of rig-protocol.md §4.4 and the recent timing)."""
+    """TensorBoard Rig/* after each update (the counters of docs/rig.md and the recent timing)."""
     from torch.utils.tensorboard import SummaryWriter
 
     from marl_viv.rig.timing import timing_table
@@ -125,68 +124,16 @@ def _board(run, plant, update: int) -> None:
     w.flush()
 
 
-def _train_sb3(cfg, run, core, plant, ck, stop, status, t0):
-    from torch.utils.tensorboard import SummaryWriter
-
-    from marl_viv.algo.sb3_trainer import SB3Trainer
-
-    tr = SB3Trainer(cfg, run, core=core)
+def _train(tr, cfg, run, plant, ck, stop) -> None:
+    """The Runner's loop over the rig: a crash-safe checkpoint after every update, inside the hold."""
     if ck is not None:
-        tr.load(ck["path"])
-        tr.episodes = int(ck["episodes"])
+        tr.restore_counters(tr.load(ck["path"]))
+        tr.episodes = int(ck["episodes"])        # the manifest's count (a rig checkpoint is named by update)
     else:
-        from marl_viv.train import hyperparameter_text
-
-        with SummaryWriter(str(run)) as w:
-            w.add_text("hyperparameters", hyperparameter_text(cfg))
-    total, start = cfg.train.episodes, tr.episodes
-    state = {"hold": None}
-
-    def on_episode(t):
-        if status is not None:
-            print(status(t.episodes, total, t, t0, start), flush=True)
-        if stop.signum is not None:
-            t.stop_requested = True
-
-    def on_rollout_end(t):
-        state["hold"] = plant.hold()
-        state["hold"].__enter__()
-
-    def on_rollout_start(t):
-        if state["hold"] is not None:
-            _checkpoint(t, run, plant, ".zip")
-            h, state["hold"] = state["hold"], None
-            h.__exit__(None, None, None)
-
-    tr.on_episode, tr.on_rollout_end, tr.on_rollout_start = on_episode, on_rollout_end, on_rollout_start
-    remaining = total - _updates(tr)
-    try:
-        if remaining > 0:
-            tr.learn(remaining)
-    finally:
-        if state["hold"] is not None:      # the last update: checkpoint it, then release the hold
-            try:
-                _checkpoint(tr, run, plant, ".zip")
-            finally:
-                state["hold"].__exit__(None, None, None)
-    return tr
-
-
-def _train_rsl(cfg, run, core, plant, ck, stop, status, t0):
-    from marl_viv.algo.rsl_trainer import RslTrainer
-
-    tr = RslTrainer(cfg, run, core=core)
-    if ck is not None:
-        loaded = tr.load(ck["path"])
-        tr.restore_counters(loaded)
-    tr.after_update = lambda t: _checkpoint(t, run, plant, ".pt")
-    total, start = cfg.train.iterations, tr.iteration
-    while tr.iteration < total and stop.signum is None:
-        tr.progress = tr.iteration / total
-        tr.iterate()
-        if status is not None:
-            print(status(tr.iteration, total, tr, t0, start), flush=True)
-    return tr
+        tr.add_text("hyperparameters", hyperparameter_text(cfg))
+    tr.after_update = lambda t: _checkpoint(t, run, plant, t.suffix)
+    total = cfg.train.episodes if tr.unit == "episode" else cfg.train.iterations
+    Runner(tr, run, stop, save_interval=None, progress="echo").train(Plan(total))
 
 
 __all__ = ["train_rig", "effective_plant_cfg"]

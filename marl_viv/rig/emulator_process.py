@@ -1,5 +1,5 @@
 """The device emulator: the firmware rules (marl_viv.rig.firmware) around the surrogate plant, on a pseudo-terminal,
-in real time (time-scalable), with seeded fault injection in both directions (rig-protocol.md §4.1-§4.2).
+in real time (time-scalable), with seeded fault injection in both directions (docs/rig.md).
 
 It is a separate process that owns the master side of ``os.openpty()`` and exposes the slave under a stable symlink
 (like /dev/serial/by-id), so the host opens it with the real ``serial.Serial`` and a replug swaps the pty under the
@@ -7,7 +7,7 @@ same name. It outlives host processes, as the rig does, so crash-resume is teste
 
 Run::
 
-    python -m marl_viv.plant.rig_emulator --spec SPEC.json     # SPEC: {"link": PATH, "plant": {...}, "rig": {...}}
+    python -m marl_viv.rig.emulator_process --spec SPEC.json     # SPEC: {"link": PATH, "plant": {...}, "rig": {...}}
 
 Clocks: the sensor tick is 200 Hz of physical time; each tick advances the plant one 5 ms substep with the PWM the
 firmware drives, then runs the firmware's watchdog and limits; every 200/tlm_hz ticks a TLM goes out. Physical time
@@ -368,7 +368,7 @@ class Emulator:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m marl_viv.plant.rig_emulator", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m marl_viv.rig.emulator_process", description=__doc__.split("\n\n")[0])
     ap.add_argument("--spec", required=True, help="JSON file: link, plant, rig, seed (see the module docstring)")
     args = ap.parse_args(argv)
     spec = json.loads(Path(args.spec).read_text())

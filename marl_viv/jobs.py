@@ -1,0 +1,233 @@
+"""What ``python -m marl_viv.train`` runs, once its arguments are parsed: a plain run, a curriculum or a rig run.
+
+Everything is validated before a file is written (a user mistake leaves no half-made run directory). Each job builds
+its trainer with :func:`marl_viv.runner.make_trainer` and trains it through the one loop of
+:class:`marl_viv.runner.Runner`; the plain job and the curriculum then deploy the final policy on the surrogate.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from marl_viv import run_dir
+from marl_viv.cli import check_device, cpu_threads
+from marl_viv.config import ALGO_PRESETS, Cfg, load_config, to_yaml
+from marl_viv.errors import ConfigError
+from marl_viv.runner import StopFlag, checkpoint_suffix, train_plain
+
+
+def split_rig_overrides(overrides) -> tuple[list[str], list[str]]:
+    """(config overrides, rig overrides without their 'rig.' prefix)."""
+    cfg_o = [o for o in overrides if not o.startswith("rig.")]
+    return cfg_o, [o[len("rig."):] for o in overrides if o.startswith("rig.")]
+
+
+def resolve_rig(args, cfg: Cfg, run: Path | None):
+    """The RigCfg of --rig (or of a resumed rig run), checked against the task config; None for the surrogate."""
+    from marl_viv.config import load_rig_config
+
+    _, rig_o = split_rig_overrides(args.overrides)
+    if args.resume and run is not None and (run / "rig.yaml").exists():
+        rig = load_rig_config(run / "rig.yaml", rig_o)
+    elif args.rig == "surrogate":
+        if rig_o:
+            raise ConfigError(f"The override {'rig.' + rig_o[0]!r} sets a rig key, but --rig is 'surrogate'. Pass "
+                              f"--rig NAME (a file in rigs/, e.g. emulator) or drop the override.")
+        return None
+    else:
+        from marl_viv.config import RIG_DIR, resolve_config_path
+
+        try:
+            resolve_config_path(args.rig, RIG_DIR)
+        except ConfigError as err:
+            raise ConfigError(f"--rig {args.rig!r}: {err} Use 'surrogate' for the embedded model or 'emulator' "
+                              f"for the device emulator.") from None
+        try:
+            rig = load_rig_config(args.rig, rig_o)
+        except ConfigError as err:   # the overrides were given as rig.KEY: name them so
+            msg = str(err)
+            for a, b in (("config key '", "config key 'rig."), ("Config key '", "Config key 'rig."),
+                         ("Did you mean '", "Did you mean 'rig."), ("override '", "override 'rig."),
+                         ("or the '", "or the 'rig.")):
+                msg = msg.replace(a, b)
+            raise ConfigError(msg) from None
+    if cfg.env.num_envs != 1:
+        raise ConfigError(f"env.num_envs = {cfg.env.num_envs}, but a rig is one physical plant: training on --rig "
+                          f"needs env.num_envs=1 (drop the override).")
+    if cfg.env.reset_plant != "never":
+        raise ConfigError(f"env.reset_plant = {cfg.env.reset_plant!r}, but a rig cannot be reset: use "
+                          f"env.reset_plant=never with --rig.")
+    if cfg.env.uncontrolled_fraction > 0:
+        raise ConfigError(f"env.uncontrolled_fraction = {cfg.env.uncontrolled_fraction}, but a rig cannot be reset "
+                          f"to its uncontrolled state between episodes: use env.uncontrolled_fraction=0 with --rig.")
+    return rig
+
+
+def resolve(args) -> tuple[Cfg, Path, bool]:
+    """(config, run directory, resuming?) from the arguments; validates everything before any file is written."""
+    overrides, _ = split_rig_overrides(args.overrides)
+    if args.resume:
+        run = Path(args.resume)
+        if not (run / "config.yaml").exists():
+            raise ConfigError(f"--resume {str(run)!r}: no config.yaml there, so it is not a marl_viv run directory.")
+        cfg = load_config(files=[run / "config.yaml"], overrides=overrides)
+        return cfg, run, True
+    algo = args.algo
+    if algo is None:
+        algo = load_config(files=[args.config]).train.algo
+    dotlist = list(overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
+    base = ALGO_PRESETS[algo]
+    if args.rig != "surrogate":       # a rig is one env, and it is never reset
+        base = {**base, "env": {**base.get("env", {}), "num_envs": 1, "reset_plant": "never"}}
+    cfg = load_config(files=[args.config], overrides=dotlist + [f"train.algo={algo}"], base=base)
+    run = Path(args.run_dir) if args.run_dir else None
+    return cfg, run or run_dir.default_name(args.config, algo), False
+
+
+def check_checkpoint(path: Path, algo: str) -> None:
+    """Refuse an --init file that is missing or is not a checkpoint of ``algo`` (before any file is written)."""
+    import zipfile
+
+    import torch
+
+    kind = "an SB3 model (.zip)" if checkpoint_suffix(algo) == ".zip" else "a marl_viv rsl-rl checkpoint (.pt)"
+    if not path.is_file():
+        raise ConfigError(f"--init {str(path)!r}: no such checkpoint file. Give {kind} from a run's checkpoints/.")
+    try:
+        if checkpoint_suffix(algo) == ".zip":
+            ok = zipfile.is_zipfile(path)
+        else:
+            ok = "algs" in torch.load(path, weights_only=False, map_location="cpu")
+    except Exception:  # any unreadable file is the same user mistake
+        ok = False
+    if not ok:
+        raise ConfigError(f"--init {str(path)!r} is not {kind}, which --algo {algo} needs. Pass a file from the "
+                          f"checkpoints/ folder of a run trained with the same algorithm.")
+
+
+def _is_curriculum_run(run: Path) -> bool:
+    meta = run / "run.json"
+    return meta.exists() and bool(json.loads(meta.read_text()).get("curriculum"))
+
+
+def is_curriculum_run(run: Path) -> bool:
+    """A run directory made by a curriculum (its run.json names one)."""
+    meta = run / "run.json"
+    return meta.exists() and bool(json.loads(meta.read_text()).get("curriculum"))
+
+
+def finish(run: Path, summary: dict, stop: "StopFlag", no_eval: bool) -> int:
+    """Deploy the final policy (unless interrupted or --no-eval), write summary.json, return the exit code."""
+    summary["interrupted"] = stop.signum is not None
+    if stop.signum is None and not no_eval:
+        from marl_viv.evaluate import evaluate_run
+
+        summary["eval"] = evaluate_run(run)
+        print("evaluation: " + json.dumps({k: summary["eval"][k] for k in ("delta_u", "delta_d",
+                                                                        "dominant_freq_hz", "phase_deg")}))
+    run_dir.write_summary(run, summary)
+    return 130 if stop.signum is not None else 0
+
+
+def _load_curriculum(args):
+    """(curriculum, algo, overrides, seed, run or None) of a new or resumed curriculum run."""
+    from marl_viv import curriculum
+
+    if args.resume is None:
+        cur = curriculum.load(args.curriculum)
+        return cur, args.algo or cur.algo, list(args.overrides), args.seed, None
+    run = Path(args.resume)
+    meta_path = run / "run.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    if not meta.get("curriculum"):
+        raise ConfigError(f"--resume {str(run)!r}: not a curriculum run (run.json names no curriculum).")
+    cur = curriculum.load(str(run / "curriculum.yaml"), display_name=meta["curriculum"])
+    return cur, meta["algo"], meta["overrides"] + list(args.overrides), meta["seed"], run
+
+
+def _start_stage(cur, stage: str | None) -> int:
+    names = [s.name for s in cur.stages]
+    if stage is None:
+        return 0
+    if stage not in names:
+        raise ConfigError(f"--stage {stage!r} is not a stage of curriculum {cur.name!r}: {', '.join(names)}.")
+    return names.index(stage)
+
+
+def curriculum_job(args, argv) -> int:
+    """Train a named curriculum (see marl_viv.curriculum)."""
+    from marl_viv import curriculum
+    from marl_viv.curriculum_run import run_curriculum
+
+    if args.rig != "surrogate":
+        raise ConfigError(f"--rig {args.rig!r} with --curriculum: curricula run on the surrogate only in this "
+                          f"version. Train the stages on the surrogate, then warm-start a rig run from the last "
+                          f"stage's checkpoint.")
+    cur, algo, overrides, seed, run = _load_curriculum(args)
+    cfgs = curriculum.stage_configs(cur, algo, overrides, seed)
+    start = _start_stage(cur, args.stage)
+    if args.init is not None:
+        check_checkpoint(Path(args.init), algo)
+    cpu_threads(cfgs[0].train.device, cfgs[0].train.threads)
+    check_device(cfgs[0].env.device, "env.device")
+    if run is None:
+        run = Path(args.run_dir) if args.run_dir else run_dir.default_name(cur.name, algo)
+        run_dir.create(run, cfgs[-1], extra={"argv": sys.argv[1:] if argv is None else argv,
+                                             "curriculum": cur.name, "algo": algo, "overrides": overrides,
+                                             "seed": seed})
+        run_dir.atomic_write_text(run / "curriculum.yaml", curriculum.source_path(args.curriculum).read_text())
+        for i, c in enumerate(cfgs):
+            run_dir.atomic_write_text(run / f"stage-{i + 1}-{cur.stages[i].name}.yaml", to_yaml(c))
+    print(f"run directory: {run}\ncurriculum {cur.name}: " + "; ".join(
+        f"{s.name} ({s.advance.describe()})" for s in cur.stages), flush=True)
+    stop = StopFlag()
+    try:
+        summary = run_curriculum(cur, cfgs, run, args.resume is not None, stop, init=args.init, start_stage=start)
+    finally:
+        stop.restore()
+    summary.update({"algo": algo})
+    return finish(run, summary, stop, args.no_eval)
+
+
+def rig_job(args, argv, cfg: Cfg, run: Path, resume: bool, rig) -> int:
+    """Train on a rig (a RigPlant over the serial link); evaluation happens on the rig, not here."""
+    from marl_viv.rig.train_rig import train_rig
+
+    stop = StopFlag()
+    try:
+        summary, code = train_rig(cfg, rig, run, resume, stop)
+    finally:
+        stop.restore()
+    summary.update({"algo": cfg.train.algo, "config": str(args.config), "interrupted": stop.signum is not None,
+                    "eval": "skipped: a rig run is evaluated on the rig (deploy the checkpoint), not on the "
+                            "surrogate"})
+    run_dir.write_summary(run, summary)
+    return code
+
+
+def plain_job(args, argv) -> int:
+    """One run of a config on the surrogate (or, with --rig, on a rig)."""
+    cfg, run, resume = resolve(args)
+    rig = resolve_rig(args, cfg, run)
+    cpu_threads(cfg.train.device, cfg.train.threads)
+    check_device(cfg.env.device, "env.device")
+    if not resume:
+        run_dir.create(run, cfg, extra={"argv": sys.argv[1:] if argv is None else argv, "config": args.config,
+                                        "rig": args.rig})
+        if rig is not None:
+            run_dir.atomic_write_text(run / "rig.yaml", to_yaml(rig))
+    print(f"run directory: {run}", flush=True)
+    if rig is not None:
+        return rig_job(args, argv, cfg, run, resume, rig)
+    stop = StopFlag()
+    try:
+        summary = train_plain(cfg, run, resume, stop)
+    finally:
+        stop.restore()
+    summary.update({"algo": cfg.train.algo, "config": str(args.config)})
+    return finish(run, summary, stop, args.no_eval)
+
+
+__all__ = ["plain_job", "curriculum_job", "rig_job", "resolve", "resolve_rig", "check_checkpoint", "finish"]

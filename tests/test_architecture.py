@@ -1,0 +1,135 @@
+"""Package boundaries: no import cycles between marl_viv's modules, the plant knows nothing of the rig, and every
+exception type lives in marl_viv.errors.
+
+Every import counts, the ones inside functions too: a lazy import hides a cycle from Python, not from a reader.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1] / "marl_viv"
+
+
+def modules() -> dict[str, Path]:
+    """{dotted module name: file} of every module of the package."""
+    out = {}
+    for p in PKG.rglob("*.py"):
+        parts = list(p.relative_to(PKG.parent).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts.pop()
+        out[".".join(parts)] = p
+    return out
+
+
+def imports(path: Path, name: str, known: dict) -> set[str]:
+    """The package modules that the module ``name`` imports anywhere in its body."""
+    is_pkg = path.name == "__init__.py"
+    base = name.split(".") if is_pkg else name.split(".")[:-1]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        targets = []
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            if node.level:
+                mod = ".".join(base[:len(base) - node.level + 1] + ([mod] if mod else []))
+            subs = [f"{mod}.{a.name}" for a in node.names if f"{mod}.{a.name}" in known]
+            targets = subs if len(subs) == len(node.names) else [f"{mod}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Call) and getattr(node.func, "id", None) == "__import__" and node.args and \
+                isinstance(node.args[0], ast.Constant):
+            targets = [node.args[0].value]
+        for t in targets:
+            while t and t not in known:          # 'marl_viv.config.Cfg' -> 'marl_viv.config'
+                t = t.rpartition(".")[0]
+            if t and t != name and t != "marl_viv":   # the package root only registers the Gymnasium id
+                found.add(t)
+    return found
+
+
+def graph() -> dict[str, set[str]]:
+    known = modules()
+    return {name: imports(path, name, known) for name, path in known.items()}
+
+
+def cycles(g: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(g.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(g):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycles_in_the_package():
+    found = cycles(graph())
+    assert not found, "import cycles (each line one cycle): " + "; ".join(" <-> ".join(c) for c in found)
+
+
+def test_the_plant_imports_nothing_of_the_rig():
+    bad = {m: sorted(t for t in deps if t.startswith("marl_viv.rig")) for m, deps in graph().items()
+           if m.startswith("marl_viv.plant")}
+    assert not any(bad.values()), bad
+
+
+def test_train_only_parses_and_dispatches():
+    deps = graph()["marl_viv.train"]
+    assert not any(d.startswith(("marl_viv.algo", "marl_viv.envs", "marl_viv.plant", "marl_viv.rig.")) for d in deps)
+
+
+def test_every_exception_type_lives_in_errors():
+    stray = []
+    for name, path in modules().items():
+        if name == "marl_viv.errors":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef) and any(
+                    getattr(b, "id", getattr(b, "attr", "")).endswith(("Error", "Exception", "Lost", "Down"))
+                    or getattr(b, "id", "") in ("Exception", "BaseException") for b in node.bases):
+                stray.append(f"{name}.{node.name}")
+    assert not stray, stray
+
+
+def test_every_documentation_reference_points_at_a_file_of_the_repository():
+    import re
+
+    root = PKG.parent
+    texts = [p for d in ("marl_viv", "tests", "docs", "rigs", "configs", "curricula") for p in (root / d).rglob("*")
+             if p.suffix in (".py", ".md", ".yaml")] + [root / "README.md"]
+    missing = []
+    for p in texts:
+        text = p.read_text()
+        assert "../" + "shared" not in text, f"{p} cites the design notes, which a user's clone does not have"
+        for ref in re.findall(r"\bdocs/[\w-]+\.md", text):
+            if not (root / ref).exists():
+                missing.append(f"{p.relative_to(root)}: {ref}")
+    assert not missing, missing

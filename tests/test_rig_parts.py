@@ -1,0 +1,179 @@
+"""The parts of RigPlant on their own, without a link or a device: the telemetry checks, the step-log recorder and
+the hold loop (the whole loop over the emulator is tested in test_rig_pty.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import threading
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from marl_viv.config import load_rig_config
+from marl_viv.rig import codec as C
+from marl_viv.rig.checks import TelemetryChecks
+from marl_viv.rig.hold import HoldLoop
+from marl_viv.rig.recorder import EpisodeRecorder
+from marl_viv.rig.steplog import StepLog, read_jsonl
+
+CFG = load_rig_config("emulator")
+UM = CFG.y_um_per_d
+
+
+class FakeLink:
+    """What the checks read of a RigLink: the newest frame with its receive time, down, rebooted, last_rx."""
+
+    def __init__(self):
+        self.newest, self.down, self.rebooted, self.last_rx = None, False, False, None
+        self.seq = 0
+        self.acks = {}
+        self.counters = dataclasses.make_dataclass("Counters", [("tx_frames", int, 0)])()
+        self.decoder = SimpleNamespace(counters=SimpleNamespace(bad_crc=0))
+
+    def frame(self, t_rx, y_u=0.0, y_d=0.0, t_dev_us=None, state=C.ARMED, status=0, raw_u=None):
+        self.seq += 1
+        f = {"y_u": raw_u if raw_u is not None else int(y_u * UM), "y_d": int(y_d * UM), "rpm_u": 12000,
+             "rpm_d": -500, "t_dev_us": t_dev_us if t_dev_us is not None else int(t_rx * 1e6), "state": state,
+             "status": status}
+        self.newest, self.last_rx = (C.Message(0, "TLM", self.seq, f), t_rx), t_rx
+
+
+def checks():
+    counters = {"obs_stale_steps": 0, "invalid_samples": 0, "soft_limit_stops": 0}
+    faults = []
+    return TelemetryChecks(CFG, 1.0, counters, {"obs_age_ms": []}, faults.append), counters, faults
+
+
+def test_a_fresh_frame_gives_y_over_d_and_rpm():
+    ch, counters, _ = checks()
+    link = FakeLink()
+    link.frame(1.0, y_u=0.3, y_d=-0.2)
+    y, rpm, info = ch.measure(link, 1.01)
+    assert y == pytest.approx([0.3, -0.2], abs=1e-4) and rpm == [120.0, -5.0]
+    assert info["abort"] is None and info["valid"] == [1, 1] and info["flags"] == []
+
+
+def test_no_frame_or_a_silent_link_ends_the_episode():
+    ch, _, _ = checks()
+    link = FakeLink()
+    assert ch.measure(link, 1.0)[2]["abort"] == "link_stale"
+    link.frame(1.0)
+    assert ch.measure(link, 1.0 + CFG.link_stale_ms / 1e3 + 0.01)[2]["abort"] == "link_stale"
+    link.down = True
+    assert ch.measure(link, 1.0)[2]["abort"] == "link_down"
+
+
+def test_an_old_observation_three_ticks_running_aborts():
+    ch, counters, _ = checks()
+    link = FakeLink()
+    late = CFG.obs_stale_ms / 1e3 + 0.005
+    got = []
+    for k in range(3):
+        link.frame(1.0 + 0.1 * k)
+        got.append(ch.measure(link, 1.0 + 0.1 * k + late)[2])
+    assert [i["abort"] for i in got] == [None, None, "obs_stale"] and counters["obs_stale_steps"] == 3
+    assert all("obs_stale" in i["flags"] for i in got)
+
+
+def test_a_spike_is_never_passed_on_and_three_invalid_samples_abort():
+    ch, counters, _ = checks()
+    link = FakeLink()
+    link.frame(1.0, y_u=0.1)
+    ch.measure(link, 1.0)
+    link.frame(1.1, y_u=0.1 + 2.0)            # 2 D in 0.1 s: faster than v_max = 10 D/s allows
+    y, _, info = ch.measure(link, 1.1)
+    assert y[0] == pytest.approx(0.1, abs=1e-4) and info["valid"] == [0, 1] and "sensor_invalid_u" in info["flags"]
+    link.frame(1.2, raw_u=C.INVALID_Y)
+    ch.measure(link, 1.2)
+    link.frame(1.3, y_u=0.1, status=C.ST_SENSOR_U_INVALID)
+    y, _, info = ch.measure(link, 1.3)
+    assert info["abort"] == "sensor_invalid" and counters["invalid_samples"] == 3 and y[0] == pytest.approx(0.1, 1e-3)
+    ch.reset_runs()
+    link.frame(1.4, y_u=0.5)
+    assert ch.measure(link, 1.4)[2]["abort"] is None        # after a recovery: a new start, no jump test
+
+
+def test_device_state_and_the_soft_limit():
+    ch, counters, faults = checks()
+    link = FakeLink()
+    link.frame(1.0, y_u=1.0)
+    assert ch.measure(link, 1.0)[2]["abort"] == "safety_stop" and counters["soft_limit_stops"] == 1
+    link.frame(1.1, state=C.FAULT, status=C.ST_WDT_TRIP)
+    info = ch.measure(link, 1.1)[2]
+    assert info["abort"] == "device_fault" and info["status"] == ["WDT_TRIP"] and faults == [C.ST_WDT_TRIP]
+    link.frame(1.2, status=C.ST_BOOT)
+    assert ch.measure(link, 1.2)[2]["abort"] == "device_reboot"
+    link.frame(1.3, y_u=5.0)
+    assert ch.measure(link, 1.3, check=False)[2]["abort"] is None      # reading only: no checks
+
+
+def recorder(tmp_path, log=True):
+    counters = {"steps_executed": 0, "physical_episodes": 0, "steps_logged": 0}
+    events, failures = [], []
+    link = FakeLink()
+    rec = EpisodeRecorder(StepLog(tmp_path, 10) if log else None, tmp_path, 0.0, counters,
+                          {"rtt_ms": [], "cmd_dev_dt_ms": []}, link, lambda k, **f: events.append(k),
+                          failures.append)
+    return rec, counters, events, link
+
+
+def test_the_recorder_writes_one_line_per_tick_and_carries_reward_and_ack(tmp_path):
+    rec, counters, events, link = recorder(tmp_path)
+    rec.tick({"step": 0, "cmd_seq": 7, "t_cmd_tx": 1.0})
+    link.acks[7] = (1.004, 123)
+    rec.prev_reward = -0.5
+    rec.tick({"step": 1})
+    rec.end_train_episode(last_step=1)
+    rec.next_episode("hold")                  # nothing written yet in episode 1: it only changes its kind
+    rec.tick({"step": 2})
+    rec.log.close()
+    first = [r for r in read_jsonl(tmp_path / "episodes" / "00000.jsonl") if "step" in r]
+    assert [r["step"] for r in first] == [0, 1] and first[1]["prev"] == {"reward": -0.5, "t_cmd_ack": 1.004,
+                                                                           "t_cmd_dev_us": 123}
+    assert rec.timing["rtt_ms"] == [pytest.approx(4.0)]
+    second = read_jsonl(tmp_path / "episodes" / "00001.jsonl")
+    assert [r.get("kind") for r in second if "step" in r] == ["hold"] and rec.episode_index == 1
+    assert counters == {"steps_executed": 3, "physical_episodes": 2, "steps_logged": 0} and "counters" in events
+    assert rec.train_episode == 1
+
+
+def test_a_failed_write_goes_to_the_disk_failure_handler(tmp_path):
+    rec, *_ = recorder(tmp_path)
+    rec.log.opener = lambda path, mode: open("/dev/full", mode)
+    got = []
+    rec.on_disk_failure = got.append
+    rec.tick({"step": 0})
+    rec.tick({"step": 1})
+    assert got and all(isinstance(e, OSError) for e in got)
+
+
+def test_the_hold_loop_ticks_on_its_thread_and_surfaces_its_error():
+    lock, calls, order = threading.RLock(), [], []
+
+    def tick():
+        calls.append(threading.current_thread().name)
+        time.sleep(0.001)
+    with HoldLoop(tick, lock, lambda: order.append("enter"), lambda: order.append("leave")):
+        while len(calls) < 5:
+            time.sleep(0.001)
+    n = len(calls)
+    time.sleep(0.01)
+    assert len(calls) == n and set(calls) == {"rig-hold"} and order == ["enter", "leave"]
+
+    def broken():
+        raise OSError("log write failed")
+    with pytest.raises(OSError, match="log write failed"):
+        with HoldLoop(broken, lock, lambda: None, lambda: order.append("left")):
+            time.sleep(0.01)
+    assert order[-1] == "left"            # the plant switched back to a training episode first
+
+
+def test_meta_lines_are_json(tmp_path):
+    rec, *_ = recorder(tmp_path)
+    rec.tick({"step": 0})
+    rec.end_train_episode(0)
+    rec.log.close()
+    lines = (tmp_path / "episodes" / "00000.jsonl").read_text().splitlines()
+    assert json.loads(lines[-1])["episode_end"] == 0
