@@ -62,9 +62,11 @@ class OpenLoopFamily:
     per_motor = ("bias", "amp", "freq_hz", "phase_deg", "amp2", "freq2_hz", "phase2_deg")
 
     def labels(self) -> list[str]:
+        """The names of the law's parameters."""
         return [f"{k}_{m}" for m in range(self.motors) for k in self.per_motor]
 
     def bounds(self, history: int) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of the parameters."""
         lo = [-1.0, 0.0, FREQ_RANGE_HZ[0], 0.0, 0.0, FREQ_RANGE_HZ[0], 0.0] * self.motors
         hi = [1.0, 1.5, FREQ_RANGE_HZ[1], 360.0, 1.0, FREQ_RANGE_HZ[1], 360.0] * self.motors
         return np.array(lo), np.array(hi)
@@ -80,6 +82,7 @@ class OpenLoopFamily:
         return a.clamp(-1.0, 1.0)
 
     def describe(self, theta: np.ndarray) -> str:
+        """The law in words, for reports."""
         th = np.asarray(theta).reshape(self.motors, 7)
         parts = []
         for m, (b, a, f, ph, a2, f2, ph2) in enumerate(th):
@@ -119,14 +122,17 @@ class FeedbackFamily:
     per_motor = ("bias", "k_u", "d_u_steps", "k_d", "d_d_steps")
 
     def labels(self) -> list[str]:
+        """The names of the law's parameters."""
         return [f"{k}_{m}" for m in range(self.motors) for k in self.per_motor]
 
     def bounds(self, history: int) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of the parameters (delays up to ``history`` steps)."""
         lo = [-1.0, -20.0, 0.0, -20.0, 0.0] * self.motors
         hi = [1.0, 20.0, history - 1.0, 20.0, history - 1.0] * self.motors
         return np.array(lo), np.array(hi)
 
     def actions(self, theta: torch.Tensor, k: int, core: TandemCore) -> torch.Tensor:
+        """The commands of parameter sets ``theta`` (num_envs, n) at step ``k``. Shape (num_envs, 2)."""
         th = theta.view(theta.shape[0], self.motors, 5)
         t = core.history
         rows = torch.arange(theta.shape[0])[:, None]
@@ -138,6 +144,7 @@ class FeedbackFamily:
         return (th[..., 0] + th[..., 1] * yu + th[..., 3] * yd).clamp(-1.0, 1.0)
 
     def describe(self, theta: np.ndarray) -> str:
+        """The law in words, for reports."""
         th = np.asarray(theta).reshape(self.motors, 5)
         return "; ".join(f"a_{m} = {b:+.2f} {ku:+.2f} Y_u(t - {round(du)} steps)/D {kd:+.2f} Y_d(t - {round(dd)} "
                          f"steps)/D, clipped" for m, (b, ku, du, kd, dd) in enumerate(th))
@@ -292,6 +299,7 @@ def resolve_task(name: str, overrides=()) -> tuple[Cfg, str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Search the best classical law of a config or curriculum; returns the exit code."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.baseline", description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", required=True, help="a file of configs/ or a curriculum of curricula/ (last stage)")
     ap.add_argument("--budget", choices=("full", "quick"), default="full",

@@ -124,6 +124,7 @@ def run(cases: list[str], seeds: list[int], out: Path, jobs: int = 1, ratio: flo
 
 
 def parse_cases(text: str) -> list[str]:
+    """The --cases list (main, inline), checked."""
     cases = [c for c in text.split(",") if c]
     bad = [c for c in cases if c not in CASES]
     if bad or not cases:

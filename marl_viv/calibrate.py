@@ -82,6 +82,7 @@ def plot(result: dict, path: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Print (and plot) the model against the paper's uncontrolled response; returns the exit code."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.calibrate", description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object (default: a readable table)")
     ap.add_argument("--plot", metavar="FILE.png", help="draw the response curves to this PNG")

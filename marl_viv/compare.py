@@ -79,7 +79,8 @@ def table(results: list[dict], budget: int, classical: dict | None = None) -> st
              f"{len({r['seed'] for r in results})} seeds. Delta from the deterministic 1000-step deployment; "
              f"'to 0.9' = first training iteration whose finished episodes average Delta >= 0.9 on both cylinders.",
              "", "| algo | Delta_u % | Delta_d % | runs reaching 0.9 | episodes to 0.9 | env-steps to 0.9 | "
-             "wall s to 0.9 | wall s total | frequency Hz (u / d) | phase lag deg (circular) |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "wall s to 0.9 | wall s total | frequency Hz (u / d) | phase lag deg (circular) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for algo in ALGOS:
         rs = [r for r in results if r["algo"] == algo]
         if not rs:
@@ -100,6 +101,7 @@ def table(results: list[dict], budget: int, classical: dict | None = None) -> st
 
 
 def plot(results: list[dict], path: Path) -> None:
+    """Delta over env-steps per algorithm and seed, as a PNG at ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -126,6 +128,7 @@ def plot(results: list[dict], path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Train and compare the algorithms on the fully actuated case; returns the exit code."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.compare", description=__doc__.split("\n\n")[0])
     ap.add_argument("--algos", default=",".join(ALGOS))
     ap.add_argument("--seeds", default="0,1,2")

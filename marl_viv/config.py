@@ -17,6 +17,8 @@ Layout of the root config (``Cfg``)::
 
 from __future__ import annotations
 
+from typing import Iterator
+
 import ast
 import dataclasses
 import difflib
@@ -296,7 +298,8 @@ ALGO_PRESETS = {
                                                 "entropy_coef": 0.0, "init_std": 0.5, "max_grad_norm": 1.0}},
     "ippo": {"env": {"num_envs": 256}, "train": {"algo": "ippo", "learning_rate": 1e-3, "epochs": 5, "hidden": [64, 64],
                                                  "entropy_coef": 0.0, "init_std": 0.5, "max_grad_norm": 1.0}},
-    "mappo": {"env": {"num_envs": 256}, "train": {"algo": "mappo", "learning_rate": 1e-3, "epochs": 5, "hidden": [64, 64],
+    "mappo": {"env": {"num_envs": 256}, "train": {"algo": "mappo", "learning_rate": 1e-3, "epochs": 5,
+                                                  "hidden": [64, 64],
                                                   "entropy_coef": 0.0, "init_std": 0.5, "max_grad_norm": 1.0}},
 }
 
@@ -420,7 +423,7 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-def iter_fields(cls: type, prefix: str = ""):
+def iter_fields(cls: type, prefix: str = "") -> Iterator[tuple]:
     """Yield ``(dotted_key, dataclasses.Field, owner_class)`` for every leaf field of a config dataclass."""
     for f in dataclasses.fields(cls):
         key = f"{prefix}{f.name}"

@@ -17,7 +17,11 @@ stage of ``episodes: 200`` on 64 batched envs trains 200 episodes in each. A met
 training metric (mean over the episodes finished in an iteration) stays at or above ``threshold`` for ``patience``
 consecutive iterations, or after ``max_episodes``. Warm starts carry any of ``actor``, ``critic``, ``optimizer``
 (default: all; in rsl-rl the observation normaliser lives inside the actor and the critic, so it travels with them).
-Each stage builds its environment afresh from its own config, so a stage may change rewards, geometry, plant
+A stage with ``population: K`` trains K candidates from the same warm start, each with its own seed (the run's seed
+plus 1000 k) and its own directory (``RUN/candidates/stage-<i>-<k>``), deploys each from 8 developed uncontrolled
+starts that the final evaluation does not use, and goes on with the best by the stage's reward-weighted score
+(population-based selection; its env-steps count in the run's total). Each stage builds its environment afresh from
+its own config, so a stage may change rewards, geometry, plant
 parameters or the reset policy; a stage that would change the observation or action spaces is refused before
 training starts.
 """
@@ -49,6 +53,7 @@ class AdvanceRule:
     max_episodes: int = 1000
 
     def describe(self) -> str:
+        """The rule in words."""
         if self.metric is None:
             return f"after {self.episodes} episodes per env"
         return (f"when {self.metric} >= {self.threshold} for {self.patience} iterations "
@@ -57,14 +62,17 @@ class AdvanceRule:
 
 @dataclass
 class Stage:
+    """One stage: its name, config overrides, advance rule and the parts it carries from the previous stage."""
     name: str
     overrides: dict
     advance: AdvanceRule
     carry: list = field(default_factory=lambda: list(CARRY_PARTS))
+    population: int = 1       # candidates trained from the same start with different seeds; the best one goes on
 
 
 @dataclass
 class Curriculum:
+    """A named sequence of stages over a base config and an algorithm."""
     name: str
     description: str
     base: str
@@ -74,6 +82,7 @@ class Curriculum:
 
 
 def available() -> list[str]:
+    """The names of the shipped curricula (curricula/*.yaml)."""
     return sorted(p.stem for p in CURRICULA_DIR.glob("*.yaml"))
 
 
@@ -100,7 +109,11 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
     stages = []
     for i, st in enumerate(raw["stages"]):
         swhere = f"{where}, stage {i + 1}"
-        _no_unknown(st, {"name", "overrides", "advance", "carry"}, swhere)
+        _no_unknown(st, {"name", "overrides", "advance", "carry", "population"}, swhere)
+        population = st.get("population", 1)
+        if not isinstance(population, int) or isinstance(population, bool) or not 1 <= population <= 16:
+            raise ConfigError(f"{swhere}: population = {population!r}; give the number of candidates to train and "
+                              f"select from, an integer from 1 (no selection) to 16.")
         adv = st.get("advance") or {}
         _no_unknown(adv, {"episodes", "metric", "threshold", "patience", "max_episodes"}, swhere + " advance")
         rule = AdvanceRule(**adv)
@@ -113,7 +126,8 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
         bad = [c for c in carry if c not in CARRY_PARTS]
         if bad:
             raise ConfigError(f"{swhere}: carry {bad} is not allowed; choose from {', '.join(CARRY_PARTS)}.")
-        stages.append(Stage(st.get("name") or f"stage{i + 1}", dict(st.get("overrides") or {}), rule, carry))
+        stages.append(Stage(st.get("name") or f"stage{i + 1}", dict(st.get("overrides") or {}), rule, carry,
+                            population))
     names = [s.name for s in stages]
     if len(set(names)) != len(names):
         raise ConfigError(f"{where}: stage names must be unique, got {names}.")
@@ -199,4 +213,5 @@ class RuleState:
         return False
 
     def as_dict(self) -> dict:
+        """The rule's state, for a checkpoint."""
         return {"episodes": self.episodes, "streak": self.streak, "reason": self.reason}

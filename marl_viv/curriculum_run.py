@@ -9,6 +9,7 @@ stages (TensorBoard x = the global iteration, ``Curriculum/stage`` = the stage i
 
 from __future__ import annotations
 
+import copy
 import json
 import time
 from pathlib import Path
@@ -30,22 +31,26 @@ class StagePlan(Plan):
         stage_ends: the list of finished stages (appended to when this one completes).
     """
 
-    def __init__(self, cur: Curriculum, si: int, rule: RuleState, num_envs: int, stage_ends: list):
+    def __init__(self, cur: Curriculum, si: int, rule: RuleState, num_envs: int, stage_ends: list, tag: str = ""):
         stage = cur.stages[si]
         budget = stage.advance.episodes if stage.advance.metric is None else stage.advance.max_episodes
-        super().__init__(budget, label=f"stage {si + 1}/{len(cur.stages)} {stage.name}")
+        super().__init__(budget, label=f"stage {si + 1}/{len(cur.stages)} {stage.name}{tag}")
         self.cur, self.si, self.rule, self.num_envs, self.stage_ends = cur, si, rule, num_envs, stage_ends
 
     def finished(self, tr) -> bool:
+        """The stage is complete once its rule has a reason."""
         return bool(self.rule.reason)
 
     def progress(self, tr) -> float:
+        """Fraction of the stage's episode budget done."""
         return self.rule.episodes / (self.total * self.num_envs)
 
     def position(self, tr) -> int:
+        """Episodes per env done in the stage."""
         return int(self.rule.episodes / self.num_envs)
 
     def after(self, tr, new_episodes: int) -> bool:
+        """Count the new episodes into the rule; record the stage's end when it completes."""
         if not self.rule.update(new_episodes, tr.last_log):
             return False
         stage = self.cur.stages[self.si]
@@ -57,14 +62,17 @@ class StagePlan(Plan):
         return True
 
     def info(self) -> dict:
+        """The curriculum state a checkpoint records."""
         stage = self.cur.stages[self.si]
         return {"curriculum": {"name": self.cur.name, "stage_index": self.si, "stage_name": stage.name,
                                "rule_state": self.rule.as_dict(), "stage_ends": list(self.stage_ends)}}
 
     def summary(self, tr) -> str:
+        """The stage's closing line."""
         return f"{self.rule.reason or 'stopped'}; {tr.env_steps:,} env-steps so far"
 
     def status(self, tr) -> str:
+        """One plain progress line of the stage."""
         log = tr.last_log
         counter = "it" if tr.unit == "it" else "episode"
         return (f"[{self.cur.stages[self.si].name} {self.si + 1}/{len(self.cur.stages)}] {counter} {tr.count}  "
@@ -84,7 +92,7 @@ def checkpoint_info(path: Path) -> dict:
     return json.loads(side.read_text()) if side.exists() else {}
 
 
-def resume_point(run: Path, suffix: str):
+def resume_point(run: Path, suffix: str) -> tuple:
     """(stage index to run, rule state dict or None, checkpoint path or None, stage ends) of a run."""
     ckpts = checkpoints(run, suffix)
     if not ckpts:
@@ -110,6 +118,55 @@ def _stage_trainer(cur, si, cfg, run, prev, ckpt, same_stage: bool):
     return tr
 
 
+CANDIDATE_SEED_STEP = 1000
+
+
+def _population_stage(cur, si, cfg, run, prev, ckpt, stop, stage_ends):
+    """Train the stage's candidates one after another from the same start; keep the best by validation score.
+
+    Returns:
+        (the selected trainer, or None if a signal stopped the stage; env-steps of the candidates not selected).
+    """
+    from marl_viv.evaluate import validate
+
+    stage = cur.stages[si]
+    found = []
+    for k in range(stage.population):
+        ccfg = copy.deepcopy(cfg)
+        ccfg.seed = int(cfg.seed) + CANDIDATE_SEED_STEP * k
+        crun = run / "candidates" / f"stage-{si + 1}-{k}"
+        (crun / "checkpoints").mkdir(parents=True, exist_ok=True)
+        tr = _stage_trainer(cur, si, ccfg, crun, prev, ckpt, same_stage=False)
+        steps0 = tr.env_steps
+        ends: list = []
+        plan = StagePlan(cur, si, RuleState(stage.advance, ccfg.env.num_envs), ccfg.env.num_envs, ends,
+                         tag=f" candidate {k + 1}/{stage.population}")
+        done = Runner(tr, crun, stop, save_interval=ccfg.train.save_interval).train(plan)
+        if not done:
+            tr.close()
+            return None, sum(f["steps"] for f in found) + tr.env_steps - steps0
+        val = validate(ccfg, tr.core_policy(), ccfg.train.eval_steps)
+        print(f"stage {si + 1}/{len(cur.stages)} {stage.name} candidate {k + 1}/{stage.population} (seed "
+              f"{ccfg.seed}): validation score {val['score']:.1f} (Delta_u {100 * val['delta_u']:.1f} %, Delta_d "
+              f"{100 * val['delta_d']:.1f} %, {len(val['scores'])} starts)", flush=True)
+        found.append({"trainer": tr, "plan": plan, "ends": ends, "val": val, "seed": ccfg.seed,
+                      "steps": tr.env_steps - steps0})
+    best = max(found, key=lambda f: f["val"]["score"])
+    for f in found:
+        f["trainer"].close()
+    unselected = sum(f["steps"] for f in found if f is not best)
+    end = dict(best["ends"][-1], selected_seed=best["seed"], unselected_env_steps=unselected,
+               candidates=[{"seed": f["seed"], **{k: f["val"][k] for k in ("score", "delta_u", "delta_d")}}
+                           for f in found])
+    stage_ends.append(end)
+    tr = best["trainer"]
+    tr.run = run           # the next stages, and its checkpoint below, live in the run directory itself
+    info = best["plan"].info()
+    info["curriculum"]["stage_ends"] = list(stage_ends)
+    tr.save(run / "checkpoints" / f"ckpt-{tr.count}{tr.suffix}", extra=info)
+    return tr, unselected
+
+
 def run_curriculum(cur: Curriculum, cfgs, run: Path, resume: bool, stop=None, init=None, start_stage: int = 0,
                    on_stage_start=None) -> dict:
     """Run the stages of ``cur`` (configs ``cfgs``, one per stage) with any algorithm; returns the summary.
@@ -124,8 +181,20 @@ def run_curriculum(cur: Curriculum, cfgs, run: Path, resume: bool, stop=None, in
     if not resume and init is not None:
         ckpt = Path(init)
     prev, t0, tr = None, time.time(), None
+    extra_steps = sum(e.get("unselected_env_steps", 0) for e in stage_ends)   # populations before a resume
     for si in range(si0, len(cur.stages)):
         stage, cfg = cur.stages[si], cfgs[si]
+        if stage.population > 1:
+            tr, spent = _population_stage(cur, si, cfg, run, prev, None if prev is not None else ckpt, stop,
+                                          stage_ends)
+            extra_steps += spent
+            rule_state = None
+            if prev is not None:
+                prev.close()
+            if tr is None:       # stopped inside the population: a resume runs the stage again
+                break
+            prev = tr
+            continue
         tr = _stage_trainer(cur, si, cfg, run, prev, ckpt, same_stage=rule_state is not None)
         if si == 0 and not resume:
             tr.add_text("hyperparameters", hyperparameter_text(cfg))
@@ -142,8 +211,13 @@ def run_curriculum(cur: Curriculum, cfgs, run: Path, resume: bool, stop=None, in
         if stop.signum is not None:
             break
         prev = tr
+    tr = tr or prev
+    if tr is None:
+        return {"iterations": 0, "episodes": 0, "env_steps": extra_steps, "wall_s": round(time.time() - t0, 2),
+                "stage_ends": stage_ends, "last_log": {}, "curriculum": cur.name, "final_stage": cur.stages[-1].name}
     tr.close()
-    return {"iterations": tr.iteration, "episodes": tr.episodes, "env_steps": tr.env_steps,
+    # env_steps: everything simulated, the candidates that were not selected included (the budget)
+    return {"iterations": tr.iteration, "episodes": tr.episodes, "env_steps": tr.env_steps + extra_steps,
             "wall_s": round(time.time() - t0, 2), "stage_ends": stage_ends, "last_log": tr.last_log,
             "curriculum": cur.name, "final_stage": cur.stages[-1].name}
 

@@ -1,7 +1,8 @@
 """Exceptions raised by marl_viv.
 
 Every user-facing error is one paragraph that names the key, the bad value, what is allowed and the likely fix
-(the project's rule for user errors). They subclass builtins so that callers can catch them generically (python-control's pattern).
+(the project's rule for user errors). They subclass builtins so that callers can catch them generically
+(python-control's pattern).
 Command-line entry points catch :class:`MarlVivError` and print its message without a traceback.
 """
 

@@ -9,6 +9,8 @@ the fraction of saturated commands and the histogram of commands. Figures: displ
 
 from __future__ import annotations
 
+from typing import Callable
+
 import argparse
 import copy
 import json
@@ -87,7 +89,8 @@ def figures(result: dict, out_dir: Path) -> list[Path]:
         ax.plot(t, y[:, j], lw=0.8, color=("tab:red", "tab:blue")[j])
         ax.set_ylabel(f"Y/D {names[j]}")
         ax.grid(alpha=0.3)
-    axes[0].set_title(f"Deployment: Delta_u = {100 * result['delta_u']:.1f} %, Delta_d = {100 * result['delta_d']:.1f} %")
+    axes[0].set_title(f"Deployment: Delta_u = {100 * result['delta_u']:.1f} %, "
+                      f"Delta_d = {100 * result['delta_d']:.1f} %")
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     paths.append(out_dir / "displacement.png")
@@ -119,7 +122,37 @@ def figures(result: dict, out_dir: Path) -> list[Path]:
     return paths
 
 
-def policy_for_core(cfg, trainer):
+VALIDATION_SEED = 777      # the starts a curriculum's population selection deploys from (the test start is 12345)
+
+
+def validate(cfg, act: Callable, steps: int, starts: int = 8, seed: int = VALIDATION_SEED) -> dict:
+    """Deploy ``act`` (core -> actions) from ``starts`` developed uncontrolled states at once (env k from stream
+    ``seed + k``) for ``steps`` steps; score each by the config's reward weights on the last TAIL_S seconds.
+
+    Returns:
+        {"score": mean of 100 (w_u Delta_u + w_d Delta_d) over the starts (a start whose episode a safety limit
+        ended scores -100), "delta_u", "delta_d": means, "scores": per start}.
+    """
+    ecfg = copy.deepcopy(cfg)
+    ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.reset_plant = starts, steps + 1, "never"
+    ecfg.env.device, ecfg.env.uncontrolled_fraction = "cpu", 0.0
+    core = TandemCore(ecfg)
+    core.reset(seed=seed)
+    ys, ended = [], torch.zeros(starts, dtype=torch.bool)
+    for _ in range(steps):
+        res = core.step(act(core))
+        ended |= res.terminated.cpu()
+        ys.append(core.ywin[:, -1].double().clone())
+    tail = min(steps, int(round(TAIL_S / core.plant.control_dt)))
+    rms = torch.stack(ys)[-tail:].pow(2).mean(0).sqrt()                       # (starts, 2)
+    delta = 1 - rms / core.plant.baseline_rms().double()
+    score = 100 * (cfg.reward.w_u * delta[:, 0] + cfg.reward.w_d * delta[:, 1])
+    score = torch.where(ended, torch.full_like(score, -100.0), score)
+    return {"score": float(score.mean()), "delta_u": float(delta[:, 0].mean()), "delta_d": float(delta[:, 1].mean()),
+            "scores": [round(float(v), 2) for v in score]}
+
+
+def policy_for_core(cfg, trainer) -> Callable:
     """A ``core -> actions`` function of a trainer's deterministic policy."""
     return trainer.core_policy()
 
@@ -176,6 +209,7 @@ def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Deploy a run's or an exported file's policy; returns the exit code."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.evaluate", description=__doc__.split("\n\n")[0])
     ap.add_argument("run", nargs="?", help="run directory written by python -m marl_viv.train")
     ap.add_argument("--policy", default=None, metavar="FILE",

@@ -18,6 +18,8 @@ and its sidecar alone (surrogate), ``--rig NAME --policy FILE`` on a rig (or the
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import argparse
 import hashlib
 import json
@@ -28,6 +30,9 @@ from torch import nn
 
 from marl_viv.cli import cpu_threads, run_cli
 from marl_viv.errors import ConfigError
+
+if TYPE_CHECKING:
+    from marl_viv.config import Cfg
 
 FORMATS = {"onnx": ".onnx", "torchscript": ".pt"}
 BLOCKS = ("Y_u/D", "Y_d/D", "a_u", "a_d")
@@ -68,6 +73,7 @@ class JointPolicy(nn.Module):
             self.register_buffer(f"cols_{i}", torch.tensor(cols, dtype=torch.long))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Observations (N, obs_dim) -> clipped commands (N, 2)."""
         outs = [head(obs.index_select(1, getattr(self, f"cols_{i}"))) for i, head in enumerate(self.heads)]
         return torch.cat(outs, dim=1).clamp(-1.0, 1.0)
 
@@ -155,14 +161,15 @@ def _onnx_export(model: nn.Module, example: torch.Tensor, path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------------------------------- loading
-def load_policy(path: str | Path):
+def load_policy(path: str | Path) -> tuple:
     """(sidecar dict, act) of an exported file: ``act(obs float32 array (N, 4T)) -> commands array (N, actuated)``."""
     import numpy as np
 
     path = Path(path)
     meta_path = path.with_name(path.name + ".json")
     if not path.is_file() or not meta_path.is_file():
-        raise ConfigError(f"--policy {str(path)!r}: {'no such file' if not path.is_file() else 'no sidecar ' + str(meta_path)}. "
+        what = "no such file" if not path.is_file() else "no sidecar " + str(meta_path)
+        raise ConfigError(f"--policy {str(path)!r}: {what}. "
                           f"Pass a file written by python -m marl_viv.export (it writes FILE and FILE.json).")
     meta = json.loads(meta_path.read_text())
     if meta.get("format") == "onnx":
@@ -181,7 +188,7 @@ def load_policy(path: str | Path):
     return meta, act
 
 
-def config_of(meta: dict):
+def config_of(meta: dict) -> Cfg:
     """The resolved config stored in a sidecar (its hash checked)."""
     import yaml
 
@@ -195,6 +202,7 @@ def config_of(meta: dict):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Export a run's policy to ONNX or TorchScript; returns the exit code."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.export", description=__doc__.split("\n\n")[0])
     ap.add_argument("run", help="run directory written by python -m marl_viv.train")
     ap.add_argument("--format", default="onnx", choices=sorted(FORMATS), help="onnx (default) or torchscript")

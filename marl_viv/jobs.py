@@ -13,7 +13,7 @@ from pathlib import Path
 
 from marl_viv import run_dir
 from marl_viv.cli import check_device, cpu_threads
-from marl_viv.config import ALGO_PRESETS, Cfg, load_config, to_yaml
+from marl_viv.config import ALGO_PRESETS, Cfg, RigCfg, load_config, to_yaml
 from marl_viv.errors import ConfigError
 from marl_viv.runner import StopFlag, checkpoint_suffix, train_plain
 
@@ -24,7 +24,7 @@ def split_rig_overrides(overrides) -> tuple[list[str], list[str]]:
     return cfg_o, [o[len("rig."):] for o in overrides if o.startswith("rig.")]
 
 
-def resolve_rig(args, cfg: Cfg, run: Path | None):
+def resolve_rig(args, cfg: Cfg, run: Path | None) -> RigCfg | None:
     """The RigCfg of --rig (or of a resumed rig run), checked against the task config; None for the surrogate."""
     from marl_viv.config import load_rig_config
 

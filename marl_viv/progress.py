@@ -24,6 +24,7 @@ def set_quiet(quiet: bool) -> None:
 
 
 def quiet() -> bool:
+    """True when progress output is silenced."""
     return _QUIET[0]
 
 

@@ -254,7 +254,7 @@ class Runner:
             self.save(plan)
 
 
-def load_run(run: Path):
+def load_run(run: Path) -> tuple:
     """(cfg, trainer with the newest checkpoint loaded) of a run directory."""
     import copy
 

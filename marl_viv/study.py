@@ -51,6 +51,7 @@ class Trial:
 
     @property
     def name(self) -> str:
+        """The trial's name (row, protocol, seed)."""
         slug = self.row.replace(" ", "_").replace("=", "").replace("/", "-")
         return f"{slug}-{self.protocol}-s{self.seed}"
 
@@ -121,10 +122,12 @@ def _quick_curriculum(out: Path) -> Path:
 
 # ---------------------------------------------------------------------------------------------------- one trial
 def trial_dir(out: Path, t: Trial) -> Path:
+    """The run directory of a trial."""
     return Path(out) / "trials" / t.study / t.name
 
 
 def finished(run: Path) -> bool:
+    """A trial whose run finished (its summary.json exists and says it was not interrupted)."""
     p = run / "summary.json"
     return p.exists() and not json.loads(p.read_text()).get("interrupted", False)
 
@@ -231,6 +234,7 @@ class TrialMonitor:
 
 
 def run_sequential(specs: list[dict]) -> list[dict]:
+    """Run the trials one after another (without Ray)."""
     results = []
     for i, spec in enumerate(specs):
         t0 = time.time()
@@ -459,7 +463,8 @@ def baseline_lines(study: str, out: Path, quick: bool) -> list[str]:
             path.write_text(json.dumps(laws, indent=1))
         b = laws[0]
         f, m, sat = (b[k] for k in ("dominant_freq_hz", "mean_rpm", "saturated"))
-        lines.append(f"| best classical law, {task} | search ({b['family']}) | - | - | - | {100 * b['delta_u']:.1f} % | "
+        lines.append(f"| best classical law, {task} | search ({b['family']}) | - | - | - | "
+                     f"{100 * b['delta_u']:.1f} % | "
                      f"{100 * b['delta_d']:.1f} % | {f[0]:.2f} / {f[1]:.2f} | - | {m[0]:+.0f} / {m[1]:+.0f} | "
                      f"{sat[0]:.2f} / {sat[1]:.2f} | {sum(r['wall_s'] for r in laws):.0f} | score {b['score']:.1f}: "
                      f"{b['law']} |")

@@ -42,7 +42,8 @@ def test_quick_study_runs_reports_and_skips_finished_trials(tmp_path):
     assert [(r / "summary.json").stat().st_mtime for r in runs] == mtimes     # finished trials were skipped
     inv = [json.loads(x) for x in (out / "invocations.jsonl").read_text().splitlines()]
     assert len(inv) == 2 and inv[1]["trials_todo"] == 0 and not inv[1]["interrupted"]
-    assert "finished 3 (of 3 to run) of 3 trials" in (out / "results.md").read_text()    # the time of the run that trained them
+    # the time of the run that trained them
+    assert "finished 3 (of 3 to run) of 3 trials" in (out / "results.md").read_text()
 
 
 def test_unknown_study_is_a_clear_error():
@@ -82,4 +83,5 @@ def test_verdict_and_circular_phase_summaries():
     assert verdict("fully_actuated", "ppo", [conv]) == "up agrees (+1 pts), down worse (-24 pts)"
     assert verdict("underactuated_inline", "equal ppo", [conv]).startswith("disagrees (upstream 97 %")
     assert verdict("fully_actuated", "ppo", []) == "-"
-    assert _pm_deg([float("nan")]) == "-" and _pm_deg([350, 10]) == "0 +- 10" and _pm_deg([0, 180]) == "no common phase" and _pm_deg([]) == "-"
+    assert _pm_deg([float("nan")]) == "-" and _pm_deg([350, 10]) == "0 +- 10"
+    assert _pm_deg([0, 180]) == "no common phase" and _pm_deg([]) == "-"

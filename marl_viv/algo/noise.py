@@ -46,6 +46,7 @@ class CorrelatedGaussianDistribution(GaussianDistribution):
         self.noise: torch.Tensor | None = None
 
     def sample(self) -> torch.Tensor:
+        """An action sample: the mean plus the AR(1) noise state advanced one step."""
         mean, std = self._distribution.mean, self._distribution.stddev
         if torch.is_grad_enabled() or self.rho == 0.0:
             return super().sample()

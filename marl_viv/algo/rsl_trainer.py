@@ -15,6 +15,8 @@ Orthogonal initialisation and action clipping, which rsl-rl lacks, are added.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import contextlib
 import copy
 import io
@@ -59,7 +61,8 @@ def _noise_state(alg):
 class ClippedActions(TandemRslRlEnv):
     """The rsl-rl view with actions clipped to [-1, 1] before the plant (rsl-rl has no action clipping)."""
 
-    def step(self, actions: torch.Tensor):
+    def step(self, actions: torch.Tensor) -> tuple:
+        """Step the plant with the actions clipped to [-1, 1]."""
         return super().step(actions.clamp(-1.0, 1.0))
 
 
@@ -138,6 +141,7 @@ class RslTrainer:
 
     # -- checkpoints -------------------------------------------------------------------------------------------
     def state(self) -> dict:
+        """Everything a checkpoint holds: learners, counters, env state, RNG and noise states."""
         st = {"algs": [alg.save() for alg in self.algs], "iter": self.iteration, "episodes": self.episodes,
               "env_steps": self.env_steps, "env": self.env.core.state_dict(), "torch_rng": torch.get_rng_state(),
               "noise": [_noise_state(alg) for alg in self.algs]}
@@ -147,6 +151,7 @@ class RslTrainer:
         return st
 
     def save(self, path, extra: dict | None = None) -> None:
+        """Write a checkpoint atomically (``extra``: its ``infos``, e.g. the curriculum stage)."""
         from marl_viv.run_dir import atomic_save
 
         st = self.state()
@@ -154,11 +159,13 @@ class RslTrainer:
         atomic_save(st, path)
 
     def load(self, path, parts=("actor", "critic", "optimizer")) -> dict:
+        """Load the ``parts`` of the checkpoint at ``path``; returns the loaded dict."""
         loaded = torch.load(path, weights_only=False, map_location=self.cfg.train.device)
         self.load_state(loaded, parts)
         return loaded
 
     def load_state(self, loaded: dict, parts=("actor", "critic", "optimizer")) -> None:
+        """Load the ``parts`` of a loaded checkpoint into the learners (a fixed schedule keeps this config's rate)."""
         load_cfg = {"actor": "actor" in parts, "critic": "critic" in parts, "optimizer": "optimizer" in parts,
                     "iteration": False}
         for alg, saved in zip(self.algs, loaded["algs"]):
@@ -280,7 +287,7 @@ class RslTrainer:
         if self.run is not None:
             self._writer().add_text(tag, text)
 
-    def policy(self):
+    def policy(self) -> Callable:
         """Deterministic policy: TensorDict observations -> actions (num_envs, num_actions), clipped."""
         actors = [alg.get_policy() for alg in self.algs]
         for a in actors:
@@ -296,7 +303,7 @@ class RslTrainer:
                 return (torch.cat(out, dim=1) if len(out) > 1 else out[0]).clamp(-1.0, 1.0)
         return act
 
-    def core_policy(self):
+    def core_policy(self) -> Callable:
         """The deterministic policy as ``core -> actions (num_envs, num_actions)`` (observation groups of the core)."""
         from marl_viv.envs.rsl_rl_env import observation_groups
 
@@ -304,5 +311,6 @@ class RslTrainer:
         return lambda core: pol(observation_groups(core))
 
     def close(self) -> None:
+        """Close the TensorBoard writer."""
         if self.writer is not None:
             self.writer.close()

@@ -7,12 +7,17 @@ to TensorBoard) from the ``episode_metrics`` info of the batched SB3 view.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Callable
+
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from marl_viv.envs.sb3_env import TandemSB3VecEnv
+
+if TYPE_CHECKING:
+    from stable_baselines3 import PPO
 
 
 def rsl_only_options(cfg) -> list[str]:
@@ -28,7 +33,7 @@ def rsl_only_options(cfg) -> list[str]:
     return out
 
 
-def make_model(cfg, env, tensorboard_log: str | None):
+def make_model(cfg, env, tensorboard_log: str | None) -> PPO:
     """An SB3 PPO over the batched SB3 view with the config's hyperparameters."""
     from stable_baselines3 import PPO
 
@@ -124,6 +129,7 @@ class SB3Trainer:
 
     @property
     def env_steps(self) -> int:
+        """Env steps so far, all envs (SB3's timestep counter)."""
         return int(self.model.num_timesteps)
 
     @property
@@ -210,14 +216,14 @@ class SB3Trainer:
         self.episodes, self.model.num_timesteps = source.episodes, source.model.num_timesteps
 
     # -- use ---------------------------------------------------------------------------------------------------
-    def policy(self):
+    def policy(self) -> Callable:
         """Deterministic policy: joint observation (num_envs, 4T) tensor -> actions tensor."""
         def act(obs):
             a, _ = self.model.predict(obs.cpu().numpy(), deterministic=True)
             return torch.as_tensor(a).clamp(-1.0, 1.0)
         return act
 
-    def core_policy(self):
+    def core_policy(self) -> Callable:
         """The deterministic policy as ``core -> actions (num_envs, 2)`` (the core's joint observation)."""
         pol = self.policy()
         return lambda core: pol(core.observation())

@@ -23,7 +23,8 @@ one shared team reward in the multi-agent case.
 
 Episodes: ``env.episode_steps`` steps (256 = 25.6 s), ended by truncation; ``terminated`` only for a safety abort
 (|Y/D| > ``env.safety_limit``), which costs the rest of the episode at the limit (``reward.abort_penalty``):
-otherwise, with negative rewards, driving a cylinder past the limit would be a way to end an episode cheaply. At episode end the plant follows ``env.reset_plant``: ``never`` (runs on, as the
+otherwise, with negative rewards, driving a cylinder past the limit would be a way to end an episode cheaply. At
+episode end the plant follows ``env.reset_plant``: ``never`` (runs on, as the
 rig), ``uncontrolled`` (developed uncontrolled state) or ``randomised`` (a pre-warmed randomised parameter set); with
 ``never``, ``env.uncontrolled_fraction`` of the batch restarts from the developed uncontrolled state each episode.
 
@@ -297,6 +298,7 @@ class TandemCore:
         return d
 
     def load_state_dict(self, d: dict) -> None:
+        """Restore a state_dict (plant, histories, episode counters) exactly."""
         self.plant.load_state_dict(d["plant"])
         for k in self._STATE:
             if k in d:                     # checkpoints from before ep_restarted keep the fresh core's value

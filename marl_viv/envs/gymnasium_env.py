@@ -53,12 +53,14 @@ class TandemVIVEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         return self.core.observation()[0].cpu().numpy().astype(np.float32)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple:
+        """Gymnasium API: the first observation and info."""
         super().reset(seed=seed)
         self.core.reset(seed=seed)
         return self._obs(), {}
 
-    def step(self, action):
+    def step(self, action) -> tuple:
+        """Gymnasium API: (observation, reward, terminated, truncated, info)."""
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.core.actuated,):
             raise ActionError(f"Action has shape {a.shape}, expected ({self.core.actuated},): one PWM command in "

@@ -99,10 +99,12 @@ class TandemVIVParallelEnv(ParallelEnv):
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Box:
+        """PettingZoo API: the agent's observation space."""
         return self._local
 
     @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> spaces.Box:
+        """PettingZoo API: the agent's action space."""
         return self._action
 
     def _observations(self) -> dict[str, np.ndarray]:
@@ -110,14 +112,17 @@ class TandemVIVParallelEnv(ParallelEnv):
                 for i, a in enumerate(self.possible_agents)}
 
     def state(self) -> np.ndarray:
+        """The global state (both cylinders' histories), for a centralised critic."""
         return self.core.state()[0].cpu().numpy().astype(np.float32)
 
-    def reset(self, seed: int | None = None, options: dict | None = None):
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple:
+        """PettingZoo API: observations and infos by agent."""
         self.core.reset(seed=seed)
         self.agents = list(self.possible_agents)
         return self._observations(), {a: {} for a in self.agents}
 
-    def step(self, actions: dict):
+    def step(self, actions: dict) -> tuple:
+        """PettingZoo API: observations, rewards, terminations, truncations, infos by agent."""
         if not self.agents:
             raise ActionError("step() called on a finished episode: call reset() first.")
         missing = [a for a in self.agents if a not in actions]
@@ -149,4 +154,5 @@ class TandemVIVParallelEnv(ParallelEnv):
         return obs, rewards, terminations, truncations, infos
 
     def close(self) -> None:
+        """Nothing to release (the plant holds no external resource)."""
         pass

@@ -84,10 +84,12 @@ class TandemRslRlEnv(VecEnv):
         self.core.ep_len[:] = value.to(self.core.ep_len)
 
     def get_observations(self) -> TensorDict:
+        """rsl-rl API: the observation groups of the current state."""
         obs = observation_groups(self.core, self.groups)
         return obs.to(self.device) if self._move else obs
 
-    def step(self, actions: torch.Tensor):
+    def step(self, actions: torch.Tensor) -> tuple:
+        """rsl-rl API: (observations, rewards, dones, extras) of one step."""
         """Step, auto-reset finished episodes, and return (obs, rewards (N,), dones (N,), extras)."""
         res = self.core.step(actions)
         done = res.terminated | res.truncated

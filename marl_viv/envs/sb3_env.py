@@ -29,14 +29,17 @@ class TandemSB3VecEnv(VecEnv):
         self._seed = self.core.cfg.seed
 
     def reset(self) -> np.ndarray:
+        """SB3 VecEnv API: the observations of a fresh start."""
         obs = self.core.reset(seed=self._seed)
         self._seed = None
         return obs.cpu().numpy().astype(np.float32)
 
     def step_async(self, actions: np.ndarray) -> None:
+        """SB3 VecEnv API: keep the actions for step_wait."""
         self._actions = np.asarray(actions).reshape(self.num_envs, -1)
 
-    def step_wait(self):
+    def step_wait(self) -> tuple:
+        """SB3 VecEnv API: step every env; finished envs restart (terminal observation in the info)."""
         res = self.core.step(torch.as_tensor(self._actions))
         done = (res.terminated | res.truncated)
         obs = res.obs.cpu().numpy().astype(np.float32)
@@ -54,22 +57,28 @@ class TandemSB3VecEnv(VecEnv):
         return obs, res.reward.cpu().numpy().astype(np.float32), done.cpu().numpy(), infos
 
     def close(self) -> None:
+        """Nothing to release."""
         pass
 
-    def seed(self, seed: int | None = None):
+    def seed(self, seed: int | None = None) -> list:
+        """SB3 VecEnv API: the seed is the config's (``seed``); returns one per env."""
         self._seed = seed
         return [None if seed is None else seed + i for i in range(self.num_envs)]
 
-    def get_attr(self, attr_name, indices=None):
+    def get_attr(self, attr_name, indices=None) -> list:
+        """SB3 VecEnv API: an attribute of the view, once per env."""
         return [getattr(self, attr_name)] * len(self._idx(indices))
 
     def set_attr(self, attr_name, value, indices=None) -> None:
+        """SB3 VecEnv API: set an attribute of the view."""
         setattr(self, attr_name, value)
 
-    def env_method(self, method_name, *args, indices=None, **kwargs):
+    def env_method(self, method_name, *args, indices=None, **kwargs) -> list:
+        """SB3 VecEnv API: call a method of the view, once per env."""
         return [getattr(self, method_name)(*args, **kwargs)] * len(self._idx(indices))
 
-    def env_is_wrapped(self, wrapper_class, indices=None):
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list:
+        """SB3 VecEnv API: no env is wrapped."""
         return [False] * len(self._idx(indices))
 
     def _idx(self, indices):

@@ -148,7 +148,8 @@ def rhs(x: Sequence[torch.Tensor], d: Sequence[torch.Tensor], cmd: Sequence[torc
     p_d = r.force_p * torch.square(u_def)
     chi = 1.0 - (1.0 - r.lift_cl0_down) * g_m
     # vortex-street gate: coherent vortices that reach the body; downstream rotation can cancel them
-    street = g_prox * torch.sqrt(torch.clamp(su_l, min=0.0)) * cu_l + r.cancellation_beta * (alpha_d - at_d) / r.alpha_ref
+    street = (g_prox * torch.sqrt(torch.clamp(su_l, min=0.0)) * cu_l
+              + r.cancellation_beta * (alpha_d - at_d) / r.alpha_ref)
     de = (2.0 * torch.square(street) - e) * r.inv_tau_e
     gate = torch.minimum(e, r.gate_max)
     # lagged wake stiffness (WIV, Paidoussis & Price 1988): C_W = -C_K g z exp(-(z/b_W)^2)

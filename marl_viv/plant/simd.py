@@ -211,7 +211,7 @@ torch::Tensor step(torch::Tensor x_, torch::Tensor buf_, int64_t head, torch::Te
 """
 
 
-def load():
+def load() -> object:
     """The compiled extension (built on first use per machine, then loaded). Raises MarlVivError on failure."""
     from torch.utils.cpp_extension import load_inline
 

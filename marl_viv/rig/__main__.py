@@ -22,6 +22,7 @@ from marl_viv.cli import run_cli
 
 
 def bench(rig_name: str, seconds: float, overrides: list[str], run_dir: str | None, pings: int = 50) -> dict:
+    """Run the rig's 10 Hz loop with the motors off for ``seconds`` and measure its timing; returns the table."""
     import torch
 
     from marl_viv.config import PlantCfg, load_rig_config
@@ -63,6 +64,7 @@ def bench(rig_name: str, seconds: float, overrides: list[str], run_dir: str | No
 
 
 def table(r: dict) -> str:
+    """The timing table as text."""
     lat, per, age, rtt, ping = r["lateness_ms"], r["period_ms"], r["obs_age_ms"], r["cmd_rtt_ms"], r["ping_rtt_ms"]
     f = lambda v: "n/a" if v is None else f"{v:.2f}"   # noqa: E731
     return "\n".join([
@@ -80,6 +82,7 @@ def table(r: dict) -> str:
 
 
 def main(argv=None) -> int:
+    """``python -m marl_viv.rig``: the rig's subcommands; returns the exit code."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.rig", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("bench", help="the timing table of the 10 Hz loop on a rig or the emulator")

@@ -77,6 +77,7 @@ def q15(u: float) -> int:
 
 
 def from_q15(v: int) -> float:
+    """Q15 to a float in [-1, 1]."""
     return v / 32767.0
 
 
@@ -131,6 +132,7 @@ class DecodeCounters:
     resync_bytes: int = 0    # bytes between the first bad byte and the next good frame
 
     def rejected(self) -> int:
+        """Frames rejected, all causes."""
         return self.bad_cobs + self.bad_len + self.bad_crc + self.unknown + self.bad_range + self.overflow
 
 
@@ -176,6 +178,7 @@ class StreamDecoder:
         self.bytes_in = 0
 
     def feed(self, data: bytes) -> list[Message]:
+        """Decode the complete frames in ``data`` (any chunking); damaged frames are counted and dropped."""
         out = []
         c = self.counters
         for b in data:

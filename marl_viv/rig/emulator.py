@@ -49,6 +49,7 @@ class EmulatorProcess:
         self.lines.put({"event": "exit"})
 
     def wait_event(self, name: str, timeout_s: float = 10.0) -> dict:
+        """The next event ``name`` the emulator reports on stdout (within ``timeout_s``)."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             try:
@@ -79,6 +80,7 @@ class EmulatorProcess:
                 return msg
 
     def close(self) -> None:
+        """Stop the emulator process and remove its link."""
         if self.proc.poll() is None:
             try:
                 self.proc.stdin.write('{"op": "quit"}\n')

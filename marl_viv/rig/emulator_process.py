@@ -83,6 +83,7 @@ class FaultShim:
         return self._flip(data)
 
     def burst(self, n: int | None = None) -> bytes:
+        """Seeded garbage bytes (a burst of noise on the line)."""
         n = n or self.rng.randint(1, 40)
         self.counts["garbage_bursts"] += 1
         return bytes(self.rng.choice((0, self.rng.randrange(256))) for _ in range(n))
@@ -164,6 +165,7 @@ class Emulator:
         self.emit({"event": "port", "link": str(self.link), "pty": name})
 
     def emit(self, obj: dict) -> None:
+        """One JSON event on stdout (the handle reads them)."""
         sys.stdout.write(json.dumps(obj) + "\n")
         sys.stdout.flush()
 
@@ -173,10 +175,12 @@ class Emulator:
         return (time.monotonic() - self.t0) * self.scale
 
     def now_us(self) -> int:
+        """The device clock [us], 32-bit, wrapping."""
         return int(self.ticks * TICK_S * 1e6)
 
     # ------------------------------------------------------------------------------------------------ I/O
     def write(self, data: bytes) -> None:
+        """Write bytes to the pty master through the fault shim."""
         if not data or self.master is None or self.now() < self.stall_until:
             if data:
                 self.counters["tx_dropped"] += 1
@@ -187,6 +191,7 @@ class Emulator:
             self.counters["tx_dropped"] += 1   # host absent or not reading: the bytes are lost, as on a wire
 
     def send(self, frames: list[bytes]) -> None:
+        """Send frames, unless the link is dropped."""
         for f in frames:
             self.write(self.shim.outgoing(f))
 
@@ -261,6 +266,7 @@ class Emulator:
 
     # ------------------------------------------------------------------------------------------------ control
     def control(self, line: str) -> None:
+        """Apply one control-channel command (a JSON line on stdin)."""
         try:
             cmd = json.loads(line)
         except json.JSONDecodeError:
@@ -317,6 +323,7 @@ class Emulator:
 
     # ------------------------------------------------------------------------------------------------ loop
     def run(self) -> None:
+        """The emulator's loop: read commands, step the firmware and plant at the sensor tick, send TLM."""
         import gc
 
         gc.collect()
@@ -368,6 +375,7 @@ class Emulator:
 
 
 def main(argv=None) -> int:
+    """``python -m marl_viv.rig.emulator_process --spec SPEC.json``; returns the exit code."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.rig.emulator_process", description=__doc__.split("\n\n")[0])
     ap.add_argument("--spec", required=True, help="JSON file: link, plant, rig, seed (see the module docstring)")
     args = ap.parse_args(argv)

@@ -86,6 +86,7 @@ class Firmware:
         self.pending |= C.ST_CMD_REJECTED
 
     def rx_overflow(self) -> None:
+        """The receive buffer overflowed: flag it in the next TLM."""
         self.rx_bad = (self.rx_bad + 1) & 0xFFFF
         self.pending |= C.ST_RX_OVERFLOW
 

@@ -29,6 +29,7 @@ class Clock:
         self._wake = threading.Event()
 
     def now(self) -> float:
+        """Physical time [s]: time_scale x the monotonic clock."""
         return time.monotonic() * self.scale
 
     def sleep(self, seconds: float) -> None:
@@ -37,17 +38,27 @@ class Clock:
             self._wake.wait(seconds / self.scale)
 
     def interrupt(self) -> None:
+        """Wake every sleep() now (shutdown)."""
         self._wake.set()
 
 
 class Transport:
     """The I/O a rig sits behind. Implementations raise :class:`LinkDown` on any failure of the link."""
 
-    def open(self) -> None: ...
-    def read(self, n: int) -> bytes: ...        # blocks at most the read timeout; b"" when nothing arrived
-    def write(self, data: bytes) -> None: ...
-    def reset_input(self) -> None: ...
-    def close(self) -> None: ...
+    def open(self) -> None:
+        """Open the link (LinkDown if the port is not there)."""
+
+    def read(self, n: int) -> bytes:
+        """Up to ``n`` bytes; blocks at most the read timeout; b"" when nothing arrived."""
+
+    def write(self, data: bytes) -> None:
+        """Write all of ``data`` (LinkDown on a write timeout)."""
+
+    def reset_input(self) -> None:
+        """Drop whatever is buffered on the input."""
+
+    def close(self) -> None:
+        """Close the link (idempotent)."""
 
 
 class SerialTransport(Transport):
@@ -59,6 +70,7 @@ class SerialTransport(Transport):
         self.ser = None
 
     def open(self) -> None:
+        """Open the serial port (LinkDown if it is not there)."""
         import serial
 
         kw = {"baudrate": self.baud, "timeout": 0.01 / self.scale, "write_timeout": 0.05 / self.scale}
@@ -70,6 +82,7 @@ class SerialTransport(Transport):
             raise LinkDown(f"cannot open the rig port {self.url!r}: {err}") from None
 
     def read(self, n: int) -> bytes:
+        """Up to ``n`` bytes within the read timeout (LinkDown on an I/O error)."""
         import serial
 
         try:
@@ -84,6 +97,7 @@ class SerialTransport(Transport):
             raise LinkDown(f"read failed: {err}") from None
 
     def write(self, data: bytes) -> None:
+        """Write all of ``data`` (LinkDown on a write timeout or error)."""
         import serial
 
         try:
@@ -92,12 +106,14 @@ class SerialTransport(Transport):
             raise LinkDown(f"write failed: {err}") from None
 
     def reset_input(self) -> None:
+        """Drop the input buffer."""
         try:
             self.ser.reset_input_buffer()
         except Exception as err:   # pyserial raises several types here; any is a dead link
             raise LinkDown(f"reset_input_buffer failed: {err}") from None
 
     def close(self) -> None:
+        """Close the port (idempotent)."""
         if self.ser is not None:
             try:
                 self.ser.close()
@@ -174,6 +190,7 @@ class RigLink:
         self._reader.start()
 
     def close(self) -> None:
+        """Stop the reader thread and close the transport."""
         self._stop.set()
         if self._reader is not None:
             self._reader.join(timeout=1.0)
@@ -257,11 +274,13 @@ class RigLink:
             return seq, t_tx
 
     def send_cmd(self, pwm_u: float, pwm_d: float, stop: bool = False) -> tuple[int, float]:
+        """Send one CMD of PWM fractions; returns (seq, host time after the write)."""
         t_host_us = int(self.clock.now() * 1e6) & 0xFFFFFFFF
         return self.send(C.CMD, t_host_us=t_host_us, pwm_u=C.q15(pwm_u), pwm_d=C.q15(pwm_d),
                          flags=C.FLAG_STOP if stop else 0)
 
     def set_mode(self, mode: int) -> None:
+        """Send SET_MODE (DISARM, ARM or CLEAR_FAULT)."""
         self.send(C.SET_MODE, mode=mode)
 
     def disarm(self) -> None:

@@ -193,6 +193,7 @@ class RigPlant(RigSafety):
         return self.baseline.clone()
 
     def set_params(self, env_ids=None, **values) -> None:
+        """Refused: a rig's physics cannot be set."""
         raise ConfigError(f"The rig's physics cannot be set ({', '.join(values)}): env.reset_plant must be 'never' "
                           f"and no per-env plant parameters can be given on a rig.")
 
@@ -348,15 +349,18 @@ class RigPlant(RigSafety):
         return {"rig": True, "episode_index": self.episode_index, "global_step": self.global_step}
 
     def load_state_dict(self, d: dict) -> None:
+        """Nothing to restore on a physical plant."""
         pass
 
     # ------------------------------------------------------------------------------------------------ shutdown
     def summary(self) -> dict:
+        """The counters, frame statistics and timing table of this process."""
         c = dict(self.counters)
         lc = dataclasses.asdict(self.link.counters)
         dc = self.link.decoder.counters
         c["steps_logged"] = self.log.lines if self.log is not None else c["steps_logged"]
-        c["frames"] = {"tx": lc["tx_frames"], "tx_cmd": lc["tx_cmd"], "rx_tlm": lc["rx_tlm"], "rx_other": lc["rx_other"],
+        c["frames"] = {"tx": lc["tx_frames"], "tx_cmd": lc["tx_cmd"], "rx_tlm": lc["rx_tlm"],
+                       "rx_other": lc["rx_other"],
                        "rx_bad_cobs": dc.bad_cobs, "rx_bad_len": dc.bad_len, "rx_bad_crc": dc.bad_crc,
                        "rx_unknown": dc.unknown, "rx_bad_range": dc.bad_range, "rx_overflow": dc.overflow,
                        "tlm_lost": lc["tlm_lost"], "tlm_stale": lc["tlm_stale"], "nacks": lc["nacks"],

@@ -39,6 +39,7 @@ class RunLock:
                               f"that process first; two trainers must never drive one rig run.") from None
 
     def release(self) -> None:
+        """Release the lock (idempotent)."""
         if self.fd is not None:
             fcntl.flock(self.fd, fcntl.LOCK_UN)
             os.close(self.fd)
@@ -46,6 +47,7 @@ class RunLock:
 
 
 def sha256(path: Path) -> str:
+    """The SHA-256 of a file, hex."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):

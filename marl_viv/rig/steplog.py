@@ -70,6 +70,7 @@ class StepLog:
         self._t.start()
 
     def path(self, index: int) -> Path:
+        """The file of episode ``index``."""
         return self.dir / f"{index:05d}.jsonl"
 
     def _line(self, f, obj: dict) -> None:
@@ -119,6 +120,7 @@ class StepLog:
                     raise
 
     def end_episode(self) -> None:
+        """Close the current episode's file (fsynced by the background thread)."""
         with self.lock:
             if self._f is not None:
                 self._since_sync = 0
@@ -144,6 +146,7 @@ class StepLog:
         self._raise()
 
     def close(self) -> None:
+        """Flush, fsync and close everything."""
         with self.lock:
             if self._f is not None:
                 self._q.put(("close", self._f))

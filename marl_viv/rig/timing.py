@@ -4,6 +4,7 @@ from __future__ import annotations
 
 
 def pct(xs: list[float], q: float) -> float:
+    """The ``q``-th percentile of ``xs`` (NaN for no samples)."""
     if not xs:
         return float("nan")
     s = sorted(xs)

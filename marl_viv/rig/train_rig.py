@@ -17,13 +17,14 @@ import json
 import time
 from pathlib import Path
 
+from marl_viv.config import PlantCfg
 from marl_viv.errors import DiskError, RigLost
 from marl_viv.rig.plant import RigPlant
 from marl_viv.rig.session import RunLock, orphaned_steps, prepare_resume, write_checkpoint
 from marl_viv.runner import Plan, Runner, hyperparameter_text, make_trainer
 
 
-def effective_plant_cfg(cfg):
+def effective_plant_cfg(cfg) -> PlantCfg:
     """The surrogate config the emulator must run: cfg.plant with the offset of env.arrangement (as the core)."""
     from marl_viv.envs.core import ARRANGEMENT_OFFSET
 
