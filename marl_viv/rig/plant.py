@@ -44,7 +44,7 @@ from marl_viv.rig.hold import HoldLoop
 from marl_viv.rig.link import Clock, RigLink, SerialTransport
 from marl_viv.rig.pacer import Pacer
 from marl_viv.rig.recorder import EpisodeRecorder
-from marl_viv.rig.safety import RigSafety
+from marl_viv.rig.safety import HostWatchdog, LoopState, Safety
 from marl_viv.rig.steplog import StepLog
 from marl_viv.rig.timing import pct, timing_table
 
@@ -55,7 +55,7 @@ COUNTERS = ("steps_executed", "steps_held", "steps_logged", "steps_lost", "steps
 TIMING = ("lateness_ms", "period_ms", "obs_age_ms", "rtt_ms", "compute_ms", "cmd_dev_dt_ms")
 
 
-class RigPlant(RigSafety):
+class RigPlant:
     """The rig behind the plant API. See the module docstring.
 
     Args:
@@ -96,16 +96,18 @@ class RigPlant(RigSafety):
         self.counters.update(aborts={}, disconnected_s=0.0)
         self.timing = {k: [] for k in TIMING}
         self._init_loop_state()
-        self.checks = TelemetryChecks(rig, self.soft_limit, self.counters, self.timing, self._count_fault)
+        self.safety = Safety(rig, self.link, self.clock, self.pacer, self.counters, self.loop, self._event, self.url,
+                             self.soft_limit, self._shutdown_threads)
+        self.checks = self.safety.checks = TelemetryChecks(rig, self.soft_limit, self.counters, self.timing,
+                                                            self.safety.count_fault)
         self.global_step = self._last_logged_step() + 1 if self.run is not None else 0   # continuous across resumes
         self.rec = EpisodeRecorder(self.log, self.run, rig.min_free_gib, self.counters, self.timing, self.link,
                                    self._event, self._disk_failure, first_episode)
-        self._super_stop = threading.Event()
-        self._super = threading.Thread(target=self._supervise, name="rig-supervisor", daemon=True)
-        self._super.start()
+        self.watchdog = HostWatchdog(rig, self.link, self.clock, self.counters, self.loop, self._event)
+        self.watchdog.start()
         self._switch = sys.getswitchinterval()
         sys.setswitchinterval(0.001)   # the control, reader and hold threads must not wait 5 ms for the GIL
-        self._connect(first=True)
+        self.safety.connect(first=True)
         gc.collect()
         gc.freeze()   # torch's and the trainer's objects leave the collector: a full collection took ~100+ ms
 
@@ -121,19 +123,10 @@ class RigPlant(RigSafety):
         return str(self.emulator.link)
 
     def _init_loop_state(self) -> None:
-        """The state of the loop and its safety actions (shared with the supervisor thread)."""
+        """The loop's own flags, and the state it shares with its safety actions and the watchdog thread."""
         self._loop_lock = threading.RLock()
-        self._armed = False
-        self._need_recover: str | None = None
-        self._wdt_tripped = False
-        self._busy = False
-        self._wake = self.clock.now()
-        self._last_wake = None
-        self._overrun_run = 0
+        self.loop = LoopState(wake=self.clock.now())
         self._late_cmd = False
-        self._seen_latched = 0
-        self._last_cmd_t: float | None = None
-        self._cleared_limit = False
         self._rec: dict | None = None
         self._stop_requested = False
         self._stop_counted = False
@@ -181,9 +174,9 @@ class RigPlant(RigSafety):
 
     def _event(self, kind: str, **fields) -> None:
         if kind == "device_fault_at_connect":
-            self._count_fault(sum(bit for bit, name in C.STATUS_NAMES.items() if name in fields["status"]))
+            self.safety.count_fault(sum(bit for bit, name in C.STATUS_NAMES.items() if name in fields["status"]))
         elif kind == "handshake":
-            self._seen_latched = 0           # the device is out of FAULT: a new latch is a new fault
+            self.loop.seen_latched = 0           # the device is out of FAULT: a new latch is a new fault
         if self.log is not None:
             self.log.event(kind, t=self.clock.now(), step=self.global_step, episode=self.episode_index, **fields)
 
@@ -199,8 +192,8 @@ class RigPlant(RigSafety):
 
     def reset(self, env_ids=None, seed=None, mode: str = "developed") -> PlantStep:
         """A rig cannot be reset: the current measurement (waiting for a fresh telemetry frame)."""
-        if self._need_recover is not None:
-            self._recover()
+        if self.loop.need_recover is not None:
+            self.safety.recover()
         self.link.wait_tlm(lambda f: True, 1, 1.0)
         y, rpm, _ = self.checks.measure(self.link, self.clock.now(), check=False)
         return PlantStep(torch.tensor([y], dtype=self.dtype), torch.tensor([rpm], dtype=self.dtype), self.control_dt)
@@ -245,8 +238,8 @@ class RigPlant(RigSafety):
 
     def _end_hold(self) -> None:
         self.rec.next_episode("train")
-        self._busy = True
-        self._wake = self.clock.now()   # the learner's first action is computed now
+        self.loop.busy = True
+        self.loop.wake = self.clock.now()   # the learner's first action is computed now
 
     # ------------------------------------------------------------------------------------------------ the tick
     def _step(self, a: list[float], held: bool) -> PlantStep:
@@ -257,24 +250,24 @@ class RigPlant(RigSafety):
         if self._stop_requested:
             abort = "interrupted"            # stays DISARMed: no recovery, no command, until close()
         else:
-            if self._need_recover is not None:
-                self._recover()
-            if not self._armed:
-                self._arm()
+            if self.loop.need_recover is not None:
+                self.safety.recover()
+            if not self.loop.armed:
+                self.safety.arm()
         if self._rec is None:      # the first tick of this plant: the record of the observation it acts on
             y0, rpm0, _ = self.checks.measure(self.link, self.clock.now(), check=False)
-            self._rec = {"step": self.global_step, "k": 0, "t_wake": self._wake, "y_over_d": y0, "rpm": rpm0,
+            self._rec = {"step": self.global_step, "k": 0, "t_wake": self.loop.wake, "y_over_d": y0, "rpm": rpm0,
                          "flags": ["first"], "held": held}
         rec = self._rec
         if abort is None:
-            abort = "host_wdt" if self._wdt_tripped else self._command(rec, a)
+            abort = "host_wdt" if self.loop.wdt_tripped else self._command(rec, a)
         if abort is not None and "abort" not in rec:
             rec["abort_before_cmd"] = abort
         self.rec.tick(rec)          # this tick is executed: its line is on disk before the loop sleeps
-        self._busy = False
+        self.loop.busy = False
         tick = self.pacer.wait()
-        self._wake = tick.wake
-        self._busy = not held
+        self.loop.wake = tick.wake
+        self.loop.busy = not held
         return self._after_wake(tick, held, abort)
 
     def _command(self, rec: dict, a: list[float]) -> str | None:
@@ -285,9 +278,9 @@ class RigPlant(RigSafety):
         except LinkDown as err:
             self._event("link_down", why=str(err))
             return "link_down"
-        self._last_cmd_t = t_tx
+        self.loop.last_cmd_t = t_tx
         rec.update(action=a, cmd_seq=seq, t_cmd_tx=t_tx)
-        compute = t_tx - self._wake
+        compute = t_tx - self.loop.wake
         self.timing["compute_ms"].append(compute * 1e3)
         if compute > self.control_dt:      # the command went out after the next deadline: an overrun
             rec.setdefault("flags", []).append("overrun")
@@ -298,12 +291,12 @@ class RigPlant(RigSafety):
         """Count an overrun (a skipped deadline or a late command) of this tick."""
         late, self._late_cmd = tick.skipped or self._late_cmd, False
         if not late:
-            self._overrun_run = 0
+            self.loop.overrun_run = 0
             return []
         self.counters["overruns"] += tick.skipped
         self.counters["overrun_steps"] += 1
         self.rec.ep_overruns += 1
-        self._overrun_run += 1
+        self.loop.overrun_run += 1
         return ["overrun"]
 
     def _after_wake(self, tick, held: bool, abort: str | None) -> PlantStep:
@@ -312,14 +305,14 @@ class RigPlant(RigSafety):
         self.global_step += 1
         self.rec.ep_steps += 1
         self.timing["lateness_ms"].append((tick.wake - tick.deadline) * 1e3)
-        if self._last_wake is not None:
-            self.timing["period_ms"].append((tick.wake - self._last_wake) * 1e3)
-        self._last_wake = tick.wake
+        if self.loop.last_wake is not None:
+            self.timing["period_ms"].append((tick.wake - self.loop.last_wake) * 1e3)
+        self.loop.last_wake = tick.wake
         flags = self._overrun_flags(tick)
         y, rpm, info = self.checks.measure(self.link, tick.wake)
         flags += info["flags"]
         abort = abort or info["abort"]
-        if abort is None and (self._overrun_run >= 3 or self.rec.ep_overruns > max(2, 0.02 * self.episode_steps)):
+        if abort is None and (self.loop.overrun_run >= 3 or self.rec.ep_overruns > max(2, 0.02 * self.episode_steps)):
             abort = "overrun"
         self._rec = {"step": self.global_step, "k": self.rec.ep_steps, "t_deadline": tick.deadline,
                      "t_wake": tick.wake, "skipped": tick.skipped, "t_obs_rx": info.get("t_obs_rx"),
@@ -328,7 +321,7 @@ class RigPlant(RigSafety):
         if abort is not None:
             if abort != "interrupted" or not self._stop_counted:
                 self._stop_counted = self._stop_counted or abort == "interrupted"
-                self._abort(abort)         # DISARM (again, if a fault already did), count once, log
+                self.safety.abort(abort)         # DISARM (again, if a fault already did), count once, log
             self._rec["abort"] = abort
         out = PlantStep(torch.tensor([y], dtype=self.dtype), torch.tensor([rpm], dtype=self.dtype), self.control_dt)
         return out._replace(abort=torch.tensor([abort is not None]), abort_reason=[abort])
@@ -337,8 +330,8 @@ class RigPlant(RigSafety):
     def _disk_failure(self, err: OSError) -> None:
         self.counters["disk_errors"] += 1
         self.link.disarm()
-        self._armed = False
-        self._need_recover = None
+        self.loop.armed = False
+        self.loop.need_recover = None
         self._stop_requested = True          # no more commands from this process
         raise DiskError(f"The step log cannot be written ({err}); the rig was DISARMed and stepping stopped. The "
                         f"last good checkpoint is kept: free disk space, then --resume the run.")
@@ -378,7 +371,7 @@ class RigPlant(RigSafety):
         gc.unfreeze()
         gc.enable()                                # also on a failed connect: the process goes on without us
         sys.setswitchinterval(getattr(self, "_switch", sys.getswitchinterval()))
-        self._super_stop.set()
+        self.watchdog.stop()
         if self.log is not None:
             self.log.close()
         if self.emulator is not None and self._own_tmp is not None:
@@ -390,7 +383,7 @@ class RigPlant(RigSafety):
         if self._closed:
             return self.summary()
         self._closed = True
-        self._busy = False
+        self.loop.busy = False
         gc.enable()
         sys.setswitchinterval(self._switch)
         for _ in range(3):          # motors first, logs after
