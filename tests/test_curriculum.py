@@ -180,3 +180,89 @@ def test_a_stage_learning_rate_reaches_the_carried_optimizer(tmp_path):
     (run / "checkpoints").mkdir(parents=True)
     run_curriculum(cur, cfgs, run, False, on_stage_start=on_start)
     assert rates[0] == (1e-3, [1e-3]) and rates[1] == (3e-4, [3e-4])
+
+
+def _population_yaml(tmp_path: Path, s1_pop=2, s2_pop=1) -> Path:
+    p = tmp_path / "pop.yaml"
+    p.write_text(f"""description: two tiny stages, the first a population
+base: underactuated_staggered
+algo: ppo
+overrides: {TINY}
+stages:
+  - name: s1
+    overrides: {{reward.w_u: 0.1, reward.w_d: 0.9}}
+    advance: {{episodes: 2}}
+    population: {s1_pop}
+  - name: s2
+    overrides: {{reward.w_u: 0.2, reward.w_d: 0.8, env.num_envs: 2}}
+    advance: {{episodes: 2}}
+    population: {s2_pop}
+""")
+    return p
+
+
+def test_a_bad_population_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match=r"stage 1: population = 0; give the number of candidates"):
+        curriculum.load(str(_population_yaml(tmp_path, s1_pop=0)))
+    res = _train(["--curriculum", str(_population_yaml(tmp_path, s1_pop="two")), "--run-dir",
+                  str(tmp_path / "r")], tmp_path)
+    assert res.returncode == 2 and "population = 'two'" in res.stderr and not (tmp_path / "r").exists()
+
+
+def test_a_population_stage_keeps_the_best_candidate_by_validation(tmp_path):
+    from marl_viv.evaluate import validate
+    from marl_viv.runner import load_run
+
+    run = tmp_path / "run"
+    res = _train(["--curriculum", str(_population_yaml(tmp_path, 2, 3)), "--run-dir", str(run), "--seed", "4",
+                  "--no-eval"], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.count("validation score") == 5
+    s = json.loads((run / "summary.json").read_text())
+    e1, e2 = s["stage_ends"]
+    assert [c["seed"] for c in e1["candidates"]] == [4, 1004] and [c["seed"] for c in e2["candidates"]] == \
+        [4, 1004, 2004]
+    for end in (e1, e2):
+        best = max(end["candidates"], key=lambda c: c["score"])
+        assert end["selected_seed"] == best["seed"]
+    # every candidate's env-steps count: stage 1 2 x 4 envs x 2 episodes x 32 steps, stage 2 3 x 2 x 2 x 32
+    assert s["env_steps"] == 2 * 4 * 2 * 32 + 3 * 2 * 2 * 32
+    assert e1["unselected_env_steps"] == 4 * 2 * 32 and e2["unselected_env_steps"] == 2 * 2 * 2 * 32
+    # the run's final policy is the selected stage-2 candidate's, and its validation reproduces the selection
+    k = [c["seed"] for c in e2["candidates"]].index(e2["selected_seed"])
+    final = torch.load(sorted((run / "checkpoints").glob("ckpt-*.pt"), key=lambda p: int(p.stem[5:]))[-1],
+                       weights_only=False)
+    cand = torch.load(sorted((run / "candidates" / f"stage-2-{k}" / "checkpoints").glob("ckpt-*.pt"),
+                             key=lambda p: int(p.stem[5:]))[-1], weights_only=False)
+    for a, b in zip(final["algs"][0]["actor_state_dict"].values(), cand["algs"][0]["actor_state_dict"].values()):
+        assert torch.equal(a, b)
+    cfg, tr = load_run(run)
+    cfg.reward.w_u, cfg.reward.w_d = 0.2, 0.8
+    assert validate(cfg, tr.core_policy(), cfg.train.eval_steps)["score"] == pytest.approx(
+        e2["candidates"][k]["score"], abs=1e-6)
+
+
+def test_resume_after_a_population_stage_goes_on_with_the_selected_candidate(tmp_path):
+    from marl_viv.curriculum_run import run_curriculum
+
+    cur = curriculum.load(str(_population_yaml(tmp_path, 2, 1)))
+    cfgs = curriculum.stage_configs(cur, "ppo", seed=3)
+    full_run = tmp_path / "full"
+    (full_run / "checkpoints").mkdir(parents=True)
+    full = run_curriculum(cur, cfgs, full_run, False)
+
+    class StopAtStage2:
+        signum = None
+
+    stop = StopAtStage2()
+
+    def on_start(si, tr):
+        if si == 1:
+            stop.signum = 2          # as if Ctrl-C arrived when stage 2 began
+
+    run = tmp_path / "killed"
+    (run / "checkpoints").mkdir(parents=True)
+    first = run_curriculum(cur, cfgs, run, False, stop, on_stage_start=on_start)
+    assert [e["stage"] for e in first["stage_ends"]] == ["s1"]
+    got = run_curriculum(cur, cfgs, run, True)
+    assert got["env_steps"] == full["env_steps"] and got["stage_ends"] == full["stage_ends"]
