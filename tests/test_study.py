@@ -19,9 +19,12 @@ def study(*args, timeout=900):
 @pytest.mark.timeout(1200)
 def test_quick_study_runs_reports_and_skips_finished_trials(tmp_path):
     out = tmp_path / "study"
-    res = study("fully_actuated", "--quick", "--seeds", "0", "--out", str(out), "--no-ray")
+    docs = tmp_path / "docs" / "results.md"
+    res = study("fully_actuated", "--quick", "--seeds", "0", "--out", str(out), "--no-ray", "--docs", str(docs))
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     md = (out / "results.md").read_text()
+    # the documentation's copy: the same page, its figures linked from where it lies
+    assert docs.read_text() == md.replace("](fully_actuated_", "](../study/fully_actuated_")
     assert "## fully_actuated" in md and "--quick" in md
     for row in ("| sb3_ppo | paper |", "| ppo | fast |", "| mappo | fast |",
                 "| best classical law, fully_actuated | search ("):
