@@ -133,3 +133,22 @@ def test_every_documentation_reference_points_at_a_file_of_the_repository():
             if not (root / ref).exists():
                 missing.append(f"{p.relative_to(root)}: {ref}")
     assert not missing, missing
+
+
+def test_every_relative_link_of_the_documentation_resolves():
+    import re
+
+    root = PKG.parent
+    bad = [(p.name, link) for p in [*(root / "docs").glob("*.md"), root / "README.md"]
+           for link in re.findall(r"\]\(([^)#]+)\)", p.read_text())
+           if not link.startswith("http") and not (p.parent / link).exists()]
+    assert not bad, bad
+
+
+def test_no_function_is_longer_than_60_lines_but_generated_source():
+    generated = {("marl_viv.plant.simd", "_source")}        # the C++ text of the AVX-512 kernel
+    long = [f"{name}.{node.name} ({node.end_lineno - node.lineno + 1} lines)" for name, path in modules().items()
+            for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 60
+            and (name, node.name) not in generated]
+    assert not long, long

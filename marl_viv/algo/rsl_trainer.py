@@ -127,7 +127,6 @@ class RslTrainer:
         self.env_steps = 0
         self.last_log: dict = {}
         self.writer = None
-        self.step_offset = 0         # TensorBoard x of iteration 0 (curricula continue one timeline)
         self.after_update = None     # called after each update, still inside a rig's hold (its checkpoint)
         self.progress = 0.0          # fraction of the run (or curriculum stage) done, set by the loop: schedules
         self.stage_index = None      # the curriculum stage, logged as Curriculum/stage
@@ -266,7 +265,7 @@ class RslTrainer:
         if self.run is None:
             return
         self._writer()
-        x = self.step_offset + self.iteration - 1
+        x = self.iteration - 1          # curricula continue one timeline: the counters carry over
         for k, v in self.last_log.items():
             if k.startswith("VIV/") and not logs:
                 continue               # no episode ended in this iteration: keep the curve honest

@@ -157,12 +157,6 @@ class SB3Trainer:
                 hold.__exit__(None, None, None)
         return self.last_log
 
-    def learn(self, episodes: int) -> None:
-        """Train for ``episodes`` more episodes, update by update."""
-        goal = self.episodes + episodes
-        while self.episodes < goal and not self.interrupted():
-            self.iterate()
-
     # -- checkpoints -------------------------------------------------------------------------------------------
     def save(self, path, extra: dict | None = None) -> None:
         """The SB3 zip, atomically; with ``extra``, a JSON sidecar (``path`` with .json) of the counters and it."""
