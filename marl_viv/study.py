@@ -507,6 +507,15 @@ def _study_section(study: str, ts: list[Trial], results: dict[str, dict], out: P
     return lines
 
 
+def write_docs_copy(results: Path, docs: Path) -> None:
+    """Write the results page ``results`` (OUT/results.md) to ``docs``, its figure links relative to ``docs``."""
+    rel = Path(os.path.relpath(results.parent.resolve(), docs.resolve().parent))
+    text = re.sub(r"\]\((?!https?:)([^)]+\.png)\)", lambda m: f"]({(rel / m.group(1)).as_posix()})",
+                  results.read_text())
+    docs.parent.mkdir(parents=True, exist_ok=True)
+    docs.write_text(text)
+
+
 def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: list[str], quick: bool,
            docs: Path | None = None) -> Path:
     """Regenerate OUT/results.md (and its PNGs) from every finished trial, with OUT/discussion/<study>.md; with
@@ -536,12 +545,7 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
     path = out / "results.md"
     path.write_text("\n".join(lines) + "\n")
     if docs is not None:        # the same page in the documentation, its figures linked from there
-        docs = Path(docs)
-        rel = Path(os.path.relpath(out.resolve(), docs.resolve().parent))
-        text = re.sub(r"\]\((?!https?:)([^)]+\.png)\)", lambda m: f"]({(rel / m.group(1)).as_posix()})",
-                      "\n".join(lines) + "\n")
-        docs.parent.mkdir(parents=True, exist_ok=True)
-        docs.write_text(text)
+        write_docs_copy(path, Path(docs))
     # the same figures, machine-readable: every trial's arguments and metrics (curves left to TensorBoard)
     table = {t.name if len(set(x.study for x in all_trials)) == 1 else f"{t.study}/{t.name}":
              {"study": t.study, "row": t.row, "protocol": t.protocol, "seed": t.seed, "args": t.args,
