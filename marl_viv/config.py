@@ -402,6 +402,10 @@ class RigCfg:
     """Preflight: free disk space the run directory needs, rechecked each episode [GiB]."""
     emulator_faults: FaultCfg = field(default_factory=FaultCfg)
     """Fault injection of the emulator (port: emulator)."""
+    plant: dict = knob(None, factory=dict)
+    """A twin (port: emulator only): plant.* keys that the emulator's plant takes instead of the task's, e.g.
+    {fn_up_hz: 1.40, motor_tau_s: 0.067}: a rig that departs from the nominal surrogate as a real channel does.
+    Each key and value is checked like a plant.* override of the task config."""
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -585,4 +589,23 @@ RIG_DIR = CONFIG_DIR.parent / "rigs"
 
 def load_rig_config(name: str | Path, overrides: Sequence[str] = ()) -> RigCfg:
     """A validated :class:`RigCfg` from ``rigs/<name>.yaml`` (or a YAML path) and ``key=value`` overrides."""
-    return load_config(files=[name], overrides=overrides, schema_cls=RigCfg, config_dir=RIG_DIR)
+    rig = load_config(files=[name], overrides=overrides, schema_cls=RigCfg, config_dir=RIG_DIR)
+    if rig.plant:
+        if rig.port != "emulator":
+            raise ConfigError(f"The rig {str(name)!r} sets plant: {sorted(rig.plant)}, but its port is {rig.port!r}: "
+                              f"only the device emulator simulates a plant. Drop the plant: section, or use port: "
+                              f"emulator for a twin.")
+        twin_plant(PlantCfg(), rig)          # every key and value checked now, before anything runs
+    return rig
+
+
+def twin_plant(plant: PlantCfg, rig: RigCfg) -> PlantCfg:
+    """``plant`` with the rig file's ``plant:`` overrides (a twin); ConfigError names a bad key or value."""
+    if not rig.plant:
+        return plant
+    dotlist = [f"plant.{k}={v}" for k, v in rig.plant.items()]
+    try:
+        twin = load_config(overrides=dotlist).plant
+    except ConfigError as err:
+        raise ConfigError(f"The rig's plant: section (a twin): {err}") from None
+    return dataclasses.replace(plant, **{k: getattr(twin, k) for k in rig.plant})

@@ -193,8 +193,9 @@ def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig
         from marl_viv.rig.plant import RigPlant
         from marl_viv.rig.train_rig import effective_plant_cfg
 
-        plant = RigPlant(load_rig_config(rig, rig_overrides), run=out_dir, plant_cfg=effective_plant_cfg(cfg),
-                         seed=cfg.seed, episode_steps=(steps or cfg.train.eval_steps) + 1)
+        rig_cfg = load_rig_config(rig, rig_overrides)
+        plant = RigPlant(rig_cfg, run=out_dir, plant_cfg=effective_plant_cfg(cfg, rig_cfg), seed=cfg.seed,
+                         episode_steps=(steps or cfg.train.eval_steps) + 1)
     try:
         res = deploy(cfg, act, steps or cfg.train.eval_steps, seed, plant=plant)
     finally:

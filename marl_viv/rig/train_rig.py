@@ -24,13 +24,16 @@ from marl_viv.rig.session import RunLock, orphaned_steps, prepare_resume, write_
 from marl_viv.runner import Plan, Runner, hyperparameter_text, make_trainer
 
 
-def effective_plant_cfg(cfg) -> PlantCfg:
-    """The surrogate config the emulator must run: cfg.plant with the offset of env.arrangement (as the core)."""
+def effective_plant_cfg(cfg, rig=None) -> PlantCfg:
+    """The surrogate config the emulator must run: cfg.plant with the offset of env.arrangement (as the core), and
+    a twin's ``plant:`` overrides from the rig file when ``rig`` has them."""
+    from marl_viv.config import twin_plant
     from marl_viv.envs.core import ARRANGEMENT_OFFSET
 
     env = cfg.env
     offset = cfg.plant.offset_over_d if env.arrangement == "custom" else ARRANGEMENT_OFFSET[env.arrangement]
-    return dataclasses.replace(cfg.plant, offset_over_d=offset)
+    plant = dataclasses.replace(cfg.plant, offset_over_d=offset)
+    return plant if rig is None else twin_plant(plant, rig)
 
 
 def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
@@ -39,7 +42,7 @@ def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
 
     lock = RunLock(run)
     ck, orphans = prepare_resume(run) if resume else (None, [])
-    plant = RigPlant(rig_cfg, run=run, plant_cfg=effective_plant_cfg(cfg), seed=cfg.seed,
+    plant = RigPlant(rig_cfg, run=run, plant_cfg=effective_plant_cfg(cfg, rig_cfg), seed=cfg.seed,
                      episode_steps=cfg.env.episode_steps)
     plant.counters["resumes"] = int(resume)
     stop.on_signal = plant.request_stop

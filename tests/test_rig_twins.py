@@ -1,0 +1,61 @@
+"""Twins: rig files whose plant: section makes the device emulator run a plant that departs from the nominal
+surrogate (rigs/twin_*.yaml), every key checked like a plant.* override before anything runs."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from marl_viv.config import PlantCfg, load_config, load_rig_config, twin_plant
+from marl_viv.errors import ConfigError
+
+TWINS = ("twin_slow_motor", "twin_stiff", "twin_flow")
+
+
+@pytest.mark.parametrize("name", TWINS)
+def test_each_shipped_twin_loads_and_departs_from_the_nominal_plant(name):
+    rig = load_rig_config(name)
+    twin, nominal = twin_plant(PlantCfg(), rig), PlantCfg()
+    assert rig.plant and all(getattr(twin, k) == pytest.approx(v) != getattr(nominal, k) for k, v in rig.plant.items())
+    assert all(getattr(twin, k) == getattr(nominal, k) for k in vars(nominal) if k not in rig.plant)
+
+
+def test_a_bad_twin_is_refused_with_the_key_and_the_fix():
+    with pytest.raises(ConfigError, match=r"plant: section \(a twin\).*'plant.fn_up_hzz'.*Did you mean "
+                                          r"'plant.fn_up_hz'"):
+        load_rig_config("emulator", ["plant={fn_up_hzz: 1.4}"])
+    with pytest.raises(ConfigError, match=r"'plant.zeta_up' has the value 0.9, outside the allowed range"):
+        load_rig_config("emulator", ["plant={zeta_up: 0.9}"])
+    with pytest.raises(ConfigError, match=r"only the device emulator simulates a plant"):
+        load_rig_config("example_serial", ["plant={fn_up_hz: 1.4}"])
+
+
+def test_a_bad_twin_through_the_cli_writes_nothing(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--rig", "emulator", "--algo", "sb3_ppo",
+                          "--run-dir", str(tmp_path / "run"), "rig.plant={magnus_kk: 1.0}"], capture_output=True,
+                         text=True, timeout=300, cwd=tmp_path)
+    assert res.returncode == 2 and "Did you mean 'rig.plant.magnus_k'" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.timeout(300)
+def test_the_emulator_runs_the_twin_and_the_rig_reports_the_twin_baseline(tmp_path):
+    from marl_viv.plant.surrogate import SurrogatePlant
+    from marl_viv.rig.plant import RigPlant
+    from marl_viv.rig.train_rig import effective_plant_cfg
+
+    cfg = load_config(files=["underactuated_inline_asym"], overrides=["env.num_envs=1", "env.reset_plant=never"])
+    rig = load_rig_config("twin_stiff", ["time_scale=10"])
+    plant_cfg = effective_plant_cfg(cfg, rig)
+    assert (plant_cfg.fn_up_hz, plant_cfg.zeta_down) == (1.40, 0.002)
+    p = RigPlant(rig, run=tmp_path / "run", plant_cfg=plant_cfg, seed=1)
+    try:
+        spec = json.loads(p.emulator.spec_path.read_text())
+        assert spec["plant"]["fn_up_hz"] == 1.40 and spec["plant"]["fn_down_hz"] == 1.27
+        twin_rms = SurrogatePlant(plant_cfg, num_envs=1).baseline_rms()
+        nominal_rms = SurrogatePlant(effective_plant_cfg(cfg), num_envs=1).baseline_rms()
+        assert p.baseline_rms()[0].tolist() == pytest.approx(twin_rms[0].tolist(), rel=1e-6)
+        assert p.baseline_rms()[0].tolist() != pytest.approx(nominal_rms[0].tolist(), rel=1e-3)
+    finally:
+        p.close()
