@@ -2,6 +2,7 @@
 
     python -m marl_viv.rig bench --rig emulator --seconds 60 --json
     python -m marl_viv.rig bench --rig myrig --seconds 60 --run-dir runs/rig-bench    # before the first training run
+    python -m marl_viv.rig probe --rig twin_stiff --run-dir runs/probe-twin_stiff rig.time_scale=5
 
 ``bench`` connects (handshake, ARM), runs the 10 Hz loop with the safe action (PWM 0) for ``--seconds`` of physical
 time, then probes the pure round trip with PING/PONG, DISARMs and prints the timing table of docs/rig.md /
@@ -25,14 +26,14 @@ def bench(rig_name: str, seconds: float, overrides: list[str], run_dir: str | No
     """Run the rig's 10 Hz loop with the motors off for ``seconds`` and measure its timing; returns the table."""
     import torch
 
-    from marl_viv.config import PlantCfg, load_rig_config
+    from marl_viv.config import PlantCfg, load_rig_config, twin_plant
     from marl_viv.rig.plant import RigPlant
 
     torch.set_num_threads(1)
     rig = load_rig_config(rig_name, overrides)
     run = Path(run_dir) if run_dir else Path(tempfile.mkdtemp(prefix="marl_viv_rig_bench_"))
     run.mkdir(parents=True, exist_ok=True)
-    plant = RigPlant(rig, run=run, plant_cfg=PlantCfg())
+    plant = RigPlant(rig, run=run, plant_cfg=twin_plant(PlantCfg(), rig))
     n = max(2, int(round(seconds / plant.control_dt)))
     zero = torch.zeros(1, 2)
     t0 = time.monotonic()
@@ -91,8 +92,29 @@ def main(argv=None) -> int:
     b.add_argument("--run-dir", default=None, help="keep the table, step log and run_summary.json here")
     b.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     b.add_argument("overrides", nargs="*", help="rig KEY=VALUE overrides (e.g. time_scale=5)")
+    from marl_viv.rig.probe import duration_s
+
+    p = sub.add_parser("probe", help=f"the identification protocol: an uncontrolled segment, then steps and sines on "
+                                     f"each motor (about {duration_s() / 60:.1f} min of channel time with the default "
+                                     f"segments of 10 s; physical time, divided by rig.time_scale)")
+    p.add_argument("--rig", default="emulator", help="a rig of rigs/ (NAME or YAML path), e.g. a twin")
+    p.add_argument("--run-dir", required=True, help="where the step logs and probe.json go (a new directory)")
+    p.add_argument("--segment-s", type=float, default=10.0, help="seconds per step or sine segment (the "
+                                                                 "uncontrolled one lasts three); default 10")
+    p.add_argument("--json", action="store_true", help="print probe.json")
+    p.add_argument("overrides", nargs="*", help="rig KEY=VALUE overrides (e.g. time_scale=5)")
     args = ap.parse_args(argv)
-    res = bench(args.rig, args.seconds, [o.removeprefix("rig.") for o in args.overrides], args.run_dir)
+    rig_o = [o.removeprefix("rig.") for o in args.overrides]
+    if args.cmd == "probe":
+        from marl_viv.rig.probe import probe
+
+        res = probe(args.rig, rig_o, args.run_dir, args.segment_s)
+        n_abort = sum(len(s["aborts"]) for s in res["segments"])
+        print(json.dumps(res) if args.json else
+              f"probe of {args.rig}: {len(res['segments'])} segments, {sum(s['steps'] for s in res['segments'])} "
+              f"steps, {n_abort} aborts, {res['steps_lost']} steps lost; {Path(args.run_dir) / 'probe.json'}")
+        return 130 if res["interrupted"] else 0
+    res = bench(args.rig, args.seconds, rig_o, args.run_dir)
     print(json.dumps(res, default=float) if args.json else table(res))
     return 0
 

@@ -1,0 +1,112 @@
+"""``python -m marl_viv.rig probe``: a short identification protocol on a rig, inside every safety rule of the loop.
+
+The protocol, in physical time with the default ``--segment-s 10`` (about 3.2 minutes of channel time, plus any
+recovery after an abort):
+
+1. an uncontrolled segment, motors off, 3 segments long (30 s): the free VIV of both cylinders;
+2. for each motor (upstream, then downstream), for each amplitude (0.5, 1.0):
+   - a step: the command held at +amplitude for half a segment, then 0 for the other half;
+   - sines of 0.5, 1.35 and 2.3 Hz, one segment each (below, near and above the natural frequency).
+
+Every tick goes through :class:`marl_viv.rig.plant.RigPlant`: the same deadlines, checks, aborts and recoveries as
+a training run, and one step-log file per segment (``RUN/episodes/NNNNN.jsonl``). An abort ends nothing but the tick:
+the next tick recovers (reconnect, settle, ARM) and the segment goes on, with the abort recorded.
+``RUN/probe.json`` lists the segments (kind, motor, amplitude, frequency, step-log episode, first step, steps,
+aborts) and the rig's plant parameters where the rig is the emulator, for ``python -m marl_viv.identify``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+
+AMPLITUDES = (0.5, 1.0)
+FREQUENCIES_HZ = (0.5, 1.35, 2.3)
+
+
+def schedule(segment_s: float = 10.0) -> list[dict]:
+    """The probe's segments, in order: {"kind", "motor" (0 upstream, 1 downstream, None), "amp", "freq_hz",
+    "seconds"}."""
+    segs = [{"kind": "uncontrolled", "motor": None, "amp": 0.0, "freq_hz": 0.0, "seconds": 3 * segment_s}]
+    for motor in (0, 1):
+        for amp in AMPLITUDES:
+            segs.append({"kind": "step", "motor": motor, "amp": amp, "freq_hz": 0.0, "seconds": segment_s})
+        for f in FREQUENCIES_HZ:
+            for amp in AMPLITUDES:
+                segs.append({"kind": "sine", "motor": motor, "amp": amp, "freq_hz": f, "seconds": segment_s})
+    return segs
+
+
+def command(seg: dict, t: float) -> torch.Tensor:
+    """The PWM commands (upstream, downstream) of a segment at ``t`` seconds into it. Shape (1, 2)."""
+    a = torch.zeros(1, 2)
+    if seg["kind"] == "step":
+        a[0, seg["motor"]] = seg["amp"] if t < seg["seconds"] / 2 else 0.0
+    elif seg["kind"] == "sine":
+        a[0, seg["motor"]] = seg["amp"] * math.sin(2 * math.pi * seg["freq_hz"] * t)
+    return a
+
+
+def _run_segment(plant, seg: dict, stop) -> dict:
+    n = int(round(seg["seconds"] / plant.control_dt))
+    first, episode, aborts = plant.global_step, plant.episode_index, []
+    for k in range(n):
+        if stop.signum is not None:
+            break
+        res = plant.step(command(seg, k * plant.control_dt))
+        if bool(res.abort[0]):
+            aborts.append({"step": plant.global_step - 1, "reason": res.abort_reason[0]})
+    plant.note(0.0, True)               # one step-log file per segment
+    return {**seg, "episode": episode, "first_step": first, "steps": plant.global_step - first, "aborts": aborts}
+
+
+def probe(rig_name: str, overrides: list[str], run_dir: str | Path, segment_s: float = 10.0) -> dict:
+    """Run the protocol on the rig ``rig_name``; writes RUN/probe.json and the step logs. Returns probe.json's
+    content."""
+    import dataclasses
+
+    from marl_viv.config import PlantCfg, load_rig_config, twin_plant
+    from marl_viv.errors import ConfigError
+    from marl_viv.rig.plant import RigPlant
+    from marl_viv.run_dir import atomic_write_text
+    from marl_viv.runner import StopFlag
+
+    if segment_s < 1.0:
+        raise ConfigError(f"--segment-s {segment_s}: a segment must last at least 1 s (10 ticks) to show a response; "
+                          f"the default is 10 s.")
+    rig = load_rig_config(rig_name, overrides)
+    run = Path(run_dir)
+    if (run / "probe.json").exists():
+        raise ConfigError(f"--run-dir {str(run)!r} already holds a probe (probe.json). Choose a new --run-dir.")
+    run.mkdir(parents=True, exist_ok=True)
+    plant_cfg = twin_plant(PlantCfg(), rig)
+    plant = RigPlant(rig, run=run, plant_cfg=plant_cfg)
+    stop = StopFlag()
+    stop.on_signal = plant.request_stop
+    segments = []
+    try:
+        plant.reset()
+        for seg in schedule(segment_s):
+            segments.append(_run_segment(plant, seg, stop))
+            if stop.signum is not None:
+                break
+    finally:
+        stop.restore()
+        summary = plant.close(interrupted=stop.signum is not None)
+    out = {"rig": str(rig_name), "port": rig.port, "time_scale": rig.time_scale, "segment_s": segment_s,
+           "control_dt_s": plant.control_dt, "segments": segments, "interrupted": stop.signum is not None,
+           "steps_lost": summary["steps_lost"], "aborts": summary["aborts"],
+           "plant": dataclasses.asdict(plant_cfg) if rig.port == "emulator" else None}
+    atomic_write_text(run / "probe.json", json.dumps(out, indent=1))
+    return out
+
+
+def duration_s(segment_s: float = 10.0) -> float:
+    """Physical seconds of the protocol (without recoveries)."""
+    return sum(s["seconds"] for s in schedule(segment_s))
+
+
+__all__ = ["probe", "schedule", "command", "duration_s"]

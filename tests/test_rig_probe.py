@@ -1,0 +1,47 @@
+"""python -m marl_viv.rig probe: the identification protocol on the device emulator (a twin), through the rig loop."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from marl_viv.rig.probe import command, duration_s, schedule
+from marl_viv.rig.steplog import read_jsonl
+
+
+def test_the_schedule_and_its_commands():
+    segs = schedule(10.0)
+    assert segs[0] == {"kind": "uncontrolled", "motor": None, "amp": 0.0, "freq_hz": 0.0, "seconds": 30.0}
+    assert len(segs) == 1 + 2 * (2 + 3 * 2) and duration_s(10.0) == 190.0
+    step = next(s for s in segs if s["kind"] == "step" and s["motor"] == 1 and s["amp"] == 1.0)
+    assert command(step, 4.9).tolist() == [[0.0, 1.0]] and command(step, 5.0).tolist() == [[0.0, 0.0]]
+    sine = next(s for s in segs if s["kind"] == "sine" and s["freq_hz"] == 0.5 and s["amp"] == 0.5)
+    assert command(sine, 0.5)[0, 0] == pytest.approx(0.5) and command(sine, 0.5)[0, 1] == 0.0
+
+
+@pytest.mark.timeout(300)
+def test_a_probe_of_a_twin_logs_every_commanded_tick(tmp_path):
+    run = tmp_path / "probe"
+    cmd = [sys.executable, "-m", "marl_viv.rig", "probe", "--rig", "twin_slow_motor", "--run-dir", str(run),
+           "--segment-s", "2", "time_scale=10"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    out = json.loads((run / "probe.json").read_text())
+    assert out["plant"]["motor_tau_s"] == 0.1 and out["steps_lost"] == 0 and not out["interrupted"]
+    assert [(s["kind"], s["motor"], s["amp"], s["freq_hz"]) for s in out["segments"]] == \
+        [(s["kind"], s["motor"], s["amp"], s["freq_hz"]) for s in schedule(2.0)]
+    lines = {r["step"]: r for p in sorted((run / "episodes").glob("*.jsonl")) for r in read_jsonl(p) if "step" in r}
+    first = out["segments"][0]["first_step"]
+    for seg in out["segments"]:
+        assert seg["steps"] == int(round(seg["seconds"] / out["control_dt_s"])) and not seg["aborts"]
+        for k in range(seg["steps"]):
+            rec = lines[seg["first_step"] + k]
+            assert rec["action"] == pytest.approx(command(seg, k * out["control_dt_s"])[0].tolist(), abs=1e-6)
+    last = out["segments"][-1]
+    assert sorted(lines)[0] == first and all(s in lines for s in range(first, last["first_step"] + last["steps"]))
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert again.returncode == 2 and "already holds a probe" in again.stderr and "Traceback" not in again.stderr
+    bad = subprocess.run([*cmd[:-4], str(tmp_path / "p2"), "--segment-s", "0.5"], capture_output=True, text=True,
+                         timeout=240)
+    assert bad.returncode == 2 and "--segment-s 0.5" in bad.stderr and not (tmp_path / "p2").exists()
