@@ -57,6 +57,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--stage", default=None, metavar="NAME", help="curriculum: start at this stage")
     ap.add_argument("--init", default=None, metavar="CHECKPOINT",
                     help="warm-start the first trained stage from this checkpoint (with --stage)")
+    ap.add_argument("--plant", default=None, metavar="FILE",
+                    help="a plant-override file ({plant: {KEY: VALUE}}, e.g. from python -m marl_viv.identify): its "
+                         "keys apply as plant.KEY=VALUE overrides to the run or to every stage of a curriculum")
     ap.add_argument("--device", default=None, help="torch device of learner and plant: cpu, cuda or cuda:N "
                                                     "(the same as train.device=... env.device=...; default cpu)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar or lines, no build messages: only the run "
@@ -64,9 +67,29 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE config overrides")
     args = ap.parse_intermixed_args(argv)   # KEY=VALUE overrides may come before or after the flags
     set_quiet(args.quiet)
+    if args.plant is not None:           # before the user's own overrides, which win
+        args.overrides = plant_overrides(args.plant) + list(args.overrides)
     if args.device is not None:
         args.overrides += [f"train.device={args.device}", f"env.device={args.device}"]
     return args
+
+
+def plant_overrides(path: str) -> list[str]:
+    """The ``plant.KEY=VALUE`` overrides of a plant-override file (``{plant: {KEY: VALUE}}``)."""
+    import yaml
+
+    from marl_viv.errors import ConfigError
+
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(f"--plant {path!r}: cannot read it as YAML ({err}). Give a file written by python -m "
+                          f"marl_viv.identify, or one of the form 'plant: {{fn_up_hz: 1.4}}'.") from None
+    if not isinstance(data, dict) or set(data) != {"plant"} or not isinstance(data["plant"], dict):
+        raise ConfigError(f"--plant {path!r} holds {sorted(data) if isinstance(data, dict) else type(data).__name__}; "
+                          f"a plant-override file has one section, 'plant: {{KEY: VALUE, ...}}'.")
+    return [f"plant.{k}={v}" for k, v in data["plant"].items()]
 
 
 def main(argv: list[str] | None = None) -> int:

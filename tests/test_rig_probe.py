@@ -16,8 +16,8 @@ def test_the_schedule_and_its_commands():
     assert len(segs) == 1 + 2 * (2 + 3 * 2) and duration_s(10.0) == 190.0
     step = next(s for s in segs if s["kind"] == "step" and s["motor"] == 1 and s["amp"] == 1.0)
     assert command(step, 4.9).tolist() == [[0.0, 1.0]] and command(step, 5.0).tolist() == [[0.0, 0.0]]
-    sine = next(s for s in segs if s["kind"] == "sine" and s["freq_hz"] == 0.5 and s["amp"] == 0.5)
-    assert command(sine, 0.5)[0, 0] == pytest.approx(0.5) and command(sine, 0.5)[0, 1] == 0.0
+    sine = next(s for s in segs if s["kind"] == "sine" and s["freq_hz"] == 0.5 and s["amp"] == 0.25)
+    assert command(sine, 0.5)[0, 0] == pytest.approx(0.25) and command(sine, 0.5)[0, 1] == 0.0
 
 
 @pytest.mark.timeout(300)

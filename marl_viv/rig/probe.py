@@ -4,9 +4,10 @@ The protocol, in physical time with the default ``--segment-s 10`` (about 3.2 mi
 recovery after an abort):
 
 1. an uncontrolled segment, motors off, 3 segments long (30 s): the free VIV of both cylinders;
-2. for each motor (upstream, then downstream), for each amplitude (0.5, 1.0):
-   - a step: the command held at +amplitude for half a segment, then 0 for the other half;
-   - sines of 0.5, 1.35 and 2.3 Hz, one segment each (below, near and above the natural frequency).
+2. for each motor (upstream, then downstream):
+   - steps to 0.5 and 1.0: the command held for half a segment, then 0 for the other half;
+   - sines of 0.5, 1.35 and 2.3 Hz (below, near and above the natural frequency) at amplitudes 0.25 and 0.5, one
+     segment each. A full-command sine at 1.35 Hz drove the emulator's upstream cylinder past the soft limit.
 
 Every tick goes through :class:`marl_viv.rig.plant.RigPlant`: the same deadlines, checks, aborts and recoveries as
 a training run, and one step-log file per segment (``RUN/episodes/NNNNN.jsonl``). An abort ends nothing but the tick:
@@ -23,7 +24,8 @@ from pathlib import Path
 
 import torch
 
-AMPLITUDES = (0.5, 1.0)
+AMPLITUDES = (0.5, 1.0)                 # steps
+SINE_AMPLITUDES = (0.25, 0.5)           # sines: at full command, 1.35 Hz drives a cylinder past the soft limit
 FREQUENCIES_HZ = (0.5, 1.35, 2.3)
 
 
@@ -35,7 +37,7 @@ def schedule(segment_s: float = 10.0) -> list[dict]:
         for amp in AMPLITUDES:
             segs.append({"kind": "step", "motor": motor, "amp": amp, "freq_hz": 0.0, "seconds": segment_s})
         for f in FREQUENCIES_HZ:
-            for amp in AMPLITUDES:
+            for amp in SINE_AMPLITUDES:
                 segs.append({"kind": "sine", "motor": motor, "amp": amp, "freq_hz": f, "seconds": segment_s})
     return segs
 

@@ -1,0 +1,242 @@
+"""``python -m marl_viv.identify RUN``: fit the surrogate's uncertain parameters to a probe run's logs.
+
+The probe (``python -m marl_viv.rig probe``) logged Y/D and rpm of both cylinders through an uncontrolled segment
+and steps and sines on each motor. Here thousands of candidate parameter sets are simulated in one batch on the
+plant, each through the probe's exact command sequence from a developed uncontrolled start, and compared with the
+log on statistics that survive phase drift. For every segment these are:
+
+- the RMS of Y/D of each cylinder over the segment's second half;
+- the RMS of each motor's rpm;
+- the dominant frequency of each cylinder's Y/D;
+- for the steps, the driven motor's rpm 0.1, 0.2 and 0.3 s after the step, which measures its lag.
+
+CMA-ES (the ``cma`` package) minimises the mean squared, scaled difference over the ranges of ``RANGES``.
+The output file is a plant override (``plant: {...}``) that ``python -m marl_viv.train --plant FILE`` applies to
+plain runs and curricula.
+
+Next to it, FILE.json holds:
+
+- the residual of each statistic group;
+- how well each parameter is determined: the smallest relative change of the parameter, with the others held at
+  the fit, that doubles the loss;
+- the true values, when the probe ran on the emulator.
+
+The fitted parameters and their ranges are ``RANGES``: both natural frequencies and damping ratios, and the motor
+lag, top speeds and deadband. The flow speed and the fluid model's constants stay nominal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from marl_viv.cli import run_cli
+from marl_viv.config import PlantCfg
+from marl_viv.errors import ConfigError
+
+# the fitted parameters and their search ranges: (low, high) as factors of the nominal value (log-uniform), or as
+# absolute bounds (uniform) where the nominal value is 0
+RANGES = {"fn_up_hz": (1 / 1.5, 1.5), "fn_down_hz": (1 / 1.5, 1.5), "zeta_up": (1 / 2, 2), "zeta_down": (1 / 2, 2),
+          "motor_tau_s": (1 / 2, 2), "motor_max_rpm_up": (1 / 1.5, 1.5), "motor_max_rpm_down": (1 / 1.5, 1.5),
+          "motor_deadband": ("abs", 0.0, 0.15)}
+PARAMS = tuple(RANGES)
+STEPS_PROFILE = (0.02, 0.05, 0.1, 0.2, 0.4)
+RPM_SCALE = 600.0
+
+
+@dataclasses.dataclass
+class ProbeLog:
+    """A probe's commands and measurements, tick by tick, and its segments.
+
+    actions, y, rpm: Shape (S, 2) each (PWM commands, Y/D, rpm); segments: probe.json's segment dicts with
+    ``start`` and ``stop`` indices into the ticks; dt: the control period [s]; plant: the emulator's true
+    parameters (None on a physical rig).
+    """
+
+    actions: torch.Tensor
+    y: torch.Tensor
+    rpm: torch.Tensor
+    segments: list
+    dt: float
+    plant: dict | None
+
+
+def read_probe(run: Path) -> ProbeLog:
+    """The ProbeLog of a probe run directory (probe.json and its step logs)."""
+    from marl_viv.rig.steplog import read_jsonl
+
+    path = Path(run) / "probe.json"
+    if not path.exists():
+        raise ConfigError(f"{str(run)!r} has no probe.json: pass a directory written by python -m marl_viv.rig probe "
+                          f"--run-dir RUN.")
+    meta = json.loads(path.read_text())
+    lines = {r["step"]: r for p in sorted((Path(run) / "episodes").glob("*.jsonl")) for r in read_jsonl(p)
+             if "step" in r}
+    acts, ys, rpms, segs = [], [], [], []
+    for seg in meta["segments"]:
+        start = len(acts)
+        for step in range(seg["first_step"], seg["first_step"] + seg["steps"]):
+            rec, nxt = lines.get(step), lines.get(step + 1)
+            if rec is None or nxt is None:
+                raise ConfigError(f"{str(run)!r}: the step log lacks step {step} of the probe (a killed probe?). Run "
+                                  f"the probe again.")
+            acts.append(rec.get("action", [0.0, 0.0]))   # an aborted tick sent no command: the device was DISARMed
+            ys.append(nxt["y_over_d"])          # the measurement that followed the command
+            rpms.append(nxt["rpm"])
+        segs.append({**seg, "start": start, "stop": len(acts)})
+    as_t = lambda v: torch.tensor(v, dtype=torch.float64)   # noqa: E731
+    return ProbeLog(as_t(acts), as_t(ys), as_t(rpms), segs, float(meta["control_dt_s"]), meta.get("plant"))
+
+
+def peak_frequency(x: torch.Tensor, dt: float) -> torch.Tensor:
+    """The dominant frequency [Hz] of traces x (M, N, C), refined to the power centroid of the 5 bins around the
+    spectral peak (a continuous figure, where the peak bin alone moves in steps of 1 / (4 N dt)). Shape (M, C)."""
+    n = x.shape[1]
+    power = torch.fft.rfft(x - x.mean(1, keepdim=True), dim=1, n=4 * n).abs().pow(2)       # (M, F, C)
+    freqs = torch.fft.rfftfreq(4 * n, dt, dtype=x.dtype)
+    k = power[:, 1:].argmax(1) + 1                                                        # (M, C), no DC
+    idx = (k[:, None, :] + torch.arange(-2, 3, device=x.device)[None, :, None]).clamp(0, power.shape[1] - 1)
+    w = power.gather(1, idx)
+    return (w * freqs[idx]).sum(1) / w.sum(1).clamp_min(1e-30)
+
+
+def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float) -> torch.Tensor:
+    """The fit's statistics of batched traces y, rpm (M, S, 2). Returns Shape (M, F)."""
+    out = []
+    for seg in segments:
+        yy, rr = y[:, seg["start"]:seg["stop"]], rpm[:, seg["start"]:seg["stop"]]
+        n = yy.shape[1]
+        out.append(yy[:, n // 2:].pow(2).mean(1).sqrt())
+        out.append(rr.pow(2).mean(1).sqrt() / RPM_SCALE)
+        out.append(peak_frequency(yy, dt))
+        if seg["kind"] == "step":
+            out.append(rr[:, 0:3, seg["motor"]] / RPM_SCALE)     # 0.1 to 0.3 s after the step: the lag
+    return torch.cat([o.reshape(o.shape[0], -1) for o in out], 1)
+
+
+def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Run the probe's commands on one plant per row of ``values`` (M, len(PARAMS)) from developed uncontrolled
+    starts. Returns y, rpm: Shape (M, S, 2)."""
+    from marl_viv.plant.surrogate import SurrogatePlant
+
+    m = values.shape[0]
+    per_env = {k: torch.as_tensor(values[:, i]) for i, k in enumerate(PARAMS)}
+    plant = SurrogatePlant(base, num_envs=m, per_env=per_env, seed=seed)
+    plant.reset(seed=seed)
+    ys, rpms = [], []
+    for a in log.actions.to(plant.dtype):
+        out = plant.step(a[None].expand(m, 2))
+        ys.append(out.y_over_d)
+        rpms.append(out.rpm)
+    return torch.stack(ys, 1).double(), torch.stack(rpms, 1).double()
+
+
+class Fit:
+    """The loss of candidate parameter sets against one probe log (see the module docstring)."""
+
+    def __init__(self, log: ProbeLog, base: PlantCfg, seed: int = 0):
+        self.log, self.base, self.seed = log, base, seed
+        self.target = statistics(log.y[None], log.rpm[None], log.segments, log.dt)[0]
+        self.scale = self.target.abs() + 0.02          # relative, with a floor for near-zero statistics
+        self.log_scale = np.array([RANGES[k][0] != "abs" for k in PARAMS])
+        lo, hi = [], []
+        for k in PARAMS:
+            r, v = RANGES[k], getattr(base, k)
+            lo.append(r[1] if r[0] == "abs" else np.log(v * r[0]))
+            hi.append(r[2] if r[0] == "abs" else np.log(v * r[1]))
+        self.lo, self.hi = np.array(lo), np.array(hi)
+
+    def decode(self, x: np.ndarray) -> np.ndarray:
+        """Search coordinates in [0, 1] -> parameter values."""
+        v = self.lo + np.clip(x, 0.0, 1.0) * (self.hi - self.lo)
+        return np.where(self.log_scale, np.exp(v), v)
+
+    def losses(self, values: np.ndarray) -> torch.Tensor:
+        """Mean squared scaled residual of each row of ``values``. Shape (M,)."""
+        y, rpm = simulate(values, self.log, self.base, self.seed)
+        s = statistics(y, rpm, self.log.segments, self.log.dt)
+        return ((s - self.target) / self.scale).pow(2).mean(1)
+
+    def residuals(self, values: np.ndarray) -> dict:
+        """RMS scaled residual of each statistic group at one parameter set."""
+        y, rpm = simulate(values[None], self.log, self.base, self.seed)
+        r = ((statistics(y, rpm, self.log.segments, self.log.dt) - self.target) / self.scale)[0]
+        return {"all": float(r.pow(2).mean().sqrt())}
+
+
+def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, popsize: int = 32,
+        seed: int = 0) -> dict:
+    """Fit PARAMS to ``log`` with CMA-ES; returns {"values", "loss", "determined", "residuals", "evaluations"}."""
+    import cma
+
+    f = Fit(log, base or PlantCfg(), seed)
+    es = cma.CMAEvolutionStrategy([0.5] * len(PARAMS), 0.2, {"popsize": popsize, "bounds": [0.0, 1.0],
+                                                              "verbose": -9, "seed": seed + 1})
+    for _ in range(generations):
+        xs = es.ask()
+        es.tell(xs, f.losses(np.array([f.decode(x) for x in xs])).tolist())
+    best = f.decode(es.result.xbest)
+    return {"values": dict(zip(PARAMS, best.tolist())), "loss": float(es.result.fbest),
+            "determined": determination(f, best), "residuals": f.residuals(best),
+            "evaluations": generations * popsize}
+
+
+def determination(f: Fit, best: np.ndarray) -> dict:
+    """Per parameter: the smallest relative change (of STEPS_PROFILE, either sign) that doubles the loss, with the
+    others held at the fit; None where even ±40 % does not (the probe does not determine it)."""
+    rows, index = [], []
+    for i in range(len(PARAMS)):
+        for d in STEPS_PROFILE:
+            for sign in (-1.0, 1.0):
+                v = best.copy()
+                v[i] = v[i] * (1.0 + sign * d) if f.log_scale[i] else max(0.0, v[i] + sign * d * (f.hi[i] - f.lo[i]))
+                rows.append(v)
+                index.append((i, d))
+    loss0 = float(f.losses(best[None])[0])
+    losses = f.losses(np.array(rows)).tolist()
+    out = {}
+    for i, name in enumerate(PARAMS):
+        hit = [d for (j, d), loss in zip(index, losses) if j == i and loss >= 2 * loss0 + 1e-4]
+        out[name] = min(hit) if hit else None
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m marl_viv.identify RUN [--out FILE]``; returns the exit code."""
+    import yaml
+
+    ap = argparse.ArgumentParser(prog="python -m marl_viv.identify", description=__doc__.split("\n\n")[0])
+    ap.add_argument("run", help="a probe run directory (python -m marl_viv.rig probe --run-dir RUN)")
+    ap.add_argument("--out", default=None, help="the plant-override file (default RUN/identified.yaml)")
+    ap.add_argument("--generations", type=int, default=120, help="CMA-ES generations (default 120)")
+    ap.add_argument("--popsize", type=int, default=32, help="candidates simulated per generation (default 32)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    if args.generations < 1 or args.popsize < 4:
+        raise ConfigError(f"--generations {args.generations} / --popsize {args.popsize}: give at least 1 "
+                          f"generation and 4 candidates (defaults 120 and 32).")
+    torch.set_num_threads(1)
+    log = read_probe(Path(args.run))
+    res = fit(log, generations=args.generations, popsize=args.popsize, seed=args.seed)
+    out = Path(args.out) if args.out else Path(args.run) / "identified.yaml"
+    out.write_text(yaml.safe_dump({"plant": {k: round(v, 6) for k, v in res["values"].items()}}, sort_keys=False))
+    truth = {k: log.plant[k] for k in PARAMS} if log.plant else None
+    report = {**res, "true": truth, "probe": str(args.run),
+              "error": {k: res["values"][k] - truth[k] for k in PARAMS} if truth else None}
+    out.with_name(out.name + ".json").write_text(json.dumps(report, indent=1))
+    for k in PARAMS:
+        det, v = res["determined"][k], res["values"][k]
+        true = "" if not truth else f"  (true {truth[k]:.5g}" + (
+            f", {100 * (v / truth[k] - 1):+.1f} %)" if truth[k] else ")")
+        print(f"{k:20s} {v:10.5g}  " + ("not determined (±40 %)" if det is None else f"±{det:.0%}") + true)
+    print(f"loss {res['loss']:.3g}; wrote {out} and {out.name}.json")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)

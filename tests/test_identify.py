@@ -1,0 +1,70 @@
+"""python -m marl_viv.identify: a surrogate refit from a probe's logs (CMA-ES over batched plants)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from marl_viv.config import PlantCfg, load_config
+from marl_viv.identify import PARAMS, ProbeLog, fit, peak_frequency, simulate
+from marl_viv.rig.probe import command, schedule
+
+
+def _synthetic(true: dict, seed: int) -> ProbeLog:
+    """The probe's commands run on the plant itself with the parameters ``true``: a log without any emulator."""
+    segs, acts = [], []
+    for s in schedule(10.0):
+        start = len(acts)
+        acts += [command(s, k * 0.1)[0] for k in range(int(round(s["seconds"] / 0.1)))]
+        segs.append({**s, "start": start, "stop": len(acts)})
+    log = ProbeLog(torch.stack(acts).double(), None, None, segs, 0.1, true)
+    y, rpm = simulate(np.array([[true[k] for k in PARAMS]]), log, PlantCfg(), seed=seed)
+    log.y, log.rpm = y[0], rpm[0]
+    return log
+
+
+def test_the_peak_frequency_is_continuous():
+    t = torch.arange(400) * 0.1
+    x = torch.stack([torch.sin(2 * np.pi * f * t) for f in (1.31, 1.3125)], 1)[None].double()
+    f = peak_frequency(x, 0.1)[0]
+    assert f[0] == pytest.approx(1.31, abs=0.005) and 0 < float(f[1] - f[0]) < 0.01
+
+
+@pytest.mark.timeout(600)
+def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
+    torch.set_num_threads(1)
+    true = {**{k: getattr(PlantCfg(), k) for k in PARAMS}, "fn_up_hz": 1.40, "fn_down_hz": 1.27, "zeta_up": 0.0015,
+            "zeta_down": 0.002, "motor_tau_s": 0.09}
+    res = fit(_synthetic(true, seed=5), seed=0)          # the fit simulates with its own seed: other noise
+    rel = {k: res["values"][k] / true[k] - 1 for k in PARAMS if true[k]}
+    assert abs(rel["fn_up_hz"]) < 0.03 and abs(rel["fn_down_hz"]) < 0.03, rel
+    assert all(abs(rel[k]) < 0.25 for k in ("zeta_up", "zeta_down", "motor_tau_s")), rel
+    assert res["evaluations"] == 120 * 32 and set(res["determined"]) == set(PARAMS)
+
+
+@pytest.mark.timeout(300)
+def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_path):
+    from marl_viv.train import parse
+
+    run = tmp_path / "probe"
+    res = subprocess.run([sys.executable, "-m", "marl_viv.rig", "probe", "--rig", "twin_stiff", "--run-dir", str(run),
+                          "--segment-s", "2", "time_scale=10"], capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = tmp_path / "fit.yaml"
+    res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), "--out", str(out), "--generations",
+                          "2", "--popsize", "6"], capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, res.stderr[-2000:]
+    report = json.loads((tmp_path / "fit.yaml.json").read_text())
+    assert report["true"]["fn_up_hz"] == 1.40 and set(report["values"]) == set(PARAMS)
+    args = parse(["--plant", str(out), "plant.zeta_up=0.003"])          # a later override wins
+    cfg = load_config(files=["underactuated_staggered"], overrides=args.overrides)
+    assert cfg.plant.fn_up_hz == pytest.approx(report["values"]["fn_up_hz"], rel=1e-5) and cfg.plant.zeta_up == 0.003
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("env: {num_envs: 4}\n")
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--plant", str(bad)], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 2 and "a plant-override file has one section" in res.stderr
+    assert "Traceback" not in res.stderr
