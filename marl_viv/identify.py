@@ -119,6 +119,14 @@ def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float) ->
     return torch.cat([o.reshape(o.shape[0], -1) for o in out], 1)
 
 
+def statistic_groups(segments: list) -> list[str]:
+    """The group of each column of :func:`statistics`: y_rms, rpm_rms, frequency or step_rpm."""
+    out = []
+    for seg in segments:
+        out += ["y_rms"] * 2 + ["rpm_rms"] * 2 + ["frequency"] * 2 + (["step_rpm"] * 3 if seg["kind"] == "step" else [])
+    return out
+
+
 def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """Run the probe's commands on one plant per row of ``values`` (M, len(PARAMS)) from developed uncontrolled
     starts. Returns y, rpm: Shape (M, S, 2)."""
@@ -127,7 +135,9 @@ def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0) -
     m = values.shape[0]
     per_env = {k: torch.as_tensor(values[:, i]) for i, k in enumerate(PARAMS)}
     plant = SurrogatePlant(base, num_envs=m, per_env=per_env, seed=seed)
-    plant.reset(seed=seed)
+    # every candidate gets the same noise stream and start draw: its loss is a function of its parameters alone,
+    # not of its place in the batch (the default stream seed + k would let CMA-ES select lucky noise)
+    plant.reset(seed=torch.full((m,), seed, dtype=torch.int64))
     ys, rpms = [], []
     for a in log.actions.to(plant.dtype):
         out = plant.step(a[None].expand(m, 2))
@@ -163,10 +173,16 @@ class Fit:
         return ((s - self.target) / self.scale).pow(2).mean(1)
 
     def residuals(self, values: np.ndarray) -> dict:
-        """RMS scaled residual of each statistic group at one parameter set."""
+        """RMS scaled residual (relative to each statistic, with a 0.02 floor) of all statistics and of each group
+        (statistic_groups) at one parameter set."""
         y, rpm = simulate(values[None], self.log, self.base, self.seed)
         r = ((statistics(y, rpm, self.log.segments, self.log.dt) - self.target) / self.scale)[0]
-        return {"all": float(r.pow(2).mean().sqrt())}
+        groups = statistic_groups(self.log.segments)
+        out = {"all": float(r.pow(2).mean().sqrt())}
+        for g in dict.fromkeys(groups):
+            mask = torch.tensor([x == g for x in groups])
+            out[g] = float(r[mask].pow(2).mean().sqrt())
+        return out
 
 
 def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, popsize: int = 32,

@@ -43,6 +43,8 @@ def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     assert abs(rel["fn_up_hz"]) < 0.03 and abs(rel["fn_down_hz"]) < 0.03, rel
     assert all(abs(rel[k]) < 0.25 for k in ("zeta_up", "zeta_down", "motor_tau_s")), rel
     assert res["evaluations"] == 120 * 32 and set(res["determined"]) == set(PARAMS)
+    assert set(res["residuals"]) == {"all", "y_rms", "rpm_rms", "frequency", "step_rpm"}
+    assert res["residuals"]["all"] ** 2 == pytest.approx(res["loss"], rel=1e-6)    # the reported loss, recomputed
 
 
 @pytest.mark.timeout(300)
