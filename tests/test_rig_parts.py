@@ -177,3 +177,19 @@ def test_meta_lines_are_json(tmp_path):
     rec.log.close()
     lines = (tmp_path / "episodes" / "00000.jsonl").read_text().splitlines()
     assert json.loads(lines[-1])["episode_end"] == 0
+
+
+def test_the_write_timeout_stays_in_real_time_at_a_time_scale():
+    # pyserial checks its write timeout after os.write returns, so a thread that waits a GIL switch interval (5 ms)
+    # for the interpreter fails a write that went out. Scaled by 10 the timeout would be exactly that 5 ms.
+    from marl_viv.rig.link import SerialTransport
+
+    tr = SerialTransport("loop://", 115200, scale=10.0)
+    tr.open()
+    try:
+        assert tr.ser.write_timeout == SerialTransport.WRITE_TIMEOUT_S == 0.05
+        assert tr.ser.timeout == pytest.approx(0.001)          # the reader's poll still follows the scale
+        tr.write(b"abc")
+        assert tr.read(8) == b"abc"
+    finally:
+        tr.close()

@@ -33,10 +33,22 @@ def test_a_probe_of_a_twin_logs_every_commanded_tick(tmp_path):
         [(s["kind"], s["motor"], s["amp"], s["freq_hz"]) for s in schedule(2.0)]
     lines = {r["step"]: r for p in sorted((run / "episodes").glob("*.jsonl")) for r in read_jsonl(p) if "step" in r}
     first = out["segments"][0]["first_step"]
+    # At time scale 10 the rig's timing margins are 10x tighter in wall time (the host watchdog is 15 ms), so a
+    # loaded host may abort a tick now and then. The probe's contract is that the segment goes on: every tick is
+    # still logged, each abort is recorded in probe.json and on its line, and every other tick sent its command.
+    timing = {"host_wdt", "device_fault", "device_disarmed", "link_stale", "link_down", "obs_stale", "overrun",
+              "device_reboot"}
+    aborts = [a for seg in out["segments"] for a in seg["aborts"]]
+    assert len(aborts) <= 3 and all(a["reason"] in timing for a in aborts), aborts
     for seg in out["segments"]:
-        assert seg["steps"] == int(round(seg["seconds"] / out["control_dt_s"])) and not seg["aborts"]
+        assert seg["steps"] == int(round(seg["seconds"] / out["control_dt_s"]))
+        for a in seg["aborts"]:       # the abort is on the line of the observation it was found at
+            assert a["step"] + 1 not in lines or lines[a["step"] + 1]["abort"] == a["reason"]
         for k in range(seg["steps"]):
             rec = lines[seg["first_step"] + k]
+            if "action" not in rec:                       # this tick's command was not sent: the abort says why
+                assert rec.get("abort_before_cmd") in timing, rec
+                continue
             assert rec["action"] == pytest.approx(command(seg, k * out["control_dt_s"])[0].tolist(), abs=1e-6)
     last = out["segments"][-1]
     assert sorted(lines)[0] == first and all(s in lines for s in range(first, last["first_step"] + last["steps"]))

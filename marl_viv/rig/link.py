@@ -63,7 +63,15 @@ class Transport:
 
 class SerialTransport(Transport):
     """pyserial: 8N1, no flow control, ``exclusive=True`` (an flock: a second trainer cannot take the rig),
-    read timeout 10 ms in the reader thread, write timeout 50 ms (both divided by the time scale)."""
+    read timeout 10 ms in the reader thread (divided by the time scale), write timeout 50 ms of real time.
+
+    The write timeout is not divided by the time scale: pyserial raises its write timeout even after every byte
+    went out when the writing thread got the GIL back late (its check comes after ``os.write``), and a thread can
+    wait a whole GIL switch interval (5 ms) for it. At time scale 10 a scaled timeout would be 5 ms, and a loaded
+    host aborted emulator episodes with a spurious ``link_down``. A stuck link is still caught: by this timeout, by
+    the host watchdog (``host_wdt_ms``) and by the device watchdog, which both run on the scaled clock."""
+
+    WRITE_TIMEOUT_S = 0.05
 
     def __init__(self, url: str, baud: int, scale: float = 1.0):
         self.url, self.baud, self.scale = url, baud, scale
@@ -73,7 +81,7 @@ class SerialTransport(Transport):
         """Open the serial port (LinkDown if it is not there)."""
         import serial
 
-        kw = {"baudrate": self.baud, "timeout": 0.01 / self.scale, "write_timeout": 0.05 / self.scale}
+        kw = {"baudrate": self.baud, "timeout": 0.01 / self.scale, "write_timeout": self.WRITE_TIMEOUT_S}
         if "://" not in self.url:
             kw["exclusive"] = True
         try:
