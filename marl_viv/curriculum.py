@@ -20,7 +20,10 @@ consecutive iterations, or after ``max_episodes``. Warm starts carry any of ``ac
 A stage with ``population: K`` trains K candidates from the same warm start, each with its own seed (the run's seed
 plus 1000 k) and its own directory (``RUN/candidates/stage-<i>-<k>``), deploys each from 8 developed uncontrolled
 starts that the final evaluation does not use, and goes on with the best by the stage's reward-weighted score
-(population-based selection; its env-steps count in the run's total). Each stage builds its environment afresh from
+(population-based selection; its env-steps count in the run's total). A stage with ``rig: NAME`` trains on that rig
+(rigs/NAME.yaml: the device emulator, a twin or a serial port) through the rig loop, warm-started from the stage
+before it, one env that is never reset (``RIG_STAGE_DEFAULTS``), a crash-safe checkpoint after every update
+(marl_viv.rig.train_rig). Each stage builds its environment afresh from
 its own config, so a stage may change rewards, geometry, plant
 parameters or the reset policy; a stage that would change the observation or action spaces is refused before
 training starts.
@@ -37,6 +40,7 @@ from marl_viv.errors import ConfigError
 
 CURRICULA_DIR = Path(__file__).resolve().parent.parent / "curricula"
 CARRY_PARTS = ("actor", "critic", "optimizer")
+RIG_STAGE_DEFAULTS = ("env.num_envs=1", "env.reset_plant=never", "env.uncontrolled_fraction=0.0")
 SPACE_KEYS = ("env.actuation", "obs.history", "obs.include_neighbour")   # keys that change the spaces
 METRICS = ("delta_upstream", "delta_downstream", "rms_upstream", "rms_downstream", "reward")
 
@@ -68,6 +72,7 @@ class Stage:
     advance: AdvanceRule
     carry: list = field(default_factory=lambda: list(CARRY_PARTS))
     population: int = 1       # candidates trained from the same start with different seeds; the best one goes on
+    rig: str | None = None    # a rig (rigs/NAME.yaml or a path) to train this stage on instead of the surrogate
 
 
 @dataclass
@@ -109,11 +114,12 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
     stages = []
     for i, st in enumerate(raw["stages"]):
         swhere = f"{where}, stage {i + 1}"
-        _no_unknown(st, {"name", "overrides", "advance", "carry", "population"}, swhere)
+        _no_unknown(st, {"name", "overrides", "advance", "carry", "population", "rig"}, swhere)
         population = st.get("population", 1)
         if not isinstance(population, int) or isinstance(population, bool) or not 1 <= population <= 16:
             raise ConfigError(f"{swhere}: population = {population!r}; give the number of candidates to train and "
                               f"select from, an integer from 1 (no selection) to 16.")
+        rig = _stage_rig(st, population, swhere)
         adv = st.get("advance") or {}
         _no_unknown(adv, {"episodes", "metric", "threshold", "patience", "max_episodes"}, swhere + " advance")
         rule = AdvanceRule(**adv)
@@ -127,12 +133,33 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
         if bad:
             raise ConfigError(f"{swhere}: carry {bad} is not allowed; choose from {', '.join(CARRY_PARTS)}.")
         stages.append(Stage(st.get("name") or f"stage{i + 1}", dict(st.get("overrides") or {}), rule, carry,
-                            population))
+                            population, rig))
     names = [s.name for s in stages]
     if len(set(names)) != len(names):
         raise ConfigError(f"{where}: stage names must be unique, got {names}.")
     return Curriculum(display_name or path.stem, raw.get("description", ""), raw.get("base", "fully_actuated"),
                       raw.get("algo", "ppo"), dict(raw.get("overrides") or {}), stages)
+
+
+def _stage_rig(st: dict, population: int, where: str) -> str | None:
+    """The stage's ``rig:`` (a name in rigs/ or a YAML path), checked to exist; None for a surrogate stage."""
+    rig = st.get("rig")
+    if rig is None:
+        return None
+    if not isinstance(rig, str) or not rig.strip():
+        raise ConfigError(f"{where}: rig = {rig!r}; give the name of a file in rigs/ (e.g. emulator, twin_stiff) "
+                          f"or the path of a rig YAML, or leave the key out to train the stage on the surrogate.")
+    if population > 1:
+        raise ConfigError(f"{where}: population = {population} on the rig {rig!r}; candidates are selected on the "
+                          f"surrogate only (each would cost its own channel time). Put the population in a "
+                          f"surrogate stage before the rig stage.")
+    from marl_viv.config import RIG_DIR, resolve_config_path
+
+    try:
+        resolve_config_path(rig, RIG_DIR)
+    except ConfigError as err:
+        raise ConfigError(f"{where}: rig {rig!r}: {err}") from None
+    return rig
 
 
 def _no_unknown(d: dict, allowed: set, where: str) -> None:
@@ -156,13 +183,16 @@ def stage_configs(cur: Curriculum, algo: str, cli_overrides=(), seed: int | None
     """
     cfgs = []
     for st in cur.stages:
-        dl = _dotlist(cur.overrides) + _dotlist(st.overrides) + list(cli_overrides) + [f"train.algo={algo}"]
+        on_rig = list(RIG_STAGE_DEFAULTS) if st.rig is not None else []
+        dl = _dotlist(cur.overrides) + on_rig + _dotlist(st.overrides) + list(cli_overrides) + [f"train.algo={algo}"]
         if seed is not None:
             dl.append(f"seed={seed}")
         try:
             cfgs.append(load_config(files=[cur.base], overrides=dl, base=ALGO_PRESETS[algo]))
         except ConfigError as err:
             raise ConfigError(f"Curriculum {cur.name!r}, stage {st.name!r}: {err}") from None
+        if st.rig is not None:
+            _check_rig_stage(cur, st, cfgs[-1])
     first = cfgs[0]
     for st, cfg in zip(cur.stages[1:], cfgs[1:]):
         for key in SPACE_KEYS:
@@ -172,6 +202,18 @@ def stage_configs(cur: Curriculum, algo: str, cli_overrides=(), seed: int | None
                                   f"has {a!r}): that changes the observation or action space, so no policy can be "
                                   f"warm-started across it. Keep {key} the same in every stage.")
     return cfgs
+
+
+def _check_rig_stage(cur: Curriculum, st: Stage, cfg: Cfg) -> None:
+    """A rig stage is one physical plant that is never reset (its defaults); refuse a stage or CLI key that undoes
+    that."""
+    for key, want in (("env.num_envs", 1), ("env.reset_plant", "never"), ("env.uncontrolled_fraction", 0.0)):
+        got = _get(cfg, key)
+        if got != want:
+            raise ConfigError(f"Curriculum {cur.name!r}, stage {st.name!r} trains on the rig {st.rig!r}, but {key} = "
+                              f"{got!r}: a rig is one plant that cannot be reset, so a rig stage needs {key}={want!r} "
+                              f"(its default). Drop the {key} override from the stage or the command line (a "
+                              f"command-line override applies to every stage).")
 
 
 def _get(cfg, key: str):

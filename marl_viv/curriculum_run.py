@@ -10,6 +10,7 @@ stages (TensorBoard x = the global iteration, ``Curriculum/stage`` = the stage i
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import time
 from pathlib import Path
@@ -51,21 +52,36 @@ class StagePlan(Plan):
 
     def after(self, tr, new_episodes: int) -> bool:
         """Count the new episodes into the rule; record the stage's end when it completes."""
-        if not self.rule.update(new_episodes, tr.last_log):
+        if not self._advance(self.rule, self.stage_ends, tr, new_episodes):
+            return False
+        tr.add_text("curriculum/stage_end", f"{self.cur.stages[self.si].name}: {self.rule.reason} at iteration "
+                                            f"{tr.iteration}")
+        return True
+
+    def _advance(self, rule: RuleState, stage_ends: list, tr, new_episodes: int) -> bool:
+        if not rule.update(new_episodes, tr.last_log):
             return False
         stage = self.cur.stages[self.si]
-        self.stage_ends.append({"stage": stage.name, "index": self.si, "iteration": tr.iteration,
-                                "episodes": tr.episodes, "episodes_per_env": self.rule.episodes / self.num_envs,
-                                "env_steps": tr.env_steps, "rule": stage.advance.describe(),
-                                "reason": self.rule.reason})
-        tr.add_text("curriculum/stage_end", f"{stage.name}: {self.rule.reason} at iteration {tr.iteration}")
+        stage_ends.append({"stage": stage.name, "index": self.si, "iteration": tr.iteration, "episodes": tr.episodes,
+                           "episodes_per_env": rule.episodes / self.num_envs, "env_steps": tr.env_steps,
+                           "rule": stage.advance.describe(), "reason": rule.reason})
         return True
+
+    def info_after(self, tr, new_episodes: int) -> dict:
+        """The :meth:`info` that :meth:`after` will leave once it counts ``new_episodes`` (a rig checkpoints inside
+        the update's hold, before the Runner calls after); changes nothing."""
+        rule, ends = RuleState(self.rule.rule, self.num_envs, self.rule.as_dict()), list(self.stage_ends)
+        self._advance(rule, ends, tr, new_episodes)
+        return self._info(rule, ends)
+
+    def _info(self, rule: RuleState, stage_ends: list) -> dict:
+        stage = self.cur.stages[self.si]
+        return {"curriculum": {"name": self.cur.name, "stage_index": self.si, "stage_name": stage.name,
+                               "rule_state": rule.as_dict(), "stage_ends": list(stage_ends)}}
 
     def info(self) -> dict:
         """The curriculum state a checkpoint records."""
-        stage = self.cur.stages[self.si]
-        return {"curriculum": {"name": self.cur.name, "stage_index": self.si, "stage_name": stage.name,
-                               "rule_state": self.rule.as_dict(), "stage_ends": list(self.stage_ends)}}
+        return self._info(self.rule, self.stage_ends)
 
     def summary(self, tr) -> str:
         """The stage's closing line."""
@@ -94,7 +110,10 @@ def checkpoint_info(path: Path) -> dict:
 
 def resume_point(run: Path, suffix: str) -> tuple:
     """(stage index to run, rule state dict or None, checkpoint path or None, stage ends) of a run."""
-    ckpts = checkpoints(run, suffix)
+    from marl_viv.rig.session import unverified
+
+    bad = unverified(run)              # a rig stage's checkpoint whose file no longer matches its manifest entry
+    ckpts = [c for c in checkpoints(run, suffix) if c.name not in bad]
     if not ckpts:
         return 0, None, None, []
     info = checkpoint_info(ckpts[-1])["curriculum"]
@@ -106,6 +125,13 @@ def resume_point(run: Path, suffix: str) -> tuple:
 def _stage_trainer(cur, si, cfg, run, prev, ckpt, same_stage: bool):
     """The trainer of stage ``si``, warm-started from the previous stage's trainer or from a checkpoint."""
     tr = make_trainer(cfg, run)
+    _start(tr, cur, si, prev, ckpt, same_stage)
+    return tr
+
+
+def _start(tr, cur, si, prev, ckpt, same_stage: bool) -> None:
+    """Warm-start stage ``si``'s trainer from the previous stage's trainer, or load a checkpoint (all of it and
+    its counters when resuming inside the stage)."""
     tr.stage_index = si
     if prev is not None:
         tr.warm_start(prev, cur.stages[si].carry)
@@ -115,7 +141,6 @@ def _stage_trainer(cur, si, cfg, run, prev, ckpt, same_stage: bool):
             tr.restore_counters(loaded)          # resume inside the stage: the env continues exactly
         else:
             tr.take_counters(loaded)
-    return tr
 
 
 CANDIDATE_SEED_STEP = 1000
@@ -167,59 +192,85 @@ def _population_stage(cur, si, cfg, run, prev, ckpt, stop, stage_ends):
     return tr, unselected
 
 
+def _rig_stage(cur, si, cfg, run, start, stop, stage_ends, rule, rig, resumed: bool) -> tuple:
+    """Stage ``si`` on its rig (``rig``: (RigCfg, the PlantCfg its emulator runs)); ``start(trainer)`` warm-starts.
+
+    Returns:
+        (trainer or None, the rig session's summary: its exit code and any error).
+    """
+    from marl_viv.rig.train_rig import train_rig_stage
+
+    plan = StagePlan(cur, si, rule, cfg.env.num_envs, stage_ends)
+    print(f"stage {si + 1}/{len(cur.stages)} {cur.stages[si].name}: on the rig {cur.stages[si].rig} "
+          f"({rig[0].port})", flush=True)
+    tr, summary, _ = train_rig_stage(cfg, rig[0], run, stop, plan, start, rig[1], resumed=resumed)
+    return tr, summary
+
+
 def run_curriculum(cur: Curriculum, cfgs, run: Path, resume: bool, stop=None, init=None, start_stage: int = 0,
-                   on_stage_start=None) -> dict:
+                   on_stage_start=None, rigs=None) -> dict:
     """Run the stages of ``cur`` (configs ``cfgs``, one per stage) with any algorithm; returns the summary.
 
     Args:
         resume: continue the run in ``run`` from its newest checkpoint; init: a checkpoint to warm-start the first
-            stage from (with ``start_stage``); on_stage_start: ``(stage index, trainer)`` hook (tests).
+            stage from (with ``start_stage``); on_stage_start: ``(stage index, trainer)`` hook (tests); rigs: per
+            stage, None (the surrogate) or (RigCfg, the PlantCfg of its emulator) for a ``rig:`` stage.
     """
     stop = stop or NoStop()
     suffix = checkpoint_suffix(cfgs[0].train.algo)
     si0, rule_state, ckpt, stage_ends = resume_point(run, suffix) if resume else (start_stage, None, None, [])
     if not resume and init is not None:
         ckpt = Path(init)
-    prev, t0, tr = None, time.time(), None
+    prev, t0, tr, out = None, time.time(), None, {"exit_code": 0}
+    rigs = rigs or [None] * len(cur.stages)
     extra_steps = sum(e.get("unselected_env_steps", 0) for e in stage_ends)   # populations before a resume
     for si in range(si0, len(cur.stages)):
         stage, cfg = cur.stages[si], cfgs[si]
+        start = None if prev is not None else ckpt
         if stage.population > 1:
-            tr, spent = _population_stage(cur, si, cfg, run, prev, None if prev is not None else ckpt, stop,
-                                          stage_ends)
+            tr, spent = _population_stage(cur, si, cfg, run, prev, start, stop, stage_ends)
             extra_steps += spent
-            rule_state = None
-            if prev is not None:
-                prev.close()
-            if tr is None:       # stopped inside the population: a resume runs the stage again
-                break
-            prev = tr
-            continue
-        tr = _stage_trainer(cur, si, cfg, run, prev, ckpt, same_stage=rule_state is not None)
-        if si == 0 and not resume:
-            tr.add_text("hyperparameters", hyperparameter_text(cfg))
-            tr.add_text("curriculum", "\n".join(f"{i + 1}. {s.name}: {s.overrides} -> {s.advance.describe()}"
-                                                for i, s in enumerate(cur.stages)))
-        if prev is not None:
-            prev.close()
-        rule = RuleState(stage.advance, cfg.env.num_envs, rule_state)
+        elif rigs[si] is not None:
+            warm = functools.partial(_start, cur=cur, si=si, prev=prev, ckpt=start, same_stage=rule_state is not None)
+            tr, rig_out = _rig_stage(cur, si, cfg, run, warm, stop, stage_ends,
+                                     RuleState(stage.advance, cfg.env.num_envs, rule_state), rigs[si],
+                                     resume and si == si0)
+            out.update({k: rig_out[k] for k in ("exit_code", "error") if k in rig_out})
+        else:
+            tr = _surrogate_stage(cur, si, cfg, run, prev, start, rule_state, stop, stage_ends, on_stage_start,
+                                  first=si == 0 and not resume)
         rule_state = None
-        if on_stage_start is not None:
-            on_stage_start(si, tr)
-        Runner(tr, run, stop, save_interval=cfg.train.save_interval).train(
-            StagePlan(cur, si, rule, cfg.env.num_envs, stage_ends))
-        if stop.signum is not None:
-            break
+        if prev is not None and (stage.population > 1 or rigs[si] is not None):
+            prev.close()        # a surrogate stage closed it once warm-started, before it trained
+        if tr is None or out["exit_code"] or stop.signum is not None:
+            break        # stopped (a population stopped inside runs again on resume), or the rig was lost
         prev = tr
     tr = tr or prev
-    if tr is None:
-        return {"iterations": 0, "episodes": 0, "env_steps": extra_steps, "wall_s": round(time.time() - t0, 2),
-                "stage_ends": stage_ends, "last_log": {}, "curriculum": cur.name, "final_stage": cur.stages[-1].name}
-    tr.close()
-    # env_steps: everything simulated, the candidates that were not selected included (the budget)
-    return {"iterations": tr.iteration, "episodes": tr.episodes, "env_steps": tr.env_steps + extra_steps,
-            "wall_s": round(time.time() - t0, 2), "stage_ends": stage_ends, "last_log": tr.last_log,
-            "curriculum": cur.name, "final_stage": cur.stages[-1].name}
+    out.update({"iterations": 0, "episodes": 0, "env_steps": extra_steps, "wall_s": round(time.time() - t0, 2),
+                "stage_ends": stage_ends, "last_log": {}, "curriculum": cur.name, "final_stage": cur.stages[-1].name})
+    if tr is not None:
+        tr.close()
+        # env_steps: everything simulated, the candidates that were not selected included (the budget)
+        out.update(iterations=tr.iteration, episodes=tr.episodes, env_steps=tr.env_steps + extra_steps,
+                   last_log=tr.last_log)
+    return out
+
+
+def _surrogate_stage(cur, si, cfg, run, prev, ckpt, rule_state, stop, stage_ends, on_stage_start, first: bool):
+    """Stage ``si`` on the surrogate: warm start, then one Runner.train with the stage's plan; returns the trainer."""
+    tr = _stage_trainer(cur, si, cfg, run, prev, ckpt, same_stage=rule_state is not None)
+    if prev is not None:
+        prev.close()
+    if first:
+        tr.add_text("hyperparameters", hyperparameter_text(cfg))
+        tr.add_text("curriculum", "\n".join(f"{i + 1}. {s.name}: {s.overrides} -> {s.advance.describe()}"
+                                            for i, s in enumerate(cur.stages)))
+    if on_stage_start is not None:
+        on_stage_start(si, tr)
+    rule = RuleState(cur.stages[si].advance, cfg.env.num_envs, rule_state)
+    Runner(tr, run, stop, save_interval=cfg.train.save_interval).train(
+        StagePlan(cur, si, rule, cfg.env.num_envs, stage_ends))
+    return tr
 
 
 __all__ = ["run_curriculum", "StagePlan", "resume_point", "checkpoint_info"]

@@ -18,6 +18,9 @@ from marl_viv.errors import ConfigError
 from marl_viv.runner import StopFlag, checkpoint_suffix, train_plain
 
 
+RIG_EVAL = "skipped: a rig run is evaluated on the rig (deploy the checkpoint), not on the surrogate"
+
+
 def split_rig_overrides(overrides) -> tuple[list[str], list[str]]:
     """(config overrides, rig overrides without their 'rig.' prefix)."""
     cfg_o = [o for o in overrides if not o.startswith("rig.")]
@@ -37,22 +40,7 @@ def resolve_rig(args, cfg: Cfg, run: Path | None) -> RigCfg | None:
                               f"--rig NAME (a file in rigs/, e.g. emulator) or drop the override.")
         return None
     else:
-        from marl_viv.config import RIG_DIR, resolve_config_path
-
-        try:
-            resolve_config_path(args.rig, RIG_DIR)
-        except ConfigError as err:
-            raise ConfigError(f"--rig {args.rig!r}: {err} Use 'surrogate' for the embedded model or 'emulator' "
-                              f"for the device emulator.") from None
-        try:
-            rig = load_rig_config(args.rig, rig_o)
-        except ConfigError as err:   # the overrides were given as rig.KEY: name them so
-            msg = str(err)
-            for a, b in (("config key '", "config key 'rig."), ("Config key '", "Config key 'rig."),
-                         ("Did you mean '", "Did you mean 'rig."), ("override '", "override 'rig."),
-                         ("or the '", "or the 'rig.")):
-                msg = msg.replace(a, b)
-            raise ConfigError(msg) from None
+        rig = load_rig(args.rig, rig_o, "--rig")
     if cfg.env.num_envs != 1:
         raise ConfigError(f"env.num_envs = {cfg.env.num_envs}, but a rig is one physical plant: training on --rig "
                           f"needs env.num_envs=1 (drop the override).")
@@ -63,6 +51,58 @@ def resolve_rig(args, cfg: Cfg, run: Path | None) -> RigCfg | None:
         raise ConfigError(f"env.uncontrolled_fraction = {cfg.env.uncontrolled_fraction}, but a rig cannot be reset "
                           f"to its uncontrolled state between episodes: use env.uncontrolled_fraction=0 with --rig.")
     return rig
+
+
+def load_rig(name, rig_o: list[str], where: str) -> RigCfg:
+    """A rig file (a name in rigs/ or a path) with ``rig.KEY=VALUE`` overrides (given without the prefix)."""
+    from marl_viv.config import RIG_DIR, load_rig_config, resolve_config_path
+
+    if not Path(str(name)).exists():
+        try:
+            resolve_config_path(str(name), RIG_DIR)
+        except ConfigError as err:
+            raise ConfigError(f"{where} {str(name)!r}: {err} Use 'surrogate' for the embedded model or 'emulator' "
+                              f"for the device emulator.") from None
+    try:
+        return load_rig_config(name, rig_o)
+    except ConfigError as err:   # the overrides were given as rig.KEY: name them so
+        msg = str(err)
+        for a, b in (("config key '", "config key 'rig."), ("Config key '", "Config key 'rig."),
+                     ("Did you mean '", "Did you mean 'rig."), ("override '", "override 'rig."),
+                     ("or the '", "or the 'rig.")):
+            msg = msg.replace(a, b)
+        raise ConfigError(msg) from None
+
+
+def stage_rigs(cur, cfgs: list, args, run: Path | None) -> list:
+    """Per curriculum stage: None (the surrogate) or (RigCfg, the PlantCfg its emulator runs), all loaded and
+    checked before anything runs. ``--rig NAME`` replaces the rig of every ``rig:`` stage; a resumed run reads the
+    rig files it wrote (``stage-<i>-<name>.rig.yaml``); ``rig.KEY=VALUE`` overrides apply to every rig stage."""
+    import dataclasses
+
+    from marl_viv.config import load_rig_config
+    from marl_viv.rig.train_rig import effective_plant_cfg
+
+    _, rig_o = split_rig_overrides(args.overrides)
+    on_rig = [i for i, st in enumerate(cur.stages) if st.rig is not None]
+    if not on_rig and (rig_o or args.rig != "surrogate"):
+        what = f"--rig {args.rig!r}" if args.rig != "surrogate" else f"the override 'rig.{rig_o[0]}'"
+        raise ConfigError(f"{what} with --curriculum {cur.name!r}: no stage of that curriculum trains on a rig. A "
+                          f"stage trains on one when it names it (rig: NAME, see curricula/sim_to_real.yaml); "
+                          f"--rig then replaces that rig. Drop {what}, or use a curriculum with a rig stage.")
+    base = load_config(files=[cur.base]).plant
+    out = [None] * len(cur.stages)
+    for i in on_rig:
+        st = cur.stages[i]
+        saved = None if run is None else run / f"stage-{i + 1}-{st.name}.rig.yaml"
+        if saved is not None and saved.exists():
+            rig = load_rig_config(saved, rig_o)
+        else:
+            name = args.rig if args.rig != "surrogate" else st.rig
+            rig = load_rig(name, rig_o, f"stage {st.name!r}: rig" if args.rig == "surrogate" else "--rig")
+        # the emulator is the rig, not the model: the base config's plant and the twin's own plant: section
+        out[i] = (rig, effective_plant_cfg(dataclasses.replace(cfgs[i], plant=base), rig))
+    return out
 
 
 def resolve(args) -> tuple[Cfg, Path, bool]:
@@ -107,20 +147,19 @@ def check_checkpoint(path: Path, algo: str) -> None:
                           f"checkpoints/ folder of a run trained with the same algorithm.")
 
 
-def _is_curriculum_run(run: Path) -> bool:
-    meta = run / "run.json"
-    return meta.exists() and bool(json.loads(meta.read_text()).get("curriculum"))
-
-
 def is_curriculum_run(run: Path) -> bool:
     """A run directory made by a curriculum (its run.json names one)."""
     meta = run / "run.json"
     return meta.exists() and bool(json.loads(meta.read_text()).get("curriculum"))
 
 
-def finish(run: Path, summary: dict, stop: "StopFlag", no_eval: bool) -> int:
-    """Deploy the final policy (unless interrupted or --no-eval), write summary.json, return the exit code."""
+def finish(run: Path, summary: dict, stop: "StopFlag", no_eval: bool, code: int = 0) -> int:
+    """Deploy the final policy (unless interrupted, failed or --no-eval), write summary.json, return the exit
+    code (``code``: a rig stage's, e.g. 75 when the link did not come back)."""
     summary["interrupted"] = stop.signum is not None
+    if code:
+        run_dir.write_summary(run, summary)
+        return code
     if stop.signum is None and not no_eval:
         from marl_viv.evaluate import evaluate_run
 
@@ -161,12 +200,9 @@ def curriculum_job(args, argv) -> int:
     from marl_viv import curriculum
     from marl_viv.curriculum_run import run_curriculum
 
-    if args.rig != "surrogate":
-        raise ConfigError(f"--rig {args.rig!r} with --curriculum: curricula run on the surrogate only in this "
-                          f"version. Train the stages on the surrogate, then warm-start a rig run from the last "
-                          f"stage's checkpoint.")
     cur, algo, overrides, seed, run = _load_curriculum(args)
-    cfgs = curriculum.stage_configs(cur, algo, overrides, seed)
+    cfgs = curriculum.stage_configs(cur, algo, split_rig_overrides(overrides)[0], seed)
+    rigs = stage_rigs(cur, cfgs, args, run)
     start = _start_stage(cur, args.stage)
     if args.init is not None:
         check_checkpoint(Path(args.init), algo)
@@ -180,15 +216,21 @@ def curriculum_job(args, argv) -> int:
         run_dir.atomic_write_text(run / "curriculum.yaml", curriculum.source_path(args.curriculum).read_text())
         for i, c in enumerate(cfgs):
             run_dir.atomic_write_text(run / f"stage-{i + 1}-{cur.stages[i].name}.yaml", to_yaml(c))
+            if rigs[i] is not None:
+                run_dir.atomic_write_text(run / f"stage-{i + 1}-{cur.stages[i].name}.rig.yaml", to_yaml(rigs[i][0]))
     print(f"run directory: {run}\ncurriculum {cur.name}: " + "; ".join(
-        f"{s.name} ({s.advance.describe()})" for s in cur.stages), flush=True)
+        f"{s.name} ({s.advance.describe()}{', on the rig ' + s.rig if s.rig else ''})" for s in cur.stages),
+        flush=True)
     stop = StopFlag()
     try:
-        summary = run_curriculum(cur, cfgs, run, args.resume is not None, stop, init=args.init, start_stage=start)
+        summary = run_curriculum(cur, cfgs, run, args.resume is not None, stop, init=args.init, start_stage=start,
+                                 rigs=rigs)
     finally:
         stop.restore()
     summary.update({"algo": algo})
-    return finish(run, summary, stop, args.no_eval)
+    if rigs[-1] is not None:         # the policy was last trained on a rig: it is evaluated there, not here
+        summary["eval"] = RIG_EVAL
+    return finish(run, summary, stop, args.no_eval or rigs[-1] is not None, code=summary["exit_code"])
 
 
 def rig_job(args, argv, cfg: Cfg, run: Path, resume: bool, rig) -> int:
@@ -201,8 +243,7 @@ def rig_job(args, argv, cfg: Cfg, run: Path, resume: bool, rig) -> int:
     finally:
         stop.restore()
     summary.update({"algo": cfg.train.algo, "config": str(args.config), "interrupted": stop.signum is not None,
-                    "eval": "skipped: a rig run is evaluated on the rig (deploy the checkpoint), not on the "
-                            "surrogate"})
+                    "eval": RIG_EVAL})
     run_dir.write_summary(run, summary)
     return code
 

@@ -227,6 +227,9 @@ class RslTrainer:
             collect = time.time() - t0
             for alg in self.algs:
                 alg.compute_returns(self._obs)
+        if logs:     # before the update: a rig's checkpoint inside the hold records this rollout's episodes
+            keys = dict.fromkeys(k for d in logs for k in d)      # some tags come only with some episodes
+            self.last_log = {k: sum(d[k] for d in logs if k in d) / sum(k in d for d in logs) for k in keys}
         t1 = time.time()
         hold = getattr(env.core.plant, "hold", None)    # a rig: keep it controlled while the learner updates
         with hold() if hold is not None else contextlib.nullcontext():
@@ -236,9 +239,6 @@ class RslTrainer:
             self.iteration += 1
             if self.after_update is not None:
                 self.after_update(self)
-        if logs:
-            keys = dict.fromkeys(k for d in logs for k in d)      # some tags come only with some episodes
-            self.last_log = {k: sum(d[k] for d in logs if k in d) / sum(k in d for d in logs) for k in keys}
         self.last_log["steps_per_s"] = self.num_steps * env.num_envs / (collect + learn)
         for i, loss in enumerate(losses):
             suffix = f"_{env.core.agents[i]}" if len(losses) > 1 else ""

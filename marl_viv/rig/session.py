@@ -119,6 +119,13 @@ def newest_verified(run: Path) -> dict | None:
     return None
 
 
+def unverified(run: Path) -> set[str]:
+    """Names of the manifest's checkpoints whose file is missing or no longer matches its sha256."""
+    ckdir = Path(run) / "checkpoints"
+    return {e["file"] for e in read_manifest(run)
+            if not (ckdir / e["file"]).exists() or sha256(ckdir / e["file"]) != e["sha256"]}
+
+
 def prepare_resume(run: Path) -> tuple[dict | None, list[int]]:
     """Repair the step logs, choose the checkpoint, mark the orphans. Returns (checkpoint entry or None, orphans)."""
     run = Path(run)
@@ -161,4 +168,4 @@ def orphaned_steps(run: Path) -> int:
     return total
 
 
-__all__ = ["RunLock", "write_checkpoint", "newest_verified", "prepare_resume", "orphaned_steps", "sha256"]
+__all__ = ["RunLock", "write_checkpoint", "newest_verified", "unverified", "prepare_resume", "orphaned_steps", "sha256"]

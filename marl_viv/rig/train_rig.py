@@ -38,12 +38,51 @@ def effective_plant_cfg(cfg, rig=None) -> PlantCfg:
 
 def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
     """Train ``cfg.train.algo`` on the rig. Returns (summary, exit code)."""
+    _, summary, code = _session(cfg, rig_cfg, run, resume, stop, effective_plant_cfg(cfg, rig_cfg),
+                                lambda tr, plant, ck: _train(tr, cfg, run, plant, ck, stop))
+    return summary, code
+
+
+def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: PlantCfg, resumed: bool) -> tuple:
+    """One curriculum stage on a rig: the same session as :func:`train_rig`, with the stage's plan.
+
+    Args:
+        cfg: the stage's config (one env, never reset); rig_cfg: its rig; run: the curriculum's run directory (the
+            step logs, events and manifest live there, as in a rig run).
+        plan: the stage's :class:`marl_viv.curriculum_run.StagePlan`; its ``info_after`` is what each checkpoint
+            records (the rule as this update leaves it), so ``--resume`` finds the stage and its progress.
+        start: ``start(trainer)`` warm-starts the new trainer (from the previous stage or a checkpoint).
+        plant_cfg: the plant the emulator runs (the base config's plant with the twin's ``plant:`` section; the
+            surrogate stages' plant keys are the model, not the rig).
+        resumed: the curriculum was resumed into this stage: repair the step logs and mark the orphans first.
+
+    Returns:
+        (the trainer, or None if the rig never came up; the session summary; the exit code, as train_rig's).
+    """
+    def body(tr, plant, ck):
+        start(tr)
+        mark = [tr.episodes]
+
+        def after_update(t):
+            new, mark[0] = t.episodes - mark[0], t.episodes
+            _checkpoint(t, run, plant, t.suffix, extra=plan.info_after(t, new))
+        tr.after_update = after_update
+        Runner(tr, run, stop, save_interval=None, progress="echo").train(plan)
+    return _session(cfg, rig_cfg, run, resumed, stop, plant_cfg, body)
+
+
+def _session(cfg, rig_cfg, run: Path, resume: bool, stop, plant_cfg: PlantCfg, body) -> tuple:
+    """The rig session around ``body(trainer, plant, checkpoint entry)``: the run lock, the resume repair, the
+    plant, signals, the exit code of a lost link or disk, the shutdown and ``run_summary.json``."""
     from marl_viv.envs.core import TandemCore
 
     lock = RunLock(run)
     ck, orphans = prepare_resume(run) if resume else (None, [])
-    plant = RigPlant(rig_cfg, run=run, plant_cfg=effective_plant_cfg(cfg, rig_cfg), seed=cfg.seed,
-                     episode_steps=cfg.env.episode_steps)
+    try:
+        plant = RigPlant(rig_cfg, run=run, plant_cfg=plant_cfg, seed=cfg.seed, episode_steps=cfg.env.episode_steps)
+    except BaseException:
+        lock.release()
+        raise
     plant.counters["resumes"] = int(resume)
     stop.on_signal = plant.request_stop
     code, error = 0, None
@@ -51,16 +90,14 @@ def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
     tr = None
     try:
         tr = make_trainer(cfg, run, core=TandemCore(cfg, plant=plant))
-        _train(tr, cfg, run, plant, ck, stop)
-    except RigLost as err:
-        code, error = err.exit_code, str(err)
-    except DiskError as err:
+        body(tr, plant, ck)
+    except (RigLost, DiskError) as err:
         code, error = err.exit_code, str(err)
     except KeyboardInterrupt:           # the second signal: shut down now, no checkpoint
         code = 128 + (stop.signum or 2)
     finally:
-        interrupted = stop.signum is not None
-        rig_summary = plant.close(interrupted=interrupted)
+        stop.on_signal = None
+        rig_summary = plant.close(interrupted=stop.signum is not None)
         if tr is not None and hasattr(tr, "close"):
             tr.close()
         w = _WRITERS.pop(str(run), None)
@@ -82,16 +119,20 @@ def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
     if error:
         summary["error"] = error
         print(f"error: {error}", flush=True)
-    return summary, code
+    return tr, summary, code
 
 
 def _updates(tr) -> int:
     return int(tr.iteration)
 
 
-def _checkpoint(tr, run, plant, suffix):
+def _checkpoint(tr, run, plant, suffix, extra: dict | None = None):
+    """A crash-safe checkpoint of this update (inside the hold); ``extra``: a curriculum stage's record. A rig run
+    names it by update; a curriculum's rig stage by the trainer's count, as its surrogate stages are named."""
+    save = tr.save if extra is None else (lambda path: tr.save(path, extra=extra))
+    number = _updates(tr) if extra is None else tr.count
     try:
-        write_checkpoint(tr.save, run, _updates(tr), tr.episodes, plant.episode_index, suffix)
+        write_checkpoint(save, run, number, tr.episodes, plant.episode_index, suffix)
         plant.counters["checkpoints_written"] += 1
     except OSError:
         plant.counters["checkpoints_failed"] += 1
@@ -140,4 +181,4 @@ def _train(tr, cfg, run, plant, ck, stop) -> None:
     Runner(tr, run, stop, save_interval=None, progress="echo").train(Plan(total))
 
 
-__all__ = ["train_rig", "effective_plant_cfg"]
+__all__ = ["train_rig", "train_rig_stage", "effective_plant_cfg"]

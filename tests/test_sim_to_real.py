@@ -1,0 +1,150 @@
+"""Curricula with a rig stage (``rig: NAME``): surrogate stages, then the rig, warm-started, crash-safe, resumable.
+
+- the shipped curricula/sim_to_real.yaml: its rig stage is one env, never reset, and its emulator runs the rig's
+  plant, not the surrogate stages' model;
+- bad rig stages are refused before anything runs (unknown rig, a changed observation space, a population on the
+  rig, an override that undoes the rig's one env, rig options without a rig stage);
+- a two-stage curriculum on the emulator at a time scale, SIGKILLed at the stage switch and resumed: every step of
+  the rig's log kept and numbered without a gap, the killed episode orphaned, the rig stage finished.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from marl_viv import curriculum
+from marl_viv.errors import ConfigError
+from marl_viv.jobs import stage_rigs
+from marl_viv.rig.session import read_manifest
+from marl_viv.rig.steplog import read_jsonl
+
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+
+SMALL = """\
+base: fully_actuated
+algo: ppo
+overrides: {{env.num_envs: 8, env.episode_steps: 64, train.num_steps_per_env: 64}}
+stages:
+  - name: surrogate
+    advance: {{episodes: 2}}
+  - name: on_rig
+    rig: {rig}
+    overrides: {{train.learning_rate: 0.0003{extra}}}
+    advance: {{episodes: 3}}
+{more}"""
+
+
+def small(tmp_path: Path, rig: str = "emulator", extra: str = "", more: str = "") -> Path:
+    p = tmp_path / "s2r.yaml"
+    p.write_text(SMALL.format(rig=rig, extra=extra, more=more))
+    return p
+
+
+def train(*args, timeout=400):
+    return subprocess.run([sys.executable, "-m", "marl_viv.train", *args], capture_output=True, text=True, env=ENV,
+                          timeout=timeout)
+
+
+def args(overrides=(), rig="surrogate"):
+    return SimpleNamespace(overrides=list(overrides), rig=rig)
+
+
+def test_the_shipped_curriculum_trains_its_last_stage_on_the_emulators_own_plant():
+    cur = curriculum.load("sim_to_real")
+    assert [s.rig for s in cur.stages] == [None, "emulator"]
+    cfgs = curriculum.stage_configs(cur, cur.algo, ["plant.fn_up_hz=1.30"])
+    assert cfgs[0].env.num_envs == 64 and cfgs[0].env.reset_plant == "randomised"
+    assert (cfgs[1].env.num_envs, cfgs[1].env.reset_plant, cfgs[1].env.uncontrolled_fraction) == (1, "never", 0.0)
+    assert cfgs[1].train.num_steps_per_env == cfgs[1].env.episode_steps == 256     # one update per rig episode
+    rigs = stage_rigs(cur, cfgs, args(["rig.time_scale=5"]), None)
+    assert rigs[0] is None and rigs[1][0].port == "emulator" and rigs[1][0].time_scale == 5.0
+    # the surrogate stages' plant keys are the model: the emulated rig keeps its own f_n
+    assert cfgs[1].plant.fn_up_hz == 1.30 and rigs[1][1].fn_up_hz != 1.30
+    twin = stage_rigs(cur, cfgs, args(rig="twin_stiff"), None)[1]
+    from marl_viv.config import load_rig_config
+
+    assert twin[1].fn_up_hz == pytest.approx(load_rig_config("twin_stiff").plant["fn_up_hz"])
+
+
+@pytest.mark.parametrize("rig,extra,more,cli,message", [
+    ("emulatr", "", "", [], "Did you mean 'emulator'"),
+    ("emulator", ", obs.history: 10", "", [], "changes the observation or action space"),
+    ("emulator", "", "    population: 2\n", [], "candidates are selected on the surrogate only"),
+    ("emulator", "", "", ["env.num_envs=4"], "a rig stage needs env.num_envs=1"),
+    ("emulator", ", env.uncontrolled_fraction: 0.25", "", [], "env.uncontrolled_fraction=0.0"),
+], ids=["unknown-rig", "changed-obs-space", "population", "cli-num-envs", "uncontrolled-starts"])
+def test_a_bad_rig_stage_is_refused_before_anything_runs(tmp_path, rig, extra, more, cli, message):
+    text = SMALL.format(rig=rig, extra=extra, more="")
+    if more:      # a key of the rig stage itself
+        text = text.replace("    advance: {episodes: 3}\n", "    advance: {episodes: 3}\n" + more)
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    run = tmp_path / "run"
+    res = train("--curriculum", str(path), "--run-dir", str(run), *cli, timeout=120)
+    assert res.returncode == 2, res.stdout[-2000:] + res.stderr[-2000:]
+    assert message in res.stderr and "Traceback" not in res.stderr and not run.exists()
+
+
+def test_rig_options_without_a_rig_stage_are_refused():
+    cur = curriculum.load("fully_actuated")
+    cfgs = curriculum.stage_configs(cur, cur.algo)
+    for a, what in ((args(rig="emulator"), "--rig 'emulator'"), (args(["rig.time_scale=5"]), "rig.time_scale")):
+        with pytest.raises(ConfigError) as err:
+            stage_rigs(cur, cfgs, a, None)
+        assert what in str(err.value) and "no stage of that curriculum trains on a rig" in str(err.value)
+
+
+def step_lines(run: Path) -> list[dict]:
+    return [r for p in sorted((run / "episodes").glob("*.jsonl")) for r in read_jsonl(p) if "step" in r]
+
+
+@pytest.mark.pty
+@pytest.mark.timeout(600)
+def test_killed_at_the_stage_switch_and_resumed_no_step_is_lost(tmp_path):
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "marl_viv.train", "--curriculum", str(small(tmp_path)), "--run-dir", str(run),
+           "--seed", "3", "rig.time_scale=5"]
+    log = open(tmp_path / "first.log", "w")
+    proc = subprocess.Popen(cmd, env=ENV, stdout=log, stderr=subprocess.STDOUT)
+    end = time.monotonic() + 300
+    while time.monotonic() < end and proc.poll() is None:
+        if (run / "episodes").exists() and len(step_lines(run)) >= 5:
+            break
+        time.sleep(0.05)
+    proc.kill()                                    # SIGKILL a few ticks into the rig stage
+    proc.wait(timeout=30)
+    log.close()
+    killed_at = len(step_lines(run))
+    assert killed_at >= 5, (tmp_path / "first.log").read_text()[-3000:]
+    assert not read_manifest(run), "the kill came after the rig's first checkpoint, not at the switch"
+    surrogate = sorted((run / "checkpoints").glob("ckpt-*.pt"))
+    info = torch.load(surrogate[-1], weights_only=False)["infos"]["curriculum"]
+    assert info["stage_name"] == "surrogate" and info["rule_state"]["reason"]
+
+    res = train("--resume", str(run), timeout=400)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    steps = [r["step"] for r in step_lines(run)]
+    assert steps == list(range(len(steps))) and len(steps) > killed_at          # continuous, nothing lost
+    resume = [e for e in read_jsonl(run / "events.jsonl") if e["event"] == "resume"]
+    assert len(resume) == 1 and resume[0]["checkpoint"] is None and resume[0]["orphaned_episodes"]
+    for idx in resume[0]["orphaned_episodes"]:
+        assert read_jsonl(run / "episodes" / f"{idx:05d}.jsonl")[-1]["orphaned"]
+    rig = json.loads((run / "run_summary.json").read_text())
+    assert rig["steps_lost"] == 0 and rig["resumes"] == 1 and rig["steps_orphaned"] >= killed_at
+    man = read_manifest(run)
+    assert len(man) == 3 and man[-1]["episodes"] == 8 * 2 + 3         # one update per 64-step rig episode
+    last = torch.load(run / "checkpoints" / man[-1]["file"], weights_only=False)["infos"]["curriculum"]
+    assert last["stage_name"] == "on_rig" and last["rule_state"] == {"episodes": 3, "streak": 0,
+                                                                    "reason": "3 episodes per env"}
+    summary = json.loads((run / "summary.json").read_text())
+    assert [e["stage"] for e in summary["stage_ends"]] == ["surrogate", "on_rig"] and summary["exit_code"] == 0
+    assert summary["eval"].startswith("skipped: a rig run is evaluated on the rig")
+    kinds = {read_jsonl(p)[0]["kind"] for p in (run / "episodes").glob("*.jsonl")}
+    assert kinds == {"train", "hold"}                  # the rig held the safe action while the learner updated
