@@ -10,7 +10,18 @@ log on statistics that survive phase drift. For every segment these are:
 - the dominant frequency of each cylinder's Y/D;
 - for the steps, the driven motor's rpm 0.1, 0.2 and 0.3 s after the step, which measures its lag.
 
-CMA-ES (the ``cma`` package) minimises the mean squared, scaled difference over the ranges of ``RANGES``.
+Two properties of a real loop are modelled, because they bias a naive fit:
+
+- **Latency.** The command goes out some milliseconds after the tick's measurement, and that measurement is some
+  milliseconds old; the step log times both (``t_cmd_tx``, ``t_obs_rx``). The model's step response, sampled at
+  exact multiples of the control period, is moved to the log's effective sample times with the first-order motor
+  law of the candidate (``delay_s`` of each step segment). Left out, the latency reads as a slower motor.
+- **Chaos.** The downstream cylinder's amplitude beats with the upstream one over tens of seconds, so a segment's RMS
+  depends on where in that beat the probe began, which no parameter decides. Each statistic is therefore scaled by
+  its own spread over 16 developed starts that span a minute of the uncontrolled flow (at the nominal parameters),
+  and each candidate is the mean of ``STARTS`` such starts; a statistic that the start decides hardly counts.
+
+CMA-ES (the ``cma`` package) minimises the mean squared z-score of the difference over the ranges of ``RANGES``.
 The output file is a plant override (``plant: {...}``) that ``python -m marl_viv.train --plant FILE`` applies to
 plain runs and curricula.
 
@@ -47,6 +58,10 @@ RANGES = {"fn_up_hz": (1 / 1.5, 1.5), "fn_down_hz": (1 / 1.5, 1.5), "zeta_up": (
 PARAMS = tuple(RANGES)
 STEPS_PROFILE = (0.02, 0.05, 0.1, 0.2, 0.4)
 RPM_SCALE = 600.0
+STARTS = 4                # developed starts averaged per candidate
+SPREAD_STARTS = 16        # starts that measure each statistic's spread
+START_SPAN_S = 60.0       # the starts sample the developed flow over this long (bank_extra_s)
+FLOOR_REL, FLOOR_ABS = 0.01, 0.002     # the least spread a statistic is given: 1 % of it plus 0.002
 
 
 @dataclasses.dataclass
@@ -89,8 +104,21 @@ def read_probe(run: Path) -> ProbeLog:
             ys.append(nxt["y_over_d"])          # the measurement that followed the command
             rpms.append(nxt["rpm"])
         segs.append({**seg, "start": start, "stop": len(acts)})
+        if seg["kind"] == "step":
+            segs[-1]["delay_s"] = _step_delays(lines, seg["first_step"], float(meta["control_dt_s"]))
     as_t = lambda v: torch.tensor(v, dtype=torch.float64)   # noqa: E731
     return ProbeLog(as_t(acts), as_t(ys), as_t(rpms), segs, float(meta["control_dt_s"]), meta.get("plant"))
+
+
+def _step_delays(lines: dict, first: int, dt: float) -> list[float]:
+    """How much less than 0.1, 0.2, 0.3 s passed between a step's command leaving the host and the three samples
+    after it (the obs age plus the command's latency) [s]; zeros where the log has no timestamps."""
+    t_cmd = lines[first].get("t_cmd_tx")
+    out = []
+    for j in range(3):
+        t_obs = lines.get(first + j + 1, {}).get("t_obs_rx")
+        out.append(0.0 if t_cmd is None or t_obs is None else max(0.0, dt * (j + 1) - (t_obs - t_cmd)))
+    return out
 
 
 def peak_frequency(x: torch.Tensor, dt: float) -> torch.Tensor:
@@ -105,8 +133,13 @@ def peak_frequency(x: torch.Tensor, dt: float) -> torch.Tensor:
     return (w * freqs[idx]).sum(1) / w.sum(1).clamp_min(1e-30)
 
 
-def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float) -> torch.Tensor:
-    """The fit's statistics of batched traces y, rpm (M, S, 2). Returns Shape (M, F)."""
+def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
+               tau: torch.Tensor | None = None) -> torch.Tensor:
+    """The fit's statistics of batched traces y, rpm (M, S, 2). Returns Shape (M, F).
+
+    ``tau`` (M,) [s]: the motor lag of simulated traces; with it, each step's three samples are moved to the log's
+    effective sample times (``delay_s``) by the first-order motor law. None for the log itself.
+    """
     out = []
     for seg in segments:
         yy, rr = y[:, seg["start"]:seg["stop"]], rpm[:, seg["start"]:seg["stop"]]
@@ -115,7 +148,13 @@ def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float) ->
         out.append(rr.pow(2).mean(1).sqrt() / RPM_SCALE)
         out.append(peak_frequency(yy, dt))
         if seg["kind"] == "step":
-            out.append(rr[:, 0:3, seg["motor"]] / RPM_SCALE)     # 0.1 to 0.3 s after the step: the lag
+            r = rr[:, 0:3, seg["motor"]]                      # 0.1 to 0.3 s after the step: the lag
+            if tau is not None and any(seg.get("delay_s", ())):
+                # where the motor settles: the end of the step's on half (the probe's step turns off half-way)
+                final = rr[:, n // 2 - 5:n // 2 - 1, seg["motor"]].mean(1, keepdim=True)
+                delay = torch.tensor(seg["delay_s"], dtype=r.dtype)
+                r = final + (r - final) * torch.exp(delay[None] / tau[:, None].to(r.dtype))
+            out.append(r / RPM_SCALE)
     return torch.cat([o.reshape(o.shape[0], -1) for o in out], 1)
 
 
@@ -127,17 +166,20 @@ def statistic_groups(segments: list) -> list[str]:
     return out
 
 
-def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Run the probe's commands on one plant per row of ``values`` (M, len(PARAMS)) from developed uncontrolled
-    starts. Returns y, rpm: Shape (M, S, 2)."""
+def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0,
+             starts: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """Run the probe's commands on ``starts`` plants per row of ``values`` (M, len(PARAMS)), from developed
+    uncontrolled starts (start r draws with seed ``seed + r``). Returns y, rpm: Shape (M * starts, S, 2), the starts
+    of a row next to each other."""
     from marl_viv.plant.surrogate import SurrogatePlant
 
+    values = np.repeat(values, starts, axis=0)
     m = values.shape[0]
     per_env = {k: torch.as_tensor(values[:, i]) for i, k in enumerate(PARAMS)}
     plant = SurrogatePlant(base, num_envs=m, per_env=per_env, seed=seed)
-    # every candidate gets the same noise stream and start draw: its loss is a function of its parameters alone,
+    # every candidate gets the same noise streams and start draws: its loss is a function of its parameters alone,
     # not of its place in the batch (the default stream seed + k would let CMA-ES select lucky noise)
-    plant.reset(seed=torch.full((m,), seed, dtype=torch.int64))
+    plant.reset(seed=(seed + torch.arange(starts, dtype=torch.int64)).repeat(m // starts))
     ys, rpms = [], []
     for a in log.actions.to(plant.dtype):
         out = plant.step(a[None].expand(m, 2))
@@ -146,13 +188,21 @@ def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0) -
     return torch.stack(ys, 1).double(), torch.stack(rpms, 1).double()
 
 
+def start_statistics(values: np.ndarray, log: ProbeLog, base: PlantCfg, starts: int, seed: int) -> torch.Tensor:
+    """The statistics of the probe simulated for each row of ``values`` (M, len(PARAMS)) from each of ``starts``
+    developed starts of ``base``. Shape (M, starts, F)."""
+    y, rpm = simulate(values, log, base, seed, starts)
+    tau = torch.as_tensor(np.repeat(values[:, PARAMS.index("motor_tau_s")], starts))
+    return statistics(y, rpm, log.segments, log.dt, tau).reshape(values.shape[0], starts, -1)
+
+
 class Fit:
     """The loss of candidate parameter sets against one probe log (see the module docstring)."""
 
-    def __init__(self, log: ProbeLog, base: PlantCfg, seed: int = 0):
-        self.log, self.base, self.seed = log, base, seed
+    def __init__(self, log: ProbeLog, base: PlantCfg, seed: int = 0, starts: int = STARTS):
+        self.log, self.seed, self.starts = log, seed, starts
+        self.base = dataclasses.replace(base, bank_extra_s=START_SPAN_S)
         self.target = statistics(log.y[None], log.rpm[None], log.segments, log.dt)[0]
-        self.scale = self.target.abs() + 0.02          # relative, with a floor for near-zero statistics
         self.log_scale = np.array([RANGES[k][0] != "abs" for k in PARAMS])
         lo, hi = [], []
         for k in PARAMS:
@@ -160,6 +210,16 @@ class Fit:
             lo.append(r[1] if r[0] == "abs" else np.log(v * r[0]))
             hi.append(r[2] if r[0] == "abs" else np.log(v * r[1]))
         self.lo, self.hi = np.array(lo), np.array(hi)
+        # each statistic's spread over developed starts, at the nominal parameters: the log is one such start and
+        # a candidate the mean of ``starts`` of them, so their difference has variance spread^2 (1 + 1 / starts)
+        nominal = np.array([[getattr(base, k) for k in PARAMS]])
+        self.spread = self.stats(nominal, SPREAD_STARTS, seed + 1000).std(1)[0]
+        floor = FLOOR_REL * self.target.abs() + FLOOR_ABS
+        self.scale = (self.spread.pow(2) * (1.0 + 1.0 / starts) + floor.pow(2)).sqrt()
+
+    def stats(self, values: np.ndarray, starts: int, seed: int) -> torch.Tensor:
+        """The statistics of each row of ``values`` from each of ``starts`` starts. Shape (M, starts, F)."""
+        return start_statistics(values, self.log, self.base, starts, seed)
 
     def decode(self, x: np.ndarray) -> np.ndarray:
         """Search coordinates in [0, 1] -> parameter values."""
@@ -167,16 +227,15 @@ class Fit:
         return np.where(self.log_scale, np.exp(v), v)
 
     def losses(self, values: np.ndarray) -> torch.Tensor:
-        """Mean squared scaled residual of each row of ``values``. Shape (M,)."""
-        y, rpm = simulate(values, self.log, self.base, self.seed)
-        s = statistics(y, rpm, self.log.segments, self.log.dt)
+        """Mean squared z-score of each row of ``values`` (its mean over the starts against the log). Shape (M,)."""
+        s = self.stats(values, self.starts, self.seed).mean(1)
         return ((s - self.target) / self.scale).pow(2).mean(1)
 
     def residuals(self, values: np.ndarray) -> dict:
-        """RMS scaled residual (relative to each statistic, with a 0.02 floor) of all statistics and of each group
+        """RMS z-score (the difference over each statistic's spread) of all statistics and of each group
         (statistic_groups) at one parameter set."""
-        y, rpm = simulate(values[None], self.log, self.base, self.seed)
-        r = ((statistics(y, rpm, self.log.segments, self.log.dt) - self.target) / self.scale)[0]
+        s = self.stats(values[None], self.starts, self.seed).mean(1)
+        r = ((s - self.target) / self.scale)[0]
         groups = statistic_groups(self.log.segments)
         out = {"all": float(r.pow(2).mean().sqrt())}
         for g in dict.fromkeys(groups):
@@ -202,6 +261,21 @@ def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, pop
             "evaluations": generations * popsize}
 
 
+def response_error(f: Fit, values: np.ndarray, true_plant: PlantCfg, starts: int = SPREAD_STARTS) -> dict:
+    """How far the fitted plant's open-loop responses to the probe are from the true plant's (an emulator's, all
+    of its parameters, the unfitted ones included): the relative difference of the expected amplitude of every
+    segment (each cylinder's Y/D RMS, each driven motor's rpm RMS), both simulated from ``starts`` developed starts.
+    Returns the largest and the mean."""
+    fitted = f.stats(values[None], starts, f.seed + 2000).mean(1)[0]
+    true = dataclasses.replace(true_plant, bank_extra_s=START_SPAN_S)
+    truth = start_statistics(np.array([[getattr(true, k) for k in PARAMS]]), f.log, true, starts,
+                             f.seed + 2000).mean(1)[0]
+    groups = statistic_groups(f.log.segments)
+    keep = torch.tensor([g in ("y_rms", "rpm_rms") for g in groups]) & (truth.abs() > 0.02)
+    rel = ((fitted - truth).abs() / truth.abs())[keep]
+    return {"max": float(rel.max()), "mean": float(rel.mean()), "statistics": int(keep.sum())}
+
+
 def determination(f: Fit, best: np.ndarray) -> dict:
     """Per parameter: the smallest relative change (of STEPS_PROFILE, either sign) that doubles the loss, with the
     others held at the fit; None where even ±40 % does not (the probe does not determine it)."""
@@ -222,6 +296,17 @@ def determination(f: Fit, best: np.ndarray) -> dict:
     return out
 
 
+def _base_plant(overrides: list[str]) -> PlantCfg:
+    """The nominal plant with the user's ``plant.KEY=VALUE`` overrides, checked by the typed config."""
+    from marl_viv.config import load_config
+
+    bad = [o for o in overrides if not o.startswith("plant.")]
+    if bad:
+        raise ConfigError(f"identify override {bad[0]!r}: only plant keys are held in a fit. Give plant.KEY=VALUE "
+                          f"(e.g. plant.u_reduced=7.3, the channel's measured flow speed).")
+    return load_config(overrides=list(overrides)).plant
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m marl_viv.identify RUN [--out FILE]``; returns the exit code."""
     import yaml
@@ -232,24 +317,37 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--generations", type=int, default=120, help="CMA-ES generations (default 120)")
     ap.add_argument("--popsize", type=int, default=32, help="candidates simulated per generation (default 32)")
     ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
+    ap.add_argument("overrides", nargs="*", help="plant.KEY=VALUE: what is known of the rig and held in the fit "
+                    "(e.g. plant.u_reduced=7.3, the channel's measured flow speed); a fitted key sets the centre of "
+                    "its search range")
+    args = ap.parse_intermixed_args(argv)
     if args.generations < 1 or args.popsize < 4:
         raise ConfigError(f"--generations {args.generations} / --popsize {args.popsize}: give at least 1 "
                           f"generation and 4 candidates (defaults 120 and 32).")
     torch.set_num_threads(1)
+    base = _base_plant(args.overrides)
     log = read_probe(Path(args.run))
-    res = fit(log, generations=args.generations, popsize=args.popsize, seed=args.seed)
+    res = fit(log, base, generations=args.generations, popsize=args.popsize, seed=args.seed)
     out = Path(args.out) if args.out else Path(args.run) / "identified.yaml"
     out.write_text(yaml.safe_dump({"plant": {k: round(v, 6) for k, v in res["values"].items()}}, sort_keys=False))
     truth = {k: log.plant[k] for k in PARAMS} if log.plant else None
-    report = {**res, "true": truth, "probe": str(args.run),
+    report = {**res, "true": truth, "probe": str(args.run), "held": list(args.overrides),
               "error": {k: res["values"][k] - truth[k] for k in PARAMS} if truth else None}
+    if truth:     # an emulator's probe: the fitted plant's responses against the true plant's
+        f = Fit(log, base, args.seed)
+        fields = {x.name for x in dataclasses.fields(PlantCfg)}
+        true_plant = PlantCfg(**{k: v for k, v in log.plant.items() if k in fields})
+        report["response_error"] = response_error(f, np.array([res["values"][k] for k in PARAMS]), true_plant)
     out.with_name(out.name + ".json").write_text(json.dumps(report, indent=1))
     for k in PARAMS:
         det, v = res["determined"][k], res["values"][k]
         true = "" if not truth else f"  (true {truth[k]:.5g}" + (
             f", {100 * (v / truth[k] - 1):+.1f} %)" if truth[k] else ")")
         print(f"{k:20s} {v:10.5g}  " + ("not determined (±40 %)" if det is None else f"±{det:.0%}") + true)
+    if truth:
+        e = report["response_error"]
+        print(f"open-loop responses against the true plant's: {100 * e['mean']:.1f} % mean, {100 * e['max']:.1f} % "
+              f"largest difference over {e['statistics']} amplitudes")
     print(f"loss {res['loss']:.3g}; wrote {out} and {out.name}.json")
     return 0
 

@@ -33,6 +33,22 @@ def test_the_peak_frequency_is_continuous():
     assert f[0] == pytest.approx(1.31, abs=0.005) and 0 < float(f[1] - f[0]) < 0.01
 
 
+def test_the_step_response_is_moved_to_the_logs_sample_times():
+    # a first-order motor from rest sampled at 0.1, 0.2, 0.3 s; the log's samples came 12 ms earlier than that
+    from marl_viv.identify import statistics
+
+    tau, top, n = 0.08, 500.0, 40
+    t = 0.1 * torch.arange(1, n + 1, dtype=torch.float64)
+    rpm = torch.zeros(1, n, 2, dtype=torch.float64)
+    rpm[0, :, 0] = top * (1 - torch.exp(-t / tau)) * (t <= n / 2 * 0.1)
+    seg = {"kind": "step", "motor": 0, "start": 0, "stop": n, "delay_s": [0.012, 0.012, 0.012]}
+    y = torch.zeros(1, n, 2, dtype=torch.float64)
+    moved = statistics(y, rpm, [seg], 0.1, torch.tensor([tau]))[0, -3:] * 600.0
+    want = top * (1 - torch.exp(-(t[:3] - 0.012) / tau))
+    assert torch.allclose(moved, want, rtol=1e-6), (moved, want)
+    assert torch.allclose(statistics(y, rpm, [seg], 0.1)[0, -3:] * 600.0, rpm[0, :3, 0])   # the log: as measured
+
+
 @pytest.mark.timeout(600)
 def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     torch.set_num_threads(1)
@@ -57,10 +73,16 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
     assert res.returncode == 0, res.stderr[-2000:]
     out = tmp_path / "fit.yaml"
     res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), "--out", str(out), "--generations",
-                          "2", "--popsize", "6"], capture_output=True, text=True, timeout=240)
+                          "2", "--popsize", "6", "plant.u_reduced=7.0"], capture_output=True, text=True, timeout=240)
     assert res.returncode == 0, res.stderr[-2000:]
     report = json.loads((tmp_path / "fit.yaml.json").read_text())
     assert report["true"]["fn_up_hz"] == 1.40 and set(report["values"]) == set(PARAMS)
+    assert report["held"] == ["plant.u_reduced=7.0"] and 0 <= report["response_error"]["mean"] <= \
+        report["response_error"]["max"] and report["response_error"]["statistics"] > 20
+    for bad, msg in (("plant.u_reducd=7", "Did you mean 'plant.u_reduced'"), ("env.num_envs=2", "only plant keys")):
+        res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), bad], capture_output=True,
+                             text=True, timeout=120)
+        assert res.returncode == 2 and msg in res.stderr and "Traceback" not in res.stderr
     args = parse(["--plant", str(out), "plant.zeta_up=0.003"])          # a later override wins
     cfg = load_config(files=["underactuated_staggered"], overrides=args.overrides)
     assert cfg.plant.fn_up_hz == pytest.approx(report["values"]["fn_up_hz"], rel=1e-5) and cfg.plant.zeta_up == 0.003

@@ -164,7 +164,7 @@ def test_soak_link_drop_reboot_sigkill_resume(tmp_path):
     (["--rig", "emulator", "rig.time_scale=300"], "'rig.time_scale' has the value 300.0"),
     (["--rig", "emulator", "env.num_envs=4"], "env.num_envs=1"),
     (["--rig", "emulator", "env.reset_plant=uncontrolled"], "env.reset_plant=never"),
-    (["--rig", "emulator", "--curriculum", "staggered_2stage"], "curricula run on the surrogate only"),
+    (["--rig", "emulator", "--curriculum", "staggered_2stage"], "no stage of that curriculum trains on a rig"),
     (["rig.port=/dev/ttyACM0"], "but --rig is 'surrogate'"),
 ])
 def test_rig_user_errors_are_one_paragraph_and_write_nothing(tmp_path, args, expect):
