@@ -23,6 +23,7 @@ import argparse
 import json
 import statistics
 import time
+from pathlib import Path
 
 import torch
 
@@ -182,6 +183,41 @@ def main_underactuated(args) -> int:
     return 0
 
 
+def transfer_rigs(text: str) -> list[str]:
+    """The rigs of ``--rig A,B``: each a file of rigs/ that runs the device emulator (its truth is known)."""
+    from marl_viv.jobs import load_rig
+
+    rigs = [r.strip() for r in text.split(",") if r.strip()]
+    if not rigs:
+        raise ConfigError("--rig '': name at least one emulator rig of rigs/, e.g. twin_stiff.")
+    for r in rigs:
+        if load_rig(r, [], "--rig").port != "emulator":
+            raise ConfigError(f"--rig {r!r} is a physical port: bench transfer runs emulated rigs only (hours of "
+                              f"channel time otherwise, and no true parameters to compare the fit with). Name a "
+                              f"twin, or train on the rig with --curriculum sim_to_real --rig {r}.")
+    return rigs
+
+
+def main_transfer(args) -> int:
+    """``bench transfer``: see marl_viv.bench_transfer."""
+    from marl_viv import bench_transfer as bt
+
+    rigs, seeds = transfer_rigs(args.rig), parse_seeds(args.seeds)
+    for key, v, lo, hi in (("--time-scale", args.time_scale, 1.0, 20.0), ("--target", args.target, 0.0, 1.0),
+                           ("--episodes", args.episodes, 1, 1000), ("--scratch-episodes", args.scratch_episodes,
+                                                                    1, 1000)):
+        if not lo <= v <= hi:
+            raise ConfigError(f"{key} {v}: give a value from {lo} to {hi}.")
+    cpu_threads()
+    out = Path(args.out) if args.out else Path("runs") / f"bench-transfer-{time.strftime('%Y%m%d-%H%M%S')}"
+    res = bt.run(rigs, seeds, out, args.time_scale, args.target, args.episodes, args.scratch_episodes,
+                 log=(lambda *a: None) if args.json else print)
+    res["out"] = str(out)
+    (out / "bench.json").write_text(json.dumps(res, indent=2))
+    print(json.dumps(res) if args.json else json.dumps(res["summary"], indent=1))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     """The command line of ``python -m marl_viv.bench`` (subcommands plant, train, underactuated)."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.bench", description=__doc__.split("\n\n")[0])
@@ -218,6 +254,17 @@ def parser() -> argparse.ArgumentParser:
     up.add_argument("--train-overrides", nargs="*", default=[], metavar="KEY=VALUE",
                     help="extra key=value overrides for every training (default none: the shipped commands)")
     up.add_argument("--json", action="store_true")
+    xp = sub.add_parser("transfer", help="rig episodes to Delta >= 0.9 on emulated rigs (twins): from scratch, or "
+                                         "pre-trained on the nominal, a randomised or the identified surrogate")
+    xp.add_argument("--rig", default="twin_stiff,twin_slow_motor,twin_flow",
+                    help="comma-separated emulator rigs of rigs/ (default: the three shipped twins)")
+    xp.add_argument("--seeds", default="0,1,2", help="comma-separated seeds")
+    xp.add_argument("--time-scale", type=float, default=5.0, help="the emulator's time scale (default 5)")
+    xp.add_argument("--target", type=float, default=0.9, help="Delta on both cylinders that ends the rig stage")
+    xp.add_argument("--episodes", type=int, default=10, help="rig episodes allowed after pre-training")
+    xp.add_argument("--scratch-episodes", type=int, default=30, help="rig episodes allowed from scratch")
+    xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")
+    xp.add_argument("--json", action="store_true")
     return ap
 
 
@@ -226,6 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.what == "underactuated":
         return main_underactuated(args)
+    if args.what == "transfer":
+        return main_transfer(args)
     cpu_threads(args.device, args.threads, key="--device")
     return main_train(args) if args.what == "train" else main_plant(args)
 

@@ -70,6 +70,9 @@ def test_bench_train_reports_both_algorithms_and_the_speedup_per_seed():
     (["train", "--seeds", "1,x"], "--seeds '1,x'"),
     (["train", "--ppo-overrides", "train.learnin_rate=1e-3", "--algos", "ppo"], "learnin_rate"),
     (["plant", "--num-envs", "4,x"], "--num-envs '4,x'"),
+    (["transfer", "--rig", "example_serial"], "is a physical port: bench transfer runs emulated rigs only"),
+    (["transfer", "--rig", "twin_stif"], "Did you mean 'twin_stiff'"),
+    (["transfer", "--time-scale", "50"], "--time-scale 50.0: give a value from 1.0 to 20.0"),
 ])
 def test_bench_bad_arguments_are_one_paragraph_errors(args, needle):
     res = _bench(*args, timeout=120)
@@ -102,3 +105,20 @@ def test_bench_underactuated_json_schema(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "marl_viv.bench", "underactuated", "--cases", "main,stagered"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--cases" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_bench_transfer_summary_counts_seeds_and_compares_identified_with_nominal():
+    from marl_viv.bench_transfer import _summary
+
+    def row(seed, variant, episodes, reached, zero=None):
+        r = {"rig": "twin_stiff", "seed": seed, "variant": variant, "rig_episodes": episodes, "reached": reached}
+        return r if zero is None else {**r, "zero_shot_delta_u": zero[0], "zero_shot_delta_d": zero[1]}
+    rows = [row(0, "scratch", 30, False), row(1, "scratch", 30, False),
+            row(0, "nominal", 10, False, (0.95, 0.85)), row(1, "nominal", 4, True, (0.91, 0.93)),
+            row(0, "randomised", 2, True, (0.5, 0.6)), row(1, "randomised", 3, True, (0.9, 0.9)),
+            row(0, "identified", 1, True, (0.96, 0.95)), row(1, "identified", 2, True, (0.97, 0.92))]
+    s = _summary(rows, ["twin_stiff"], episodes=10, target=0.9)["twin_stiff"]
+    assert s["scratch"] == {"reached": 0, "seeds": 2, "median_rig_episodes": 30, "zero_shot_at_target": 0}
+    assert s["nominal"] == {"reached": 1, "seeds": 2, "median_rig_episodes": 7, "zero_shot_at_target": 1}
+    assert s["identified"]["zero_shot_at_target"] == 2 and s["randomised"]["zero_shot_at_target"] == 1
+    assert s["identified_within_budget"] and s["identified_beats_nominal"]

@@ -266,3 +266,16 @@ def test_resume_after_a_population_stage_goes_on_with_the_selected_candidate(tmp
     assert [e["stage"] for e in first["stage_ends"]] == ["s1"]
     got = run_curriculum(cur, cfgs, run, True)
     assert got["env_steps"] == full["env_steps"] and got["stage_ends"] == full["stage_ends"]
+
+
+def test_the_delta_min_rule_waits_for_both_cylinders():
+    from marl_viv.curriculum import AdvanceRule, RuleState
+
+    rule = RuleState(AdvanceRule(metric="delta_min", threshold=0.9, patience=2, max_episodes=50), num_envs=1)
+    logs = [{"VIV/delta_upstream": 0.95, "VIV/delta_downstream": 0.80},     # downstream not there yet
+            {"VIV/delta_upstream": 0.93, "VIV/delta_downstream": 0.91},
+            {"VIV/delta_upstream": 0.89, "VIV/delta_downstream": 0.97},     # upstream fell below: the streak restarts
+            {"VIV/delta_upstream": 0.92, "VIV/delta_downstream": 0.92},
+            {"VIV/delta_upstream": 0.91, "VIV/delta_downstream": 0.95}]
+    done = [rule.update(1, log) for log in logs]
+    assert done == [False, False, False, False, True] and rule.reason == "delta_min >= 0.9 for 2 iterations"

@@ -1,0 +1,196 @@
+"""``python -m marl_viv.bench transfer --rig NAME``: what pre-training on a model saves in rig episodes.
+
+The fully actuated task (inline, both motors, equal weights), on rigs that are device emulators at a time scale (a
+twin, ``rigs/twin_*.yaml``). Per rig and seed, four ways into the rig, each ending in the same rig stage, a
+curriculum run of ``python -m marl_viv.train`` (one env that is never reset, one PPO update per 256-step episode,
+every update inside the rig's hold), which ends at the first training episode with Delta >= ``--target`` on both
+cylinders (``delta_min``), or after ``--episodes``:
+
+- ``scratch``: the rig stage alone, from a fresh policy (the paper's protocol; budget ``--scratch-episodes``);
+- ``nominal``: warm-started from a run on the nominal surrogate;
+- ``randomised``: from a run on a domain-randomised surrogate (``env.reset_plant=randomised``);
+- ``identified``: from a run on the surrogate identified from the rig (``python -m marl_viv.rig probe``, then
+  ``python -m marl_viv.identify`` with the rig's flow speed held, as a channel's flow meter gives it).
+
+A pre-training is the ``fully_actuated`` curriculum's stage (Delta_d >= 0.9 for 5 iterations, at most 100 episodes
+per env); the nominal and randomised ones serve every rig. Each pre-trained policy is first deployed on the rig as
+it is (zero-shot: deterministic, 100 s from the developed uncontrolled vibration, the last 40 s measured, ``python
+-m marl_viv.evaluate --policy FILE --rig NAME``), and so is the policy after the rig stage. The training episodes
+of the rig stage carry PPO's exploration noise and start, the first one, from the uncontrolled vibration; the
+deployments carry neither. A run in ``--out`` that finished is reused, so an interrupted bench goes on where it
+stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+VARIANTS = ("scratch", "nominal", "randomised", "identified")
+PRETRAIN = {"reward.w_u": 0.5, "reward.w_d": 0.5}
+
+
+def _cmd(args: list[str], log: Path) -> float:
+    """Run ``python -m ARGS`` (one thread); its output to ``log``; returns the wall time [s]."""
+    t0 = time.time()
+    res = subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True,
+                         env=dict(os.environ, OMP_NUM_THREADS="1"))
+    log.write_text(res.stdout + res.stderr)
+    if res.returncode != 0:
+        raise RuntimeError(f"python -m {' '.join(args)} failed ({res.returncode}); see {log}: {res.stderr[-1500:]}")
+    return time.time() - t0
+
+
+def _curriculum(path: Path, rig: str | None, reset: str, target: float, episodes: int) -> Path:
+    """A one-stage curriculum file: the pre-training on the surrogate (rig None) or the rig stage."""
+    if rig is None:
+        stage = {"name": "pretrain", "overrides": {**PRETRAIN, "env.reset_plant": reset},
+                 "advance": {"metric": "delta_downstream", "threshold": 0.9, "patience": 5, "max_episodes": 100}}
+    else:
+        stage = {"name": "rig", "rig": rig, "overrides": {**PRETRAIN, "train.num_steps_per_env": 256},
+                 "advance": {"metric": "delta_min", "threshold": target, "patience": 1, "max_episodes": episodes}}
+    import yaml
+
+    path.write_text(yaml.safe_dump({"description": "bench transfer", "base": "fully_actuated", "algo": "ppo",
+                                    "stages": [stage]}, sort_keys=False))
+    return path
+
+
+def _done(run: Path) -> dict | None:
+    p = run / "summary.json"
+    if not p.exists():
+        return None
+    s = json.loads(p.read_text())
+    return s if not s.get("interrupted") and s.get("exit_code", 0) == 0 and s.get("stage_ends") else None
+
+
+def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: str) -> dict:
+    """The surrogate run a variant warm-starts from (reused when finished): its newest checkpoint and cost."""
+    run = out / f"pretrain-{tag}-s{seed}"
+    if _done(run) is None:
+        shutil.rmtree(run, ignore_errors=True)
+        reset = "randomised" if variant == "randomised" else "never"
+        cur = _curriculum(out / f"pretrain-{variant}.yaml", None, reset, 0.9, 0)
+        extra = ["--plant", str(plant_file)] if plant_file is not None else []
+        _cmd(["marl_viv.train", "--curriculum", str(cur), "--seed", str(seed), "--run-dir", str(run), "--no-eval",
+              *extra], out / f"pretrain-{tag}-s{seed}.log")
+    s = _done(run)
+    from marl_viv.run_dir import latest_checkpoint
+
+    return {"run": str(run), "checkpoint": str(latest_checkpoint(run, ".pt")), "env_steps": s["env_steps"],
+            "wall_s": s["wall_s"],
+            "delta_downstream": s["last_log"].get("VIV/delta_downstream")}
+
+
+def identify_rig(out: Path, rig: str, scale: float) -> tuple[Path, dict]:
+    """Probe the rig and fit the surrogate to it (once per rig); the plant file and the fit's report."""
+    from marl_viv.config import PlantCfg, load_rig_config
+
+    probe, fitted = out / f"probe-{rig}", out / f"identified-{rig}.yaml"
+    if not (fitted.with_name(fitted.name + ".json")).exists():
+        shutil.rmtree(probe, ignore_errors=True)
+        _cmd(["marl_viv.rig", "probe", "--rig", rig, "--run-dir", str(probe), f"time_scale={scale}"],
+             out / f"probe-{rig}.log")
+        u = load_rig_config(rig).plant.get("u_reduced", PlantCfg().u_reduced)    # the channel's measured flow speed
+        _cmd(["marl_viv.identify", str(probe), "--out", str(fitted), f"plant.u_reduced={u}"],
+             out / f"identify-{rig}.log")
+    return fitted, json.loads(fitted.with_name(fitted.name + ".json").read_text())
+
+
+def deploy(out: Path, run: Path, rig: str, scale: float, name: str) -> dict:
+    """Export ``run``'s policy (once) and deploy it deterministically on ``rig`` for 100 s; its eval.json."""
+    dest = out / name
+    if not (dest / "eval.json").exists():
+        if not (run / "policy.onnx").exists():
+            _cmd(["marl_viv.export", str(run)], out / f"{run.name}.export.log")
+        _cmd(["marl_viv.evaluate", "--policy", str(run / "policy.onnx"), "--rig", rig, "--out", str(dest),
+              "--no-plots", f"rig.time_scale={scale}"], out / f"{name}.log")
+    return json.loads((dest / "eval.json").read_text())
+
+
+def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale: float, target: float,
+           episodes: int) -> dict:
+    """The rig stage of one variant, then the deterministic deployment of its policy on the rig."""
+    run = out / f"{rig}-s{seed}-{variant}"
+    if _done(run) is None:
+        shutil.rmtree(run, ignore_errors=True)
+        shutil.rmtree(out / f"deploy-{run.name}", ignore_errors=True)
+        cur = _curriculum(out / f"rig-{rig}-{variant}.yaml", rig, "never", target, episodes)
+        extra = ["--init", init] if init else []
+        _cmd(["marl_viv.train", "--curriculum", str(cur), "--seed", str(seed), "--run-dir", str(run),
+              f"rig.time_scale={scale}", *extra], out / f"{rig}-s{seed}-{variant}.log")
+    s, ev = _done(run), deploy(out, run, rig, scale, f"deploy-{run.name}")
+    end = s["stage_ends"][-1]
+    rig_sum = json.loads((run / "run_summary.json").read_text())
+    reached = end["reason"].startswith("delta_min")
+    return {"rig_episodes": int(end["episodes_per_env"]), "reached": reached,
+            "train_delta_u": s["last_log"].get("VIV/delta_upstream"),
+            "train_delta_d": s["last_log"].get("VIV/delta_downstream"),
+            "deployed_delta_u": ev["delta_u"], "deployed_delta_d": ev["delta_d"],
+            "aborts": rig_sum.get("aborts", {}), "rig_wall_s": s["wall_s"]}
+
+
+def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float = 0.9,
+        episodes: int = 10, scratch_episodes: int = 30, log=print) -> dict:
+    """Every rig, seed and variant (see the module docstring); returns the bench's JSON."""
+    out.mkdir(parents=True, exist_ok=True)
+    fits = {rig: identify_rig(out, rig, scale) for rig in rigs}
+    rows = []
+    for rig in rigs:
+        for seed in seeds:
+            for variant in VARIANTS:
+                pre, zero = None, {}
+                if variant != "scratch":
+                    tag = f"identified-{rig}" if variant == "identified" else variant
+                    pre = pretrain(out, variant, seed, fits[rig][0] if variant == "identified" else None, tag)
+                    ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{rig}-s{seed}-{variant}")
+                    zero = {"zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"]}
+                row = {"rig": rig, "seed": seed, "variant": variant, **zero,
+                       **on_rig(out, rig, seed, variant, pre and pre["checkpoint"], scale, target,
+                                scratch_episodes if variant == "scratch" else episodes),
+                       "pretrain_env_steps": pre and pre["env_steps"]}
+                rows.append(row)
+                (out / "partial.json").write_text(json.dumps(rows, indent=1))     # what an interrupted bench has
+                shot = "" if not zero else (f"zero-shot {100 * zero['zero_shot_delta_u']:.1f} / "
+                                            f"{100 * zero['zero_shot_delta_d']:.1f} %; ")
+                log(f"{rig} seed {seed} {variant:10s}: {shot}{row['rig_episodes']:3d} rig episodes "
+                    f"({'reached' if row['reached'] else 'not reached'}); deployed after them "
+                    f"{100 * row['deployed_delta_u']:.1f} / {100 * row['deployed_delta_d']:.1f} %")
+    return {"results": rows, "identified": {rig: _fit_table(rep) for rig, (_, rep) in fits.items()},
+            "summary": _summary(rows, rigs, episodes, target), "target": target, "time_scale": scale}
+
+
+def _fit_table(rep: dict) -> dict:
+    true = rep.get("true") or {}
+    return {k: {"fit": v, "true": true.get(k), "rel": (v / true[k] - 1) if true.get(k) else None}
+            for k, v in rep["values"].items()} | {"response_error": rep.get("response_error")}
+
+
+def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float) -> dict:
+    """Per rig and variant: the seeds that reached the target and the median rig episodes (unreached count as
+    their budget); and whether identified pre-training reached it on every seed within ``episodes`` and needed no
+    more episodes than nominal pre-training."""
+    import statistics
+
+    out = {}
+    for rig in rigs:
+        per = {}
+        for v in VARIANTS:
+            rs = [r for r in rows if r["rig"] == rig and r["variant"] == v]
+            per[v] = {"reached": sum(r["reached"] for r in rs), "seeds": len(rs),
+                      "median_rig_episodes": statistics.median(r["rig_episodes"] for r in rs) if rs else None,
+                      "zero_shot_at_target": sum(min(r.get("zero_shot_delta_u", 0), r.get("zero_shot_delta_d", 0))
+                                                 >= target for r in rs)}
+        ide, nom = per["identified"], per["nominal"]
+        per["identified_within_budget"] = ide["reached"] == ide["seeds"] and ide["median_rig_episodes"] <= episodes
+        per["identified_beats_nominal"] = (ide["median_rig_episodes"] or 0) < (nom["median_rig_episodes"] or 0)
+        out[rig] = per
+    return out
+
+
+__all__ = ["run", "VARIANTS"]
