@@ -11,6 +11,9 @@ so neither overshoots its time to target; evaluation time is not counted).
 ``underactuated``: the main job and the inline asymmetric config per seed, deployed, against the best classical
 law (:mod:`marl_viv.bench_underactuated`).
 
+``transfer``: rig episodes to Delta >= 0.9 on emulated rigs (twins), from scratch and after pre-training on the
+nominal, a randomised and the identified surrogate (:mod:`marl_viv.bench_transfer`).
+
 ``plant``: env-steps per second of the batched surrogate (one env-step = 0.1 s of physical time) for several batch
 sizes, against a baseline that steps single-env plants one after another in Python, and the ratio. The first
 call of each batch size is timed separately (``first_call_s``), and the start-up of the ahead-of-time compiled
@@ -161,8 +164,6 @@ def parse_seeds(text: str) -> list[int]:
 
 def main_underactuated(args) -> int:
     """``bench underactuated``: see marl_viv.bench_underactuated."""
-    from pathlib import Path
-
     from marl_viv import bench_underactuated as bu
 
     cases, seeds = bu.parse_cases(args.cases), parse_seeds(args.seeds)
@@ -171,15 +172,23 @@ def main_underactuated(args) -> int:
     if not 0 < args.ratio <= 2:
         raise ConfigError(f"--ratio {args.ratio}: give a fraction of the baseline's score in (0, 2], e.g. 0.95.")
     cpu_threads()
-    out = Path(args.out) if args.out else Path("runs") / f"bench-underactuated-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = _out_dir(args, "underactuated")
     res = bu.run(cases, seeds, out, args.jobs, args.ratio, args.budget, args.train_overrides,
                  log=(lambda *a: None) if args.json else print)
+    return _report(res, out, args.json,
+                   "passed (seeds): " + ", ".join(f"{c} {n}/{len(seeds)}" for c, n in res["passed"].items()))
+
+
+def _out_dir(args, name: str) -> Path:
+    """--out, or runs/bench-NAME-<time>."""
+    return Path(args.out) if args.out else Path("runs") / f"bench-{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _report(res: dict, out: Path, as_json: bool, text: str) -> int:
+    """Write OUT/bench.json; print the JSON (--json) or ``text``."""
     res["out"] = str(out)
     (out / "bench.json").write_text(json.dumps(res, indent=2))
-    if args.json:
-        print(json.dumps(res))
-    else:
-        print("passed (seeds): " + ", ".join(f"{c} {n}/{len(seeds)}" for c, n in res["passed"].items()))
+    print(json.dumps(res) if as_json else text)
     return 0
 
 
@@ -209,17 +218,14 @@ def main_transfer(args) -> int:
         if not lo <= v <= hi:
             raise ConfigError(f"{key} {v}: give a value from {lo} to {hi}.")
     cpu_threads()
-    out = Path(args.out) if args.out else Path("runs") / f"bench-transfer-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = _out_dir(args, "transfer")
     res = bt.run(rigs, seeds, out, args.time_scale, args.target, args.episodes, args.scratch_episodes,
                  log=(lambda *a: None) if args.json else print)
-    res["out"] = str(out)
-    (out / "bench.json").write_text(json.dumps(res, indent=2))
-    print(json.dumps(res) if args.json else json.dumps(res["summary"], indent=1))
-    return 0
+    return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
 def parser() -> argparse.ArgumentParser:
-    """The command line of ``python -m marl_viv.bench`` (subcommands plant, train, underactuated)."""
+    """The command line of ``python -m marl_viv.bench`` (subcommands plant, train, underactuated, transfer)."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.bench", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
     pp = sub.add_parser("plant", help="batched surrogate vs serial single-env plants")

@@ -148,3 +148,20 @@ def test_killed_at_the_stage_switch_and_resumed_no_step_is_lost(tmp_path):
     assert summary["eval"].startswith("skipped: a rig run is evaluated on the rig")
     kinds = {read_jsonl(p)[0]["kind"] for p in (run / "episodes").glob("*.jsonl")}
     assert kinds == {"train", "hold"}                  # the rig held the safe action while the learner updated
+
+
+def test_a_rig_checkpoint_keeps_the_sidecar_of_an_sb3_model(tmp_path):
+    # SB3Trainer.save writes PATH and PATH.with_suffix(".json") (the counters and the curriculum's record); the rig's
+    # crash-safe write saves to a temporary name first, and the sidecar must follow the model to its final name
+    from marl_viv.curriculum_run import checkpoint_info
+    from marl_viv.rig.session import write_checkpoint
+
+    def save(path):
+        Path(path).write_bytes(b"zip")
+        Path(path).with_suffix(".json").write_text(json.dumps({"episodes": 7, "curriculum": {"stage_index": 1}}))
+    for update in range(1, 6):
+        final = write_checkpoint(save, tmp_path, update, 7, 0, ".zip")
+    assert checkpoint_info(final) == {"episodes": 7, "curriculum": {"stage_index": 1}}
+    kept = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
+    assert kept == ["ckpt-3.json", "ckpt-3.zip", "ckpt-4.json", "ckpt-4.zip", "ckpt-5.json", "ckpt-5.zip",
+                    "manifest.json"]                      # the pruned ones go with their sidecars, no temporaries

@@ -95,6 +95,9 @@ def write_checkpoint(save, run: Path, update: int, episodes: int, log_episode: i
     save(tmp)
     with open(tmp, "rb+") as f:
         os.fsync(f.fileno())
+    side = tmp.with_suffix(".json")       # an SB3 checkpoint's sidecar (its counters and curriculum record)
+    if side.exists():
+        os.replace(side, final.with_suffix(".json"))
     os.replace(tmp, final)
     _fsync_dir(ckdir)
     entries = [e for e in read_manifest(run) if e["file"] != final.name]
@@ -104,6 +107,7 @@ def write_checkpoint(save, run: Path, update: int, episodes: int, log_episode: i
     for e in entries:
         if e["file"] not in keep:
             (ckdir / e["file"]).unlink(missing_ok=True)
+            (ckdir / e["file"]).with_suffix(".json").unlink(missing_ok=True)
     entries = [e for e in entries if e["file"] in keep]
     _atomic_json(manifest_path(run), entries)
     return final
