@@ -12,7 +12,10 @@ cylinders (``delta_min``), or after ``--episodes``:
 - ``identified``: from a run on the surrogate identified from the rig (``python -m marl_viv.rig probe``, then
   ``python -m marl_viv.identify`` with the rig's flow speed held, as a channel's flow meter gives it).
 
-A pre-training is the ``fully_actuated`` curriculum's stage (Delta_d >= 0.9 for 5 iterations, at most 100 episodes
+A warm-started rig stage caps its exploration at a standard deviation of 0.1 (``train.init_std`` and
+``train.std_cap_end``): the pre-trained policies learned 0.2 to 0.3, which on a rig costs some 10 points of Delta
+in every training episode. The rig stage from scratch keeps the preset's exploration (0.5). A pre-training is the
+``fully_actuated`` curriculum's stage (Delta_d >= 0.9 for 5 iterations, at most 100 episodes
 per env); the nominal and randomised ones serve every rig. Each pre-trained policy is first deployed on the rig as
 it is (zero-shot: deterministic, 100 s from the developed uncontrolled vibration, the last 40 s measured, ``python
 -m marl_viv.evaluate --policy FILE --rig NAME``), and so is the policy after the rig stage. The training episodes
@@ -32,6 +35,7 @@ import time
 from pathlib import Path
 
 VARIANTS = ("scratch", "nominal", "randomised", "identified")
+FINE_TUNE_STD = 0.1     # a pre-trained policy is refined on the rig, not explored again (train.std_cap_end)
 PRETRAIN = {"reward.w_u": 0.5, "reward.w_d": 0.5}
 
 
@@ -46,13 +50,15 @@ def _cmd(args: list[str], log: Path) -> float:
     return time.time() - t0
 
 
-def _curriculum(path: Path, rig: str | None, reset: str, target: float, episodes: int) -> Path:
-    """A one-stage curriculum file: the pre-training on the surrogate (rig None) or the rig stage."""
+def _curriculum(path: Path, rig: str | None, reset: str, target: float, episodes: int, fine_tune: bool) -> Path:
+    """A one-stage curriculum file: the pre-training on the surrogate (rig None) or the rig stage (``fine_tune``:
+    warm-started, its exploration capped at FINE_TUNE_STD)."""
     if rig is None:
         stage = {"name": "pretrain", "overrides": {**PRETRAIN, "env.reset_plant": reset},
                  "advance": {"metric": "delta_downstream", "threshold": 0.9, "patience": 5, "max_episodes": 100}}
     else:
-        stage = {"name": "rig", "rig": rig, "overrides": {**PRETRAIN, "train.num_steps_per_env": 256},
+        cap = {"train.init_std": FINE_TUNE_STD, "train.std_cap_end": FINE_TUNE_STD} if fine_tune else {}
+        stage = {"name": "rig", "rig": rig, "overrides": {**PRETRAIN, "train.num_steps_per_env": 256, **cap},
                  "advance": {"metric": "delta_min", "threshold": target, "patience": 1, "max_episodes": episodes}}
     import yaml
 
@@ -75,7 +81,7 @@ def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: s
     if _done(run) is None:
         shutil.rmtree(run, ignore_errors=True)
         reset = "randomised" if variant == "randomised" else "never"
-        cur = _curriculum(out / f"pretrain-{variant}.yaml", None, reset, 0.9, 0)
+        cur = _curriculum(out / f"pretrain-{variant}.yaml", None, reset, 0.9, 0, False)
         extra = ["--plant", str(plant_file)] if plant_file is not None else []
         _cmd(["marl_viv.train", "--curriculum", str(cur), "--seed", str(seed), "--run-dir", str(run), "--no-eval",
               *extra], out / f"pretrain-{tag}-s{seed}.log")
@@ -120,7 +126,7 @@ def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale
     if _done(run) is None:
         shutil.rmtree(run, ignore_errors=True)
         shutil.rmtree(out / f"deploy-{run.name}", ignore_errors=True)
-        cur = _curriculum(out / f"rig-{rig}-{variant}.yaml", rig, "never", target, episodes)
+        cur = _curriculum(out / f"rig-{rig}-{variant}.yaml", rig, "never", target, episodes, init is not None)
         extra = ["--init", init] if init else []
         _cmd(["marl_viv.train", "--curriculum", str(cur), "--seed", str(seed), "--run-dir", str(run),
               f"rig.time_scale={scale}", *extra], out / f"{rig}-s{seed}-{variant}.log")
