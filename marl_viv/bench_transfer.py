@@ -147,8 +147,8 @@ def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target
     out.mkdir(parents=True, exist_ok=True)
     fits = {rig: identify_rig(out, rig, scale) for rig in rigs}
     rows = []
-    for rig in rigs:
-        for seed in seeds:
+    for seed in seeds:             # seed by seed: an interrupted bench has every rig of its first seeds
+        for rig in rigs:
             for variant in VARIANTS:
                 pre, zero = None, {}
                 if variant != "scratch":
