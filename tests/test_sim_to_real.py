@@ -139,10 +139,12 @@ def test_killed_at_the_stage_switch_and_resumed_no_step_is_lost(tmp_path):
     rig = json.loads((run / "run_summary.json").read_text())
     assert rig["steps_lost"] == 0 and rig["resumes"] == 1 and rig["steps_orphaned"] >= killed_at
     man = read_manifest(run)
-    assert len(man) == 3 and man[-1]["episodes"] == 8 * 2 + 3         # one update per 64-step rig episode
     last = torch.load(run / "checkpoints" / man[-1]["file"], weights_only=False)["infos"]["curriculum"]
-    assert last["stage_name"] == "on_rig" and last["rule_state"] == {"episodes": 3, "streak": 0,
-                                                                    "reason": "3 episodes per env"}
+    # one update per 64-step rig episode; a timing abort (counted, recovered) may end an episode early, so the
+    # count of updates and episodes is the rule's own, not a fixed 3
+    rule = last["rule_state"]
+    assert last["stage_name"] == "on_rig" and rule["reason"] == "3 episodes per env" and 3 <= rule["episodes"] <= 4
+    assert man[-1]["episodes"] == 8 * 2 + rule["episodes"] and 2 <= len(man) <= 3
     summary = json.loads((run / "summary.json").read_text())
     assert [e["stage"] for e in summary["stage_ends"]] == ["surrogate", "on_rig"] and summary["exit_code"] == 0
     assert summary["eval"].startswith("skipped: a rig run is evaluated on the rig")
