@@ -96,6 +96,10 @@ def stage_rigs(cur, cfgs: list, args, run: Path | None) -> list:
         st = cur.stages[i]
         saved = None if run is None else run / f"stage-{i + 1}-{st.name}.rig.yaml"
         if saved is not None and saved.exists():
+            if args.rig != "surrogate":
+                raise ConfigError(f"--rig {args.rig!r} with --resume: a resumed run keeps the rig it was started "
+                                  f"with ({saved.name}), so its logs and checkpoints stay one rig's. Drop --rig (a "
+                                  f"rig.KEY=VALUE override, e.g. rig.port=..., still applies), or start a new run.")
             rig = load_rig_config(saved, rig_o)
         else:
             name = args.rig if args.rig != "surrogate" else st.rig

@@ -128,6 +128,9 @@ def test_killed_at_the_stage_switch_and_resumed_no_step_is_lost(tmp_path):
     info = torch.load(surrogate[-1], weights_only=False)["infos"]["curriculum"]
     assert info["stage_name"] == "surrogate" and info["rule_state"]["reason"]
 
+    other = train("--resume", str(run), "--rig", "twin_stiff", timeout=120)    # a resumed run keeps its rig
+    assert other.returncode == 2 and "keeps the rig it was started with" in other.stderr
+    assert "Traceback" not in other.stderr
     res = train("--resume", str(run), timeout=400)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     steps = [r["step"] for r in step_lines(run)]
