@@ -204,7 +204,7 @@ class ObsCfg:
 
 @dataclass
 class RewardCfg:
-    """Reward r = -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D)."""
+    """Reward r = -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D) - w_rate sum_i (a_i,t - a_i,t-1)^2."""
 
     w_u: float = knob(0.5, 0.0, 100.0)
     """Weight of the upstream RMS."""
@@ -212,6 +212,11 @@ class RewardCfg:
     """Weight of the downstream RMS."""
     window: int = knob(5, 1, 1000)
     """N_w, the sliding RMS window [control steps]."""
+    w_rate: float = knob(0.0, 0.0, 100.0)
+    """Weight of the command-rate penalty: w_rate * sum over the actuated motors of (a_t - a_{t-1})^2 is subtracted
+    each step (commands after clipping, [-1, 1]). 0 = the paper's reward. A small weight (0.02) makes fast
+    saturated switching (2-5 Hz, which calms only the upstream cylinder) a poor optimum, and costs a slow law
+    (0.5 Hz) almost nothing; it also spares the motors."""
     abort_penalty: bool = True
     """On a safety abort, charge the rest of the episode at the limit: -(w_u + w_d) * safety_limit * steps left.
     Without it, ending an episode early by driving a cylinder past the limit is a way to collect less penalty."""

@@ -80,6 +80,47 @@ def test_safety_abort_terminates_and_costs_the_rest_of_the_episode(penalty):
     assert term
 
 
+def test_command_rate_penalty_is_the_squared_change_of_the_clipped_commands():
+    """reward.w_rate charges w_rate * sum_i (a_i,t - a_i,t-1)^2 on the clipped commands, on top of the RMS terms;
+    the first step's previous command is the reset's 0, and an underactuated task counts the upstream motor only."""
+    base = ["env.num_envs=2", "env.safety_limit=10"]
+    plain, rated = (TandemCore(load_config(overrides=base + [f"reward.w_rate={w}"])) for w in (0.0, 0.25))
+    seq = [torch.tensor([[0.5, -0.5], [0.0, 0.0]]), torch.tensor([[1.7, 0.5], [0.0, 1.0]]),
+           torch.tensor([[1.0, 0.5], [-1.0, 1.0]])]
+    prev = torch.zeros(2, 2)
+    plain.reset(seed=4)
+    rated.reset(seed=4)
+    for a in seq:
+        r0, r1 = plain.step(a).reward, rated.step(a).reward
+        clipped = a.clamp(-1.0, 1.0)
+        expected = r0 - 0.25 * (clipped - prev).pow(2).sum(1)
+        assert torch.allclose(r1, expected, rtol=0, atol=1e-6), (r1, expected)
+        prev = clipped
+    # [0.5 -> 1.7 (clipped 1.0)] costs 0.25 * (0.5^2 + 1^2) in env 0 at step 2: the clip is applied first
+    under = ["env.num_envs=1", "env.actuation=underactuated", "env.safety_limit=10"]
+    u0, u1 = (TandemCore(load_config(overrides=under + [f"reward.w_rate={w}"])) for w in (0.0, 1.0))
+    u0.reset(seed=1)
+    u1.reset(seed=1)
+    for a in (0.4, -0.6):
+        d = float(u0.step(torch.tensor([[a]])).reward[0] - u1.step(torch.tensor([[a]])).reward[0])
+    assert d == pytest.approx(1.0, abs=1e-6)          # (-0.6 - 0.4)^2
+
+
+def test_abort_penalty_covers_the_largest_command_rate_cost():
+    """With a rate penalty the abort still charges every step left at its worst: the limit and (2)^2 per motor."""
+    cfg = load_config(overrides=["env.num_envs=1", "env.safety_limit=0.3", "reward.w_rate=0.1"])
+    core = TandemCore(cfg)
+    core.reset(seed=0)
+    for _ in range(30):
+        res = core.step(torch.zeros(1, 2))
+        if bool(res.terminated[0]):
+            length = int(res.episode["length"][0])
+            expected = float(core.reward()[0]) - ((0.5 + 0.5) * 0.3 + 4.0 * 2 * 0.1) * (256 - length)
+            assert float(res.reward[0]) == pytest.approx(expected, rel=1e-5)
+            return
+    raise AssertionError("the plant never crossed the 0.3 D limit in 30 steps")
+
+
 def _episode_start(policy, steps=30):
     cfg = load_config(overrides=["env.num_envs=2", f"env.episode_steps={steps}", f"env.reset_plant={policy}",
                                  "env.randomised_pool=8"])

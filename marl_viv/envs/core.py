@@ -18,8 +18,9 @@ block      indices             quantity                                        u
 Local observation of agent i (multi-agent): its own Y_i/D and a_i blocks (``2T``), plus the neighbour's Y/D block
 when ``obs.include_neighbour`` (``3T``). The global state for a centralised critic is the joint observation.
 
-Reward: ``r = -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D)``, RMS over the last N_w measured samples (``reward.window``);
-one shared team reward in the multi-agent case.
+Reward: ``r = -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D) - w_rate sum_i (a_i,t - a_i,t-1)^2``, RMS over the last N_w
+measured samples (``reward.window``), the command-rate term over the actuated motors' clipped commands
+(``reward.w_rate``, 0 by default: the paper's reward); one shared team reward in the multi-agent case.
 
 Episodes: ``env.episode_steps`` steps (256 = 25.6 s), ended by truncation; ``terminated`` only for a safety abort
 (|Y/D| > ``env.safety_limit``), which costs the rest of the episode at the limit (``reward.abort_penalty``):
@@ -244,10 +245,17 @@ class TandemCore:
         self.hist = torch.cat((self.hist[:, :, 1:], new[:, :, None]), dim=2)
         self.ywin = torch.cat((self.ywin[:, 1:], y.to(self.dtype)[:, None]), dim=1)
 
-    def reward(self) -> torch.Tensor:
-        """Team reward -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D). Shape (num_envs,)."""
+    def reward(self, rate: torch.Tensor | None = None) -> torch.Tensor:
+        """Team reward -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D) - w_rate * rate. Shape (num_envs,).
+
+        Args:
+            rate: sum over the actuated motors of the squared command change of this step, (num_envs,); None: 0.
+        """
         rms = self.ywin.pow(2).mean(1).sqrt()                                    # (N, 2)
-        return -(self.cfg.reward.w_u * rms[:, 0] + self.cfg.reward.w_d * rms[:, 1])
+        r = -(self.cfg.reward.w_u * rms[:, 0] + self.cfg.reward.w_d * rms[:, 1])
+        if rate is not None and self.cfg.reward.w_rate > 0.0:
+            r = r - self.cfg.reward.w_rate * rate
+        return r
 
     def step(self, actions: torch.Tensor) -> CoreStep:
         """Apply the actuated commands, advance the plant 0.1 s, compute reward, episode flags and metrics.
@@ -260,8 +268,9 @@ class TandemCore:
         out = self.plant.step(a)
         a = a.clamp(-1.0, 1.0)
         self.last_action = a
+        rate = (a - self.hist[:, 2:4, -1]).pow(2).sum(1)                        # the previous command, (N,)
         self._push(out.y_over_d, a)
-        r = self.reward()
+        r = self.reward(rate)
         k = self.ep_len.clamp(max=self.episode_steps - 1)
         rows = torch.arange(self.num_envs, device=self.device)
         self.ep_y[rows, k] = out.y_over_d.to(self.dtype)
@@ -272,8 +281,10 @@ class TandemCore:
         if self.cfg.reward.abort_penalty:
             # the rest of the episode at the limit: never better than continuing (every step's RMS < the limit)
             rest = (self.episode_steps - self.ep_len).clamp(min=0).to(self.dtype)
+            # and at the largest command-rate cost, (2)^2 per actuated motor
             w = self.cfg.reward.w_u + self.cfg.reward.w_d
-            r = torch.where(terminated, r - w * self.cfg.env.safety_limit * rest, r)
+            worst = w * self.cfg.env.safety_limit + 4.0 * self.actuated * self.cfg.reward.w_rate
+            r = torch.where(terminated, r - worst * rest, r)
         self.ep_reward += r
         truncated = self.ep_len >= self.episode_steps
         if out.abort is not None:          # a rig abort (link, device fault, soft limit ...): the episode ends
