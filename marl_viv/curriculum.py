@@ -15,7 +15,7 @@ A curriculum is ``curricula/NAME.yaml``::
 Advance rules count episodes *per env* (with one env, as in the paper's protocol, that is the episode count): a
 stage of ``episodes: 200`` on 64 batched envs trains 200 episodes in each. A metric rule advances once the named
 training metric (mean over the episodes finished in an iteration; ``delta_min``: the smaller of the two cylinders'
-Delta) stays at or above ``threshold`` for ``patience``
+Delta; ``score``: w_u Delta_u + w_d Delta_d with the stage's reward weights) stays at or above ``threshold`` for ``patience``
 consecutive iterations, or after ``max_episodes``. Warm starts carry any of ``actor``, ``critic``, ``optimizer``
 (default: all; in rsl-rl the observation normaliser lives inside the actor and the critic, so it travels with them).
 A stage with ``population: K`` trains K candidates from the same warm start, each with its own seed (the run's seed
@@ -43,7 +43,7 @@ CURRICULA_DIR = Path(__file__).resolve().parent.parent / "curricula"
 CARRY_PARTS = ("actor", "critic", "optimizer")
 RIG_STAGE_DEFAULTS = ("env.num_envs=1", "env.reset_plant=never", "env.uncontrolled_fraction=0.0")
 SPACE_KEYS = ("env.actuation", "obs.history", "obs.include_neighbour")   # keys that change the spaces
-METRICS = ("delta_upstream", "delta_downstream", "delta_min", "rms_upstream", "rms_downstream", "reward")
+METRICS = ("delta_upstream", "delta_downstream", "delta_min", "score", "rms_upstream", "rms_downstream", "reward")
 
 
 @dataclass

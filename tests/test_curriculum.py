@@ -44,9 +44,11 @@ def test_shipped_curricula_load_and_validate():
     assert [s.name for s in cur.stages] == ["downstream_only", "both_weighted"]
     assert [s.advance.episodes for s in cur.stages] == [200, 85]
     cfgs = curriculum.stage_configs(cur, "ppo")
-    # stage 2 trains on deployment-like starts with 60 s episodes; the main job stays within 10 million env-steps
+    # the main job stays within 10 million env-steps
+    # both stages train on deployment-like starts (stage 2 with 60 s episodes) with the command-rate penalty
     assert (cfgs[1].env.uncontrolled_fraction, cfgs[1].env.episode_steps, cfgs[0].env.uncontrolled_fraction) == \
-        (0.25, 600, 0.0)
+        (0.25, 600, 0.25)
+    assert (cfgs[0].reward.w_rate, cfgs[1].reward.w_rate) == (0.05, 0.05)
     steps = sum(st.advance.episodes * c.env.episode_steps * c.env.num_envs for st, c in zip(cur.stages, cfgs))
     assert steps == 200 * 256 * 64 + 85 * 600 * 64 <= 10_000_000
     assert (cfgs[0].reward.w_u, cfgs[0].reward.w_d, cfgs[1].reward.w_u, cfgs[1].reward.w_d) == (0.1, 0.9, 0.2, 0.8)
@@ -279,3 +281,20 @@ def test_the_delta_min_rule_waits_for_both_cylinders():
             {"VIV/delta_upstream": 0.91, "VIV/delta_downstream": 0.95}]
     done = [rule.update(1, log) for log in logs]
     assert done == [False, False, False, False, True] and rule.reason == "delta_min >= 0.9 for 2 iterations"
+
+
+def test_the_score_metric_is_the_reward_weighted_delta_of_the_finished_episodes():
+    """VIV/score of the rsl-rl view's log is w_u Delta_u + w_d Delta_d per finished episode, averaged; a score rule
+    advances on it."""
+    from marl_viv.curriculum import AdvanceRule, RuleState
+    from marl_viv.envs.rsl_rl_env import episode_log
+
+    ep = {"reward": torch.tensor([-1.0, -2.0]), "phase_deg": torch.zeros(2), "rms": torch.zeros(2, 2),
+          "delta": torch.tensor([[0.5, 0.9], [0.7, 0.8]]), "mean_rpm": torch.zeros(2, 2),
+          "dominant_freq_hz": torch.zeros(2, 2), "saturated": torch.zeros(2, 2),
+          "restarted": torch.tensor([False, False])}
+    log = episode_log(ep, (0.2, 0.8))
+    assert log["VIV/score"] == pytest.approx(((0.2 * 0.5 + 0.8 * 0.9) + (0.2 * 0.7 + 0.8 * 0.8)) / 2)
+    assert "VIV/score" not in episode_log(ep)
+    rule = RuleState(AdvanceRule(metric="score", threshold=0.8, patience=1, max_episodes=50), num_envs=1)
+    assert [rule.update(1, {"VIV/score": v}) for v in (0.79, 0.81)] == [False, True]

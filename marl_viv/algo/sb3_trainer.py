@@ -72,6 +72,8 @@ def _callback_class():
                     for key, name in (("rms", "rms"), ("delta", "delta"), ("mean_rpm", "mean_rpm"),
                                       ("dominant_freq_hz", "freq_hz"), ("saturated", "saturated")):
                         log[f"VIV/{name}_{cyl}"] = float(m[key][j])
+                w = tr.cfg.reward
+                log["VIV/score"] = w.w_u * log["VIV/delta_upstream"] + w.w_d * log["VIV/delta_downstream"]
                 for k, v in log.items():
                     self.logger.record(k, v)
                 if tr.stage_index is not None:

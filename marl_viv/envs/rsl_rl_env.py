@@ -16,12 +16,16 @@ from marl_viv.config import Cfg
 from marl_viv.envs.core import TandemCore
 
 
-def episode_log(episode: dict, agents=None) -> dict[str, float]:
+def episode_log(episode: dict, weights: tuple[float, float] | None = None) -> dict[str, float]:
     """Scalar means of finished-episode metrics under stable TensorBoard tags ``VIV/<metric>[_<cylinder>]``; with
-    some envs restarting each episode, ``VIV/steady_delta_<cylinder>`` averages only those that ran on."""
+    some envs restarting each episode, ``VIV/steady_delta_<cylinder>`` averages only those that ran on. With the
+    reward ``weights`` (w_u, w_d), ``VIV/score`` = w_u Delta_u + w_d Delta_d (the underactuated benchmark's score,
+    as a fraction)."""
     if not episode:
         return {}
     log = {"VIV/reward": episode["reward"].mean(), "VIV/phase_deg": episode["phase_deg"].mean()}
+    if weights is not None:
+        log["VIV/score"] = (weights[0] * episode["delta"][:, 0] + weights[1] * episode["delta"][:, 1]).mean()
     for j, cyl in enumerate(("upstream", "downstream")):
         log[f"VIV/rms_{cyl}"] = episode["rms"][:, j].mean()
         log[f"VIV/delta_{cyl}"] = episode["delta"][:, j].mean()
@@ -94,7 +98,7 @@ class TandemRslRlEnv(VecEnv):
         res = self.core.step(actions)
         done = res.terminated | res.truncated
         # only "log": rsl-rl's logger prefers extras["episode"] and would average its per-cylinder tensors together
-        extras = {"time_outs": res.truncated, "log": episode_log(res.episode)}
+        extras = {"time_outs": res.truncated, "log": episode_log(res.episode, (self.core.cfg.reward.w_u, self.core.cfg.reward.w_d))}
         if res.episode:
             self.core.reset_envs(done)
         reward, done = res.reward.float(), done.long()
