@@ -98,7 +98,8 @@ class TandemRslRlEnv(VecEnv):
         res = self.core.step(actions)
         done = res.terminated | res.truncated
         # only "log": rsl-rl's logger prefers extras["episode"] and would average its per-cylinder tensors together
-        extras = {"time_outs": res.truncated, "log": episode_log(res.episode, (self.core.cfg.reward.w_u, self.core.cfg.reward.w_d))}
+        w = self.core.cfg.reward
+        extras = {"time_outs": res.truncated, "log": episode_log(res.episode, (w.w_u, w.w_d))}
         if res.episode:
             self.core.reset_envs(done)
         reward, done = res.reward.float(), done.long()
