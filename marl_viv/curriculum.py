@@ -17,7 +17,8 @@ stage of ``episodes: 200`` on 64 batched envs trains 200 episodes in each. A met
 training metric (mean over the episodes finished in an iteration; ``delta_min``: the smaller of the two cylinders'
 Delta; ``score``: w_u Delta_u + w_d Delta_d with the stage's reward weights) stays at or above ``threshold``
 for ``patience`` consecutive iterations, or after ``max_episodes``. Warm starts carry any of ``actor``, ``critic``,
-``optimizer`` (default: all; in rsl-rl the observation normaliser lives inside the actor and the critic, so it travels with them).
+``optimizer`` (default: all; in rsl-rl the observation normaliser lives inside the actor and the critic, so it
+travels with them).
 A stage with ``population: K`` trains K candidates from the same warm start, each with its own seed (the run's seed
 plus 1000 k) and its own directory (``RUN/candidates/stage-<i>-<k>``), deploys each from 8 developed uncontrolled
 starts that the final evaluation does not use, and goes on with the best by the stage's reward-weighted score
