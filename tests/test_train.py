@@ -240,9 +240,10 @@ def test_correlated_noise_and_entropy_schedule_through_the_cli(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     opts = ["train.noise_tau_s=1.0", "train.entropy_coef=0.01", "train.entropy_coef_end=0.0", "train.init_std=1.0",
-            "train.std_cap_end=0.2", "train.squash_mean=true", "env.uncontrolled_fraction=0.5"]
+            "train.std_cap_end=0.2", "train.squash_mean=true", "env.uncontrolled_fraction=0.5", "reward.w_rate=0.05"]
     run, res = _train(tmp_path, "n", "train.iterations=3", *opts, "--no-eval")
     saved = load_config(files=[run / "config.yaml"])
+    assert saved.reward.w_rate == 0.05
     assert (saved.train.noise_tau_s, saved.train.entropy_coef, saved.train.entropy_coef_end) == (1.0, 0.01, 0.0)
     assert saved.train.std_cap_end == 0.2 and saved.train.squash_mean and saved.env.uncontrolled_fraction == 0.5
     ck = torch.load(run / "checkpoints" / "ckpt-3.pt", weights_only=False)
@@ -250,7 +251,7 @@ def test_correlated_noise_and_entropy_schedule_through_the_cli(tmp_path):
     res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--resume", str(run), "train.iterations=4",
                           "--no-eval"], capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
-    values, cap, std = {}, {}, {}
+    values, cap, std, scored = {}, {}, {}, set()
     for ev in run.rglob("events.out.tfevents.*"):
         acc = EventAccumulator(str(ev))
         acc.Reload()
@@ -258,6 +259,11 @@ def test_correlated_noise_and_entropy_schedule_through_the_cli(tmp_path):
             values.update({e.step: e.value for e in acc.Scalars("Policy/entropy_coef")})
             cap.update({e.step: e.value for e in acc.Scalars("Policy/std_cap")})
             std.update({e.step: e.value for e in acc.Scalars("Policy/mean_std")})
+        if "VIV/score" in acc.Tags()["scalars"]:      # w_u Delta_u + w_d Delta_d, here 0.5 / 0.5
+            du, dd = ({e.step: e.value for e in acc.Scalars(f"VIV/delta_{c}")} for c in ("upstream", "downstream"))
+            for e in acc.Scalars("VIV/score"):
+                assert e.value == pytest.approx(0.5 * du[e.step] + 0.5 * dd[e.step], abs=1e-5)
+                scored.add(e.step)
     # linear from 0.01 to 0 over 4 iterations after the resume (3 before it over a budget of 3)
     assert sorted(values) == [0, 1, 2, 3]
     assert [round(values[k], 5) for k in (0, 1, 2)] == [0.01, 0.00667, 0.00333]
@@ -265,6 +271,7 @@ def test_correlated_noise_and_entropy_schedule_through_the_cli(tmp_path):
     # the std bound falls linearly from init_std 1.0 to 0.2, and the policy's std obeys it
     assert [round(cap[k], 4) for k in (0, 1, 2)] == [1.0, 0.7333, 0.4667] and cap[3] == pytest.approx(0.4)
     assert all(std[k] <= cap[k] + 1e-6 for k in cap) and std[2] < 0.5
+    assert scored            # 32-step episodes end every other 16-step iteration
 
 
 def test_squashed_mean_keeps_a_saturating_policy_inside_the_bounds():
