@@ -377,6 +377,18 @@ def _figures(study: str, ts: list[Trial], results: dict[str, dict], out: Path) -
     import matplotlib.pyplot as plt
 
     rows = list(dict.fromkeys((t.row, t.protocol) for t in ts))
+    curves = out / f"{study}_curves.png"
+    if any(r and r.get("curves") for r in (results.get(t.name) for t in ts)):
+        _curves_figure(plt, rows, ts, results, curves)
+    # else: a study carried over from OUT/trials.json, which keeps no curves; its figure of the run that made it stays
+
+    if not any(r and r.get("eval_command_hist") for r in (results.get(t.name) for t in ts)):
+        return [curves.name, None]           # no deployments (the sensitivity study trains only)
+    return [curves.name, _commands_figure(plt, rows, ts, results, out / f"{study}_commands.png")]
+
+
+def _curves_figure(plt, rows: list, ts: list[Trial], results: dict[str, dict], path: Path) -> None:
+    """One line per row (its first seed) for each of the CURVES tags, saved to ``path``."""
     fig, axes = plt.subplots(2, 4, figsize=(17, 6.4))
     titles = {"VIV/reward": "episode reward", "VIV/rms_upstream": "RMS Y_u/D", "VIV/rms_downstream": "RMS Y_d/D",
               "VIV/freq_hz_upstream": "dominant freq. upstream motor [Hz]",
@@ -394,12 +406,12 @@ def _figures(study: str, ts: list[Trial], results: dict[str, dict], out: Path) -
     if axes[0, 0].get_legend_handles_labels()[0]:
         axes[0, 0].legend(fontsize=6)
     fig.tight_layout()
-    curves = out / f"{study}_curves.png"
-    fig.savefig(curves, dpi=100)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
-    if not any(r and r.get("eval_command_hist") for r in (results.get(t.name) for t in ts)):
-        return [curves.name, None]           # no deployments (the sensitivity study trains only)
+
+def _commands_figure(plt, rows: list, ts: list[Trial], results: dict[str, dict], path: Path) -> str:
+    """Per row, the deployment's command distribution (mean over seeds), saved to ``path``; its file name."""
     fig, axes = plt.subplots(1, len(rows), figsize=(2.6 * len(rows) + 1, 2.6), squeeze=False)
     for ax, row in zip(axes[0], rows):
         rs = [results.get(t.name) for t in ts if (t.row, t.protocol) == row]
@@ -420,10 +432,9 @@ def _figures(study: str, ts: list[Trial], results: dict[str, dict], out: Path) -
         ax.legend(fontsize=6)
     axes[0, 0].set_ylabel("fraction of deployment steps", fontsize=8)
     fig.tight_layout()
-    hist = out / f"{study}_commands.png"
-    fig.savefig(hist, dpi=100)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
-    return [curves.name, hist.name]
+    return path.name
 
 
 def _phase_of(r: dict):
@@ -554,6 +565,24 @@ def report(all_trials: list[Trial], results: dict[str, dict], out: Path, argv: l
     return path
 
 
+def carried_trials(out: Path, running: set[str], quick: bool) -> tuple[list[Trial], dict[str, dict]]:
+    """The finished trials of the studies not in ``running``, from OUT/trials.json (metrics and deployments; the
+    curves stay in the trial directories): a study rerun alone keeps the rest of the results page."""
+    path = out / "trials.json"
+    if not path.exists():
+        return [], {}
+    recs = [r for r in json.loads(path.read_text()).values() if r["study"] not in running and r.get("ok")]
+    ts, res = [], {}
+    for study in [s for s in STUDIES if any(r["study"] == s for r in recs)]:
+        mine = {(r["row"], r["protocol"], r["seed"]): r for r in recs if r["study"] == study}
+        for t in trials(study, sorted({k[2] for k in mine}), quick, out):     # the study's own row order
+            r = mine.get((t.row, t.protocol, t.seed))
+            if r is not None:             # a row the study no longer has is dropped
+                ts.append(t)
+                res[t.name] = {k: v for k, v in r.items() if k not in ("study", "row", "protocol", "seed", "args")}
+    return ts, res
+
+
 def _log_invocation(out: Path, argv: list[str], use_ray: bool, workers: int, n: int, todo: list[Trial],
                     wall_s: float, interrupted: bool = False) -> None:
     """Append this invocation (trials it had to run, trials it finished, wall time) to OUT/invocations.jsonl."""
@@ -620,8 +649,10 @@ def main(argv: list[str] | None = None) -> int:
     _log_invocation(out, argv, use_ray, args.workers, len(ts), todo, time.time() - t0,
                     interrupted=not all(r["ok"] for r in res))
     by_name = {r["trial"]: r for r in res}
+    kept, kept_res = carried_trials(out, {t.study for t in ts}, args.quick)
     docs = args.docs if args.docs is not None else (DOCS if args.out == DEFAULT_OUT else "none")
-    path = report(ts, by_name, out, argv, args.quick, None if docs == "none" else Path(docs))
+    order = sorted(kept + ts, key=lambda t: STUDIES.index(t.study))
+    path = report(order, {**kept_res, **by_name}, out, argv, args.quick, None if docs == "none" else Path(docs))
     failed = [r["trial"] for r in res if not r["ok"]]
     print(f"{len(res) - len(failed)}/{len(res)} trials finished in {time.time() - t0:.0f} s; wrote {path}"
           + (f"; failed: {', '.join(failed)} (see their .log files)" if failed else ""), flush=True)

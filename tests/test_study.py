@@ -47,6 +47,17 @@ def test_quick_study_runs_reports_and_skips_finished_trials(tmp_path):
     assert len(inv) == 2 and inv[1]["trials_todo"] == 0 and not inv[1]["interrupted"]
     # the time of the run that trained them
     assert "finished 3 (of 3 to run) of 3 trials" in (out / "results.md").read_text()
+    # another study run alone keeps this one on the page, from trials.json, its curves figure untouched
+    before, fig = json.loads((out / "trials.json").read_text()), (out / "fully_actuated_curves.png").stat().st_mtime
+    other = study("sensitivity", "--quick", "--seeds", "0", "--limit", "1", "--out", str(out), "--no-ray")
+    assert other.returncode == 0, other.stdout[-2000:] + other.stderr[-2000:]
+    md2 = (out / "results.md").read_text()
+    assert md2.index("## sensitivity") < md2.index("## fully_actuated")
+    assert md2.split("## fully_actuated")[1].split("\n## ")[0] == md.split("## fully_actuated")[1].split("\n## ")[0]
+    after = json.loads((out / "trials.json").read_text())
+    assert {k: v for k, v in after.items() if k.startswith("fully_actuated/")} == \
+        {f"fully_actuated/{k}": v for k, v in before.items()}
+    assert (out / "fully_actuated_curves.png").stat().st_mtime == fig
 
 
 def test_unknown_study_is_a_clear_error():
