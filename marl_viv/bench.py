@@ -212,15 +212,20 @@ def main_transfer(args) -> int:
     from marl_viv import bench_transfer as bt
 
     rigs, seeds = transfer_rigs(args.rig), parse_seeds(args.seeds)
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    bad = [v for v in variants if v not in bt.VARIANTS]
+    if bad or not variants:
+        raise ConfigError(f"--variants {args.variants!r}: name one or more of {', '.join(bt.VARIANTS)}, comma-"
+                          f"separated (e.g. --variants nominal,identified).")
     for key, v, lo, hi in (("--time-scale", args.time_scale, 1.0, 20.0), ("--target", args.target, 0.0, 1.0),
                            ("--episodes", args.episodes, 1, 1000), ("--scratch-episodes", args.scratch_episodes,
                                                                     1, 1000)):
-        if not lo <= v <= hi:
+        if v is not None and not lo <= v <= hi:
             raise ConfigError(f"{key} {v}: give a value from {lo} to {hi}.")
     cpu_threads()
     out = _out_dir(args, "transfer")
     res = bt.run(rigs, seeds, out, args.time_scale, args.target, args.episodes, args.scratch_episodes,
-                 log=(lambda *a: None) if args.json else print)
+                 log=(lambda *a: None) if args.json else print, task=args.task, variants=variants)
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
@@ -266,7 +271,15 @@ def parser() -> argparse.ArgumentParser:
                     help="comma-separated emulator rigs of rigs/ (default: the three shipped twins)")
     xp.add_argument("--seeds", default="0,1,2", help="comma-separated seeds")
     xp.add_argument("--time-scale", type=float, default=5.0, help="the emulator's time scale (default 5)")
-    xp.add_argument("--target", type=float, default=0.9, help="Delta on both cylinders that ends the rig stage")
+    xp.add_argument("--task", choices=("fully_actuated", "underactuated"), default="fully_actuated",
+                    help="fully_actuated (inline, both motors, 0.5 / 0.5) or underactuated (the main job's task: "
+                         "staggered, upstream motor, 0.2 / 0.8, pre-trained by --curriculum staggered_2stage)")
+    xp.add_argument("--target", type=float, default=None,
+                    help="what ends the rig stage: Delta on both cylinders (fully_actuated, default 0.9), or the "
+                         "score 0.2 Delta_u + 0.8 Delta_d (underactuated, default 0.889: 0.95 x the best "
+                         "classical law)")
+    xp.add_argument("--variants", default=",".join(("scratch", "nominal", "randomised", "identified")),
+                    help="comma-separated ways into the rig (default all four)")
     xp.add_argument("--episodes", type=int, default=10, help="rig episodes allowed after pre-training")
     xp.add_argument("--scratch-episodes", type=int, default=30, help="rig episodes allowed from scratch")
     xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")

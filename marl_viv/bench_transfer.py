@@ -1,6 +1,8 @@
 """``python -m marl_viv.bench transfer --rig NAME``: what pre-training on a model saves in rig episodes.
 
-The fully actuated task (inline, both motors, equal weights), on rigs that are device emulators at a time scale (a
+The fully actuated task (inline, both motors, equal weights; ``--task underactuated``: the main job's task,
+staggered, the upstream motor alone, weights 0.2 / 0.8, its rig stage ended by the score ``0.2 Delta_u + 0.8
+Delta_d`` and pre-trained by ``--curriculum staggered_2stage``), on rigs that are device emulators at a time scale (a
 twin, ``rigs/twin_*.yaml``). Per rig and seed, four ways into the rig, each ending in the same rig stage, a
 curriculum run of ``python -m marl_viv.train`` (one env that is never reset, one PPO update per 256-step episode,
 every update inside the rig's hold), which ends at the first training episode with Delta >= ``--target`` on both
@@ -37,6 +39,18 @@ from pathlib import Path
 VARIANTS = ("scratch", "nominal", "randomised", "identified")
 FINE_TUNE_STD = 0.1     # a pre-trained policy is refined on the rig, not explored again (train.std_cap_end)
 PRETRAIN = {"reward.w_u": 0.5, "reward.w_d": 0.5}
+# --task: the rig stage's base config, its overrides (the pre-training's reward and exploration), the advance
+# metric and its default target, and the pre-training (None: the one-stage run of _curriculum; a curriculum name:
+# that curriculum as shipped). The underactuated target is 0.95 x the best classical law's score on the nominal
+# surrogate (93.6, python -m marl_viv.baseline --config staggered_2stage), the underactuated benchmark's pass mark.
+TASKS = {
+    "fully_actuated": {"base": "fully_actuated", "overrides": PRETRAIN, "metric": "delta_min", "target": 0.9,
+                       "pretrain": None},
+    "underactuated": {"base": "underactuated_staggered",
+                      "overrides": {"reward.w_u": 0.2, "reward.w_d": 0.8, "reward.w_rate": 0.05,
+                                    "train.noise_tau_s": 1.0, "train.squash_mean": True},
+                      "metric": "score", "target": 0.889, "pretrain": "staggered_2stage"},
+}
 
 
 def _cmd(args: list[str], log: Path) -> float:
@@ -50,19 +64,21 @@ def _cmd(args: list[str], log: Path) -> float:
     return time.time() - t0
 
 
-def _curriculum(path: Path, rig: str | None, reset: str, target: float, episodes: int, fine_tune: bool) -> Path:
-    """A one-stage curriculum file: the pre-training on the surrogate (rig None) or the rig stage (``fine_tune``:
-    warm-started, its exploration capped at FINE_TUNE_STD)."""
+def _curriculum(path: Path, rig: str | None, reset: str, target: float, episodes: int, fine_tune: bool,
+                task: str = "fully_actuated") -> Path:
+    """A one-stage curriculum file: the fully actuated pre-training on the surrogate (rig None) or the rig stage of
+    ``task`` (``fine_tune``: warm-started, its exploration capped at FINE_TUNE_STD)."""
+    spec = TASKS[task]
     if rig is None:
         stage = {"name": "pretrain", "overrides": {**PRETRAIN, "env.reset_plant": reset},
                  "advance": {"metric": "delta_downstream", "threshold": 0.9, "patience": 5, "max_episodes": 100}}
     else:
         cap = {"train.init_std": FINE_TUNE_STD, "train.std_cap_end": FINE_TUNE_STD} if fine_tune else {}
-        stage = {"name": "rig", "rig": rig, "overrides": {**PRETRAIN, "train.num_steps_per_env": 256, **cap},
-                 "advance": {"metric": "delta_min", "threshold": target, "patience": 1, "max_episodes": episodes}}
+        stage = {"name": "rig", "rig": rig, "overrides": {**spec["overrides"], "train.num_steps_per_env": 256, **cap},
+                 "advance": {"metric": spec["metric"], "threshold": target, "patience": 1, "max_episodes": episodes}}
     import yaml
 
-    path.write_text(yaml.safe_dump({"description": "bench transfer", "base": "fully_actuated", "algo": "ppo",
+    path.write_text(yaml.safe_dump({"description": "bench transfer", "base": spec["base"], "algo": "ppo",
                                     "stages": [stage]}, sort_keys=False))
     return path
 
@@ -75,15 +91,22 @@ def _done(run: Path) -> dict | None:
     return s if not s.get("interrupted") and s.get("exit_code", 0) == 0 and s.get("stage_ends") else None
 
 
-def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: str) -> dict:
-    """The surrogate run a variant warm-starts from (reused when finished): its newest checkpoint and cost."""
+def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: str,
+             task: str = "fully_actuated") -> dict:
+    """The surrogate run a variant warm-starts from (reused when finished): its newest checkpoint and cost. The
+    underactuated task pre-trains with the main job's curriculum (``randomised``: every episode from a randomised
+    developed state, ``env.reset_plant=randomised`` on every stage)."""
     run = out / f"pretrain-{tag}-s{seed}"
     if _done(run) is None:
         shutil.rmtree(run, ignore_errors=True)
         reset = "randomised" if variant == "randomised" else "never"
-        cur = _curriculum(out / f"pretrain-{variant}.yaml", None, reset, 0.9, 0, False)
-        extra = ["--plant", str(plant_file)] if plant_file is not None else []
-        _cmd(["marl_viv.train", "--curriculum", str(cur), "--seed", str(seed), "--run-dir", str(run), "--no-eval",
+        shipped = TASKS[task]["pretrain"]
+        if shipped is None:
+            cur, extra = str(_curriculum(out / f"pretrain-{variant}.yaml", None, reset, 0.9, 0, False)), []
+        else:
+            cur, extra = shipped, ([f"env.reset_plant={reset}"] if variant == "randomised" else [])
+        extra += ["--plant", str(plant_file)] if plant_file is not None else []
+        _cmd(["marl_viv.train", "--curriculum", cur, "--seed", str(seed), "--run-dir", str(run), "--no-eval",
               *extra], out / f"pretrain-{tag}-s{seed}.log")
     s = _done(run)
     from marl_viv.run_dir import latest_checkpoint
@@ -120,45 +143,49 @@ def deploy(out: Path, run: Path, rig: str, scale: float, name: str) -> dict:
 
 
 def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale: float, target: float,
-           episodes: int) -> dict:
+           episodes: int, task: str = "fully_actuated") -> dict:
     """The rig stage of one variant, then the deterministic deployment of its policy on the rig."""
     run = out / f"{rig}-s{seed}-{variant}"
     if _done(run) is None:
         shutil.rmtree(run, ignore_errors=True)
         shutil.rmtree(out / f"deploy-{run.name}", ignore_errors=True)
-        cur = _curriculum(out / f"rig-{rig}-{variant}.yaml", rig, "never", target, episodes, init is not None)
+        cur = _curriculum(out / f"rig-{rig}-{variant}.yaml", rig, "never", target, episodes, init is not None, task)
         extra = ["--init", init] if init else []
         _cmd(["marl_viv.train", "--curriculum", str(cur), "--seed", str(seed), "--run-dir", str(run),
               f"rig.time_scale={scale}", *extra], out / f"{rig}-s{seed}-{variant}.log")
     s, ev = _done(run), deploy(out, run, rig, scale, f"deploy-{run.name}")
     end = s["stage_ends"][-1]
     rig_sum = json.loads((run / "run_summary.json").read_text())
-    reached = end["reason"].startswith("delta_min")
+    reached = end["reason"].startswith(TASKS[task]["metric"])
     return {"rig_episodes": int(end["episodes_per_env"]), "reached": reached,
+            "train_score": s["last_log"].get("VIV/score"),
             "train_delta_u": s["last_log"].get("VIV/delta_upstream"),
             "train_delta_d": s["last_log"].get("VIV/delta_downstream"),
             "deployed_delta_u": ev["delta_u"], "deployed_delta_d": ev["delta_d"],
             "aborts": rig_sum.get("aborts", {}), "rig_wall_s": s["wall_s"]}
 
 
-def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float = 0.9,
-        episodes: int = 10, scratch_episodes: int = 30, log=print) -> dict:
-    """Every rig, seed and variant (see the module docstring); returns the bench's JSON."""
+def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float | None = None,
+        episodes: int = 10, scratch_episodes: int = 30, log=print, task: str = "fully_actuated",
+        variants=VARIANTS) -> dict:
+    """Every rig, seed and variant (see the module docstring) of ``task``; returns the bench's JSON."""
+    target = TASKS[task]["target"] if target is None else target
     out.mkdir(parents=True, exist_ok=True)
-    fits = {rig: identify_rig(out, rig, scale) for rig in rigs}
+    fits = {rig: identify_rig(out, rig, scale) for rig in rigs} if "identified" in variants else {}
     rows = []
     for seed in seeds:             # seed by seed: an interrupted bench has every rig of its first seeds
         for rig in rigs:
-            for variant in VARIANTS:
+            for variant in [v for v in VARIANTS if v in variants]:
                 pre, zero = None, {}
                 if variant != "scratch":
                     tag = f"identified-{rig}" if variant == "identified" else variant
-                    pre = pretrain(out, variant, seed, fits[rig][0] if variant == "identified" else None, tag)
+                    pre = pretrain(out, variant, seed, fits[rig][0] if variant == "identified" else None, tag,
+                                   task)
                     ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{rig}-s{seed}-{variant}")
                     zero = {"zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"]}
                 row = {"rig": rig, "seed": seed, "variant": variant, **zero,
                        **on_rig(out, rig, seed, variant, pre and pre["checkpoint"], scale, target,
-                                scratch_episodes if variant == "scratch" else episodes),
+                                scratch_episodes if variant == "scratch" else episodes, task),
                        "pretrain_env_steps": pre and pre["env_steps"]}
                 rows.append(row)
                 (out / "partial.json").write_text(json.dumps(rows, indent=1))     # what an interrupted bench has
@@ -168,7 +195,8 @@ def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target
                     f"({'reached' if row['reached'] else 'not reached'}); deployed after them "
                     f"{100 * row['deployed_delta_u']:.1f} / {100 * row['deployed_delta_d']:.1f} %")
     return {"results": rows, "identified": {rig: _fit_table(rep) for rig, (_, rep) in fits.items()},
-            "summary": _summary(rows, rigs, episodes, target), "target": target, "time_scale": scale}
+            "summary": _summary(rows, rigs, episodes, target, task, variants), "task": task,
+            "metric": TASKS[task]["metric"], "target": target, "time_scale": scale}
 
 
 def _fit_table(rep: dict) -> dict:
@@ -177,7 +205,17 @@ def _fit_table(rep: dict) -> dict:
             for k, v in rep["values"].items()} | {"response_error": rep.get("response_error")}
 
 
-def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float) -> dict:
+def at_target(delta_u: float, delta_d: float, task: str, target: float) -> bool:
+    """Whether a deployment reaches ``task``'s target: Delta >= target on both cylinders (fully actuated), or the
+    score 0.2 Delta_u + 0.8 Delta_d >= target (underactuated)."""
+    if TASKS[task]["metric"] == "score":
+        w = TASKS[task]["overrides"]
+        return w["reward.w_u"] * delta_u + w["reward.w_d"] * delta_d >= target
+    return min(delta_u, delta_d) >= target
+
+
+def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float, task: str = "fully_actuated",
+             variants=VARIANTS) -> dict:
     """Per rig and variant: the seeds that reached the target and the median rig episodes (unreached count as
     their budget); and whether identified pre-training reached it on every seed within ``episodes`` and needed no
     more episodes than nominal pre-training."""
@@ -186,12 +224,15 @@ def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float) ->
     out = {}
     for rig in rigs:
         per = {}
-        for v in VARIANTS:
+        for v in [v for v in VARIANTS if v in variants]:
             rs = [r for r in rows if r["rig"] == rig and r["variant"] == v]
             per[v] = {"reached": sum(r["reached"] for r in rs), "seeds": len(rs),
                       "median_rig_episodes": statistics.median(r["rig_episodes"] for r in rs) if rs else None,
-                      "zero_shot_at_target": sum(min(r.get("zero_shot_delta_u", 0), r.get("zero_shot_delta_d", 0))
-                                                 >= target for r in rs)}
+                      "zero_shot_at_target": sum(at_target(r.get("zero_shot_delta_u", 0), r.get("zero_shot_delta_d", 0),
+                                                           task, target) for r in rs)}
+        if "identified" not in per or "nominal" not in per:
+            out[rig] = per
+            continue
         ide, nom = per["identified"], per["nominal"]
         per["identified_within_budget"] = ide["reached"] == ide["seeds"] and ide["median_rig_episodes"] <= episodes
         per["identified_beats_nominal"] = (ide["median_rig_episodes"] or 0) < (nom["median_rig_episodes"] or 0)

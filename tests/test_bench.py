@@ -73,6 +73,8 @@ def test_bench_train_reports_both_algorithms_and_the_speedup_per_seed():
     (["transfer", "--rig", "example_serial"], "is a physical port: bench transfer runs emulated rigs only"),
     (["transfer", "--rig", "twin_stif"], "Did you mean 'twin_stiff'"),
     (["transfer", "--time-scale", "50"], "--time-scale 50.0: give a value from 1.0 to 20.0"),
+    (["transfer", "--task", "inline"], "--task: invalid choice: 'inline'"),
+    (["transfer", "--variants", "nominal,identfied"], "--variants 'nominal,identfied': name one or more of"),
 ])
 def test_bench_bad_arguments_are_one_paragraph_errors(args, needle):
     res = _bench(*args, timeout=120)
@@ -117,8 +119,31 @@ def test_bench_transfer_summary_counts_seeds_and_compares_identified_with_nomina
             row(0, "nominal", 10, False, (0.95, 0.85)), row(1, "nominal", 4, True, (0.91, 0.93)),
             row(0, "randomised", 2, True, (0.5, 0.6)), row(1, "randomised", 3, True, (0.9, 0.9)),
             row(0, "identified", 1, True, (0.96, 0.95)), row(1, "identified", 2, True, (0.97, 0.92))]
+    part = _summary(rows[2:4], ["twin_stiff"], 10, 0.9, variants=("nominal",))["twin_stiff"]
+    assert set(part) == {"nominal"} and part["nominal"]["reached"] == 1       # no identified: nothing to compare
     s = _summary(rows, ["twin_stiff"], episodes=10, target=0.9)["twin_stiff"]
     assert s["scratch"] == {"reached": 0, "seeds": 2, "median_rig_episodes": 30, "zero_shot_at_target": 0}
     assert s["nominal"] == {"reached": 1, "seeds": 2, "median_rig_episodes": 7, "zero_shot_at_target": 1}
     assert s["identified"]["zero_shot_at_target"] == 2 and s["randomised"]["zero_shot_at_target"] == 1
     assert s["identified_within_budget"] and s["identified_beats_nominal"]
+
+
+def test_bench_transfer_underactuated_rig_stage_is_the_main_jobs_task(tmp_path):
+    """--task underactuated: the rig stage trains the main job's task with its actor and reward (so its checkpoint
+    warm-starts it), one env, exploration capped, ended by the score; at_target scores deployments the same way."""
+    from marl_viv import curriculum
+    from marl_viv.bench_transfer import _curriculum, at_target
+
+    path = _curriculum(tmp_path / "rig.yaml", "twin_stiff", "never", 0.889, 10, True, "underactuated")
+    cur = curriculum.load(str(path))
+    (cfg,) = curriculum.stage_configs(cur, "ppo")
+    main = curriculum.stage_configs(curriculum.load("staggered_2stage"), "ppo")[-1]
+    adv = cur.stages[0].advance
+    assert cur.stages[0].rig == "twin_stiff" and (adv.metric, adv.threshold, adv.max_episodes) == ("score", 0.889, 10)
+    for part, key in (("env", "arrangement"), ("env", "actuation"), ("reward", "w_u"), ("reward", "w_d"),
+                      ("reward", "w_rate"), ("train", "noise_tau_s"), ("train", "squash_mean"), ("obs", "history"),
+                      ("train", "hidden"), ("train", "activation")):
+        assert getattr(getattr(cfg, part), key) == getattr(getattr(main, part), key), (part, key)
+    assert (cfg.env.num_envs, cfg.train.init_std, cfg.train.std_cap_end) == (1, 0.1, 0.1)
+    assert at_target(0.70, 0.94, "underactuated", 0.889) and not at_target(0.50, 0.92, "underactuated", 0.889)
+    assert at_target(0.95, 0.91, "fully_actuated", 0.9) and not at_target(0.95, 0.85, "fully_actuated", 0.9)
