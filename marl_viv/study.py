@@ -87,6 +87,11 @@ def trials(study: str, seeds: list[int], quick: bool, out: Path) -> list[Trial]:
             for algo, proto in (("sb3_ppo", "paper"), ("ppo", "fast")):
                 rows.append((f"{weights} {algo}", proto, ["--config", f"underactuated_inline_{weights}", "--algo",
                                                           algo, *_budget(algo, quick)], refs[weights]))
+        # the shipped recipe for the asymmetric case (curricula/inline_asym.yaml), as the underactuated bench runs it
+        cur = "inline_asym" if not quick else str(_quick_curriculum(out, "inline_asym"))
+        rows.append(("asym recipe ppo", "fast", ["--curriculum", cur, *(["env.num_envs=8", "train.num_steps_per_env=16",
+                                                                          "train.eval_steps=20"] if quick else [])],
+                     refs["asym"]))
     elif study == "staggered":
         for algo, proto in (("sb3_ppo", "paper"), ("ppo", "fast")):
             rows.append((f"direct {algo}", proto, ["--config", "underactuated_staggered", "--algo", algo,
@@ -109,12 +114,12 @@ def trials(study: str, seeds: list[int], quick: bool, out: Path) -> list[Trial]:
     return [Trial(study, row, proto, args, seed, ref) for row, proto, args, ref in rows for seed in seeds]
 
 
-def _quick_curriculum(out: Path) -> Path:
-    """staggered_2stage with one episode per env and stage (for --quick)."""
+def _quick_curriculum(out: Path, name: str = "staggered_2stage") -> Path:
+    """A shipped curriculum with one episode per env and stage (for --quick)."""
     from marl_viv.curriculum import source_path
 
-    text = source_path("staggered_2stage").read_text().replace("advance: {episodes: 200}", "advance: {episodes: 1}")
-    path = Path(out) / "staggered_2stage_quick.yaml"
+    text = re.sub(r"advance: \{episodes: \d+\}", "advance: {episodes: 1}", source_path(name).read_text())
+    path = Path(out) / f"{name}_quick.yaml"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
     return path
