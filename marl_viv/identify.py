@@ -8,7 +8,8 @@ log on statistics that survive phase drift. For every segment these are:
 - the RMS of Y/D of each cylinder over the segment's second half;
 - the RMS of each motor's rpm;
 - the dominant frequency of each cylinder's Y/D;
-- for the steps, the driven motor's rpm 0.1, 0.2 and 0.3 s after the step, which measures its lag.
+- for the steps, the mean Y/D of each cylinder from 1 s into the step to its end (the offset that a constant
+  rotation gives), and the driven motor's rpm 0.1, 0.2 and 0.3 s after the step, which measures its lag.
 
 Two properties of a real loop are modelled, because they bias a naive fit:
 
@@ -32,8 +33,12 @@ Next to it, FILE.json holds:
   the fit, that doubles the loss;
 - the true values, when the probe ran on the emulator.
 
-The fitted parameters and their ranges are ``RANGES``: both natural frequencies and damping ratios, and the motor
-lag, top speeds and deadband. The flow speed and the fluid model's constants stay nominal.
+The fitted parameters and their ranges are ``RANGES``: both natural frequencies and damping ratios, the motor lag,
+top speeds and deadband, and how strongly the rate of rotation forces the wake (``rotation_forcing_cr``). Without
+the last, a rig whose rotation forcing differs (``twin_flow``: +20 %) had it absorbed into the damping: zeta_up came
+out 28 % high on two probes of it, and 5 and 15 % with it fitted. The flow speed (hold the channel's measured one)
+and the other fluid constants stay nominal; the Magnus slope ``magnus_k`` was tried as well and is not determined
+by the probe (a 40 % change does not double the loss).
 """
 
 from __future__ import annotations
@@ -54,7 +59,7 @@ from marl_viv.errors import ConfigError
 # absolute bounds (uniform) where the nominal value is 0
 RANGES = {"fn_up_hz": (1 / 1.5, 1.5), "fn_down_hz": (1 / 1.5, 1.5), "zeta_up": (1 / 2, 2), "zeta_down": (1 / 2, 2),
           "motor_tau_s": (1 / 2, 2), "motor_max_rpm_up": (1 / 1.5, 1.5), "motor_max_rpm_down": (1 / 1.5, 1.5),
-          "motor_deadband": ("abs", 0.0, 0.15)}
+          "motor_deadband": ("abs", 0.0, 0.15), "rotation_forcing_cr": (1 / 1.5, 1.5)}
 PARAMS = tuple(RANGES)
 STEPS_PROFILE = (0.02, 0.05, 0.1, 0.2, 0.4)
 RPM_SCALE = 600.0
@@ -148,6 +153,7 @@ def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
         out.append(rr.pow(2).mean(1).sqrt() / RPM_SCALE)
         out.append(peak_frequency(yy, dt))
         if seg["kind"] == "step":
+            out.append(yy[:, min(10, n // 4):n // 2].mean(1))  # the offset under constant rotation, after 1 s
             r = rr[:, 0:3, seg["motor"]]                      # 0.1 to 0.3 s after the step: the lag
             if tau is not None and any(seg.get("delay_s", ())):
                 # where the motor settles: the end of the step's on half (the probe's step turns off half-way)
@@ -159,10 +165,11 @@ def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
 
 
 def statistic_groups(segments: list) -> list[str]:
-    """The group of each column of :func:`statistics`: y_rms, rpm_rms, frequency or step_rpm."""
+    """The group of each column of :func:`statistics`: y_rms, rpm_rms, frequency, step_y_mean or step_rpm."""
     out = []
     for seg in segments:
-        out += ["y_rms"] * 2 + ["rpm_rms"] * 2 + ["frequency"] * 2 + (["step_rpm"] * 3 if seg["kind"] == "step" else [])
+        out += ["y_rms"] * 2 + ["rpm_rms"] * 2 + ["frequency"] * 2
+        out += ["step_y_mean"] * 2 + ["step_rpm"] * 3 if seg["kind"] == "step" else []
     return out
 
 
@@ -261,19 +268,64 @@ def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, pop
             "evaluations": generations * popsize}
 
 
-def response_error(f: Fit, values: np.ndarray, true_plant: PlantCfg, starts: int = SPREAD_STARTS) -> dict:
+RESPONSE_WINDOWS, RESPONSE_STARTS = 8, 25     # the expected response: 8 stretches of developed flow, 25 starts each
+
+
+def _expected(values: np.ndarray, log: ProbeLog, plant: PlantCfg, first_window: int, seed: int) -> torch.Tensor:
+    """The expected statistics of the probe on ``plant`` with PARAMS set to ``values`` (len(PARAMS),): the mean over
+    RESPONSE_WINDOWS stretches of developed flow (warm-ups of warmup_s + 60 s k, k from ``first_window``), each
+    sampled by RESPONSE_STARTS starts over its 60 s. Shape (F,).
+
+    One stretch is not enough: a bank's starts come from one minute of one trajectory, and the downstream amplitude
+    of a driven segment varies by 30 to 50 % from start to start, so 16 starts of one bank differ from 16 starts of
+    another by up to 25 % on the true plant itself."""
+    acc = []
+    for w in range(first_window, first_window + RESPONSE_WINDOWS):
+        p = dataclasses.replace(plant, bank_extra_s=START_SPAN_S, bank_snapshots=RESPONSE_STARTS,
+                                warmup_s=plant.warmup_s + START_SPAN_S * w)
+        acc.append(start_statistics(values[None], log, p, RESPONSE_STARTS, seed + w).mean(1)[0])
+    return torch.stack(acc).mean(0)
+
+
+def segment_label(seg: dict) -> str:
+    """A probe segment's name: ``uncontrolled``, ``step up 0.5``, ``sine down 0.25 @ 1.35 Hz``."""
+    if seg["kind"] == "uncontrolled":
+        return "uncontrolled"
+    motor = ("up", "down")[seg["motor"]]
+    return f"step {motor} {seg['amp']:g}" if seg["kind"] == "step" else \
+        f"sine {motor} {seg['amp']:g} @ {seg['freq_hz']:g} Hz"
+
+
+def response_error(f: Fit, values: np.ndarray, true_plant: PlantCfg, tolerance: float = 0.1) -> dict:
     """How far the fitted plant's open-loop responses to the probe are from the true plant's (an emulator's, all
-    of its parameters, the unfitted ones included): the relative difference of the expected amplitude of every
-    segment (each cylinder's Y/D RMS, each driven motor's rpm RMS), both simulated from ``starts`` developed starts.
-    Returns the largest and the mean."""
-    fitted = f.stats(values[None], starts, f.seed + 2000).mean(1)[0]
+    of its parameters, the unfitted ones included): the relative difference of the expected amplitude (:func:
+    `_expected`) of every segment's Y/D RMS of each cylinder and rpm RMS of each driven motor (those above 0.02).
+
+    Returns the largest and the mean difference, the count above ``tolerance`` and each amplitude
+    (``per_segment``). ``floor_max`` / ``floor_mean``: the same comparison of the true plant with itself over other
+    stretches of flow, the estimate's own noise.
+    """
     true = dataclasses.replace(true_plant, bank_extra_s=START_SPAN_S)
-    truth = start_statistics(np.array([[getattr(true, k) for k in PARAMS]]), f.log, true, starts,
-                             f.seed + 2000).mean(1)[0]
+    true_values = np.array([getattr(true, k) for k in PARAMS])
+    fitted = _expected(values, f.log, f.base, 0, f.seed + 2000)
+    truth = _expected(true_values, f.log, true, 0, f.seed + 2000)
+    again = _expected(true_values, f.log, true, RESPONSE_WINDOWS, f.seed + 3000)
+    names = []
+    for seg in f.log.segments:
+        lab = segment_label(seg)
+        names += [(lab, "y_up"), (lab, "y_down"), (lab, "rpm_up"), (lab, "rpm_down"), (lab, "f_up"), (lab, "f_down")]
+        names += [(lab, "y_mean_up"), (lab, "y_mean_down")] + [(lab, "step")] * 3 if seg["kind"] == "step" else []
     groups = statistic_groups(f.log.segments)
     keep = torch.tensor([g in ("y_rms", "rpm_rms") for g in groups]) & (truth.abs() > 0.02)
-    rel = ((fitted - truth).abs() / truth.abs())[keep]
-    return {"max": float(rel.max()), "mean": float(rel.mean()), "statistics": int(keep.sum())}
+    rel = (fitted - truth).abs() / truth.abs()
+    floor = ((again - truth).abs() / truth.abs())[keep]
+    scale = torch.tensor([RPM_SCALE if g == "rpm_rms" else 1.0 for g in groups], dtype=truth.dtype)
+    per = [{"segment": names[i][0], "amplitude": names[i][1], "fitted": round(float(fitted[i] * scale[i]), 5),
+            "true": round(float(truth[i] * scale[i]), 5), "rel": round(float(rel[i]), 4)}
+           for i in keep.nonzero().flatten().tolist()]
+    return {"max": float(rel[keep].max()), "mean": float(rel[keep].mean()), "statistics": int(keep.sum()),
+            "above_tolerance": int((rel[keep] > tolerance).sum()), "tolerance": tolerance,
+            "floor_max": float(floor.max()), "floor_mean": float(floor.mean()), "per_segment": per}
 
 
 def determination(f: Fit, best: np.ndarray) -> dict:
@@ -346,8 +398,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{k:20s} {v:10.5g}  " + ("not determined (±40 %)" if det is None else f"±{det:.0%}") + true)
     if truth:
         e = report["response_error"]
+        worst = max(e["per_segment"], key=lambda r: r["rel"])
         print(f"open-loop responses against the true plant's: {100 * e['mean']:.1f} % mean, {100 * e['max']:.1f} % "
-              f"largest difference over {e['statistics']} amplitudes")
+              f"largest difference ({worst['segment']}, {worst['amplitude']}) over {e['statistics']} expected "
+              f"amplitudes, {e['above_tolerance']} above {100 * e['tolerance']:.0f} %; the true plant against "
+              f"itself over other stretches of flow: {100 * e['floor_mean']:.1f} % mean, {100 * e['floor_max']:.1f} "
+              f"% largest")
     print(f"loss {res['loss']:.3g}; wrote {out} and {out.name}.json")
     return 0
 

@@ -59,7 +59,7 @@ def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     assert abs(rel["fn_up_hz"]) < 0.03 and abs(rel["fn_down_hz"]) < 0.03, rel
     assert all(abs(rel[k]) < 0.25 for k in ("zeta_up", "zeta_down", "motor_tau_s")), rel
     assert res["evaluations"] == 120 * 32 and set(res["determined"]) == set(PARAMS)
-    assert set(res["residuals"]) == {"all", "y_rms", "rpm_rms", "frequency", "step_rpm"}
+    assert set(res["residuals"]) == {"all", "y_rms", "rpm_rms", "frequency", "step_y_mean", "step_rpm"}
     assert res["residuals"]["all"] ** 2 == pytest.approx(res["loss"], rel=1e-6)    # the reported loss, recomputed
 
 
@@ -92,3 +92,21 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
                          text=True, timeout=120)
     assert res.returncode == 2 and "a plant-override file has one section" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+@pytest.mark.timeout(300)
+def test_the_response_error_compares_expected_amplitudes_over_independent_stretches_of_flow():
+    # a 3 % error in the upstream natural frequency against the true plant: visible above the estimate's own noise
+    from marl_viv.identify import Fit, response_error
+
+    torch.set_num_threads(1)
+    true = {k: getattr(PlantCfg(), k) for k in PARAMS}
+    log = _synthetic(true, seed=3)
+    f = Fit(log, PlantCfg(), seed=0, starts=1)
+    wrong = np.array([true[k] * (1.03 if k == "fn_up_hz" else 1.0) for k in PARAMS])
+    e = response_error(f, wrong, PlantCfg())
+    rel = [r["rel"] for r in e["per_segment"]]
+    assert len(rel) == e["statistics"] > 20 and max(rel) == pytest.approx(e["max"], abs=1e-4)
+    assert e["above_tolerance"] == sum(r > 0.1 for r in rel) >= 1 and e["max"] > 0.1
+    assert e["floor_max"] < 0.05 < e["max"], e          # the true plant against itself over other stretches
+    assert {r["segment"] for r in e["per_segment"]} >= {"uncontrolled", "step up 0.5", "sine down 0.25 @ 1.35 Hz"}
