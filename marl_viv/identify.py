@@ -9,7 +9,10 @@ log on statistics that survive phase drift. For every segment these are:
 - the RMS of each motor's rpm;
 - the dominant frequency of each cylinder's Y/D;
 - for the steps, the mean Y/D of each cylinder from 1 s into the step to its end (the offset that a constant
-  rotation gives), and the driven motor's rpm 0.1, 0.2 and 0.3 s after the step, which measures its lag.
+  rotation gives), and the driven motor's rpm 0.1, 0.2 and 0.3 s after the step, which measures its lag;
+- for the still-water decay (the pump stopped; simulated with ``flow_on`` 0 from the segment's start), each
+  cylinder's damping ratio as a free-decay test reads it: the slope of log RMS over 5 windows from 10 s on, over
+  2 pi times the segment's dominant frequency, in per cent.
 
 Two properties of a real loop are modelled, because they bias a naive fit:
 
@@ -67,6 +70,7 @@ STARTS = 4                # developed starts averaged per candidate
 SPREAD_STARTS = 16        # starts that measure each statistic's spread
 START_SPAN_S = 60.0       # the starts sample the developed flow over this long (bank_extra_s)
 FLOOR_REL, FLOOR_ABS = 0.01, 0.002     # the least spread a statistic is given: 1 % of it plus 0.002
+DECAY_FLOOR_REL = 0.002                  # of a still-water decay's frequency and damping: 0.2 % of it
 
 
 @dataclasses.dataclass
@@ -138,6 +142,24 @@ def peak_frequency(x: torch.Tensor, dt: float) -> torch.Tensor:
     return (w * freqs[idx]).sum(1) / w.sum(1).clamp_min(1e-30)
 
 
+DECAY_SKIP_S, DECAY_WINDOWS = 10.0, 5      # the decay's first 10 s are skipped (the water comes to rest)
+
+
+def decay_damping(y: torch.Tensor, dt: float) -> torch.Tensor:
+    """The damping ratio [%] of free decays y (M, N, C) as a free-decay test reads it: the least-squares slope of
+    log RMS over DECAY_WINDOWS windows after the first DECAY_SKIP_S (a quarter of the record at most), over 2 pi
+    times the dominant frequency. Shape (M, C)."""
+    skip = min(int(round(DECAY_SKIP_S / dt)), y.shape[1] // 4)
+    x = y[:, skip:]
+    w = x.shape[1] // DECAY_WINDOWS
+    x = x[:, :w * DECAY_WINDOWS] - x.mean(1, keepdim=True)
+    rms = x.reshape(x.shape[0], DECAY_WINDOWS, w, -1).pow(2).mean(2).sqrt().clamp_min(1e-9)   # (M, K, C)
+    t = (torch.arange(DECAY_WINDOWS, dtype=y.dtype) + 0.5) * w * dt
+    t = (t - t.mean())[None, :, None]
+    slope = (t * rms.log()).sum(1) / t.pow(2).sum()
+    return -100.0 * slope / (2 * torch.pi * peak_frequency(x, dt))
+
+
 def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
                tau: torch.Tensor | None = None) -> torch.Tensor:
     """The fit's statistics of batched traces y, rpm (M, S, 2). Returns Shape (M, F).
@@ -152,6 +174,8 @@ def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
         out.append(yy[:, n // 2:].pow(2).mean(1).sqrt())
         out.append(rr.pow(2).mean(1).sqrt() / RPM_SCALE)
         out.append(peak_frequency(yy, dt))
+        if seg["kind"] == "decay":
+            out.append(decay_damping(yy, dt))
         if seg["kind"] == "step":
             out.append(yy[:, min(10, n // 4):n // 2].mean(1))  # the offset under constant rotation, after 1 s
             r = rr[:, 0:3, seg["motor"]]                      # 0.1 to 0.3 s after the step: the lag
@@ -165,10 +189,11 @@ def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
 
 
 def statistic_groups(segments: list) -> list[str]:
-    """The group of each column of :func:`statistics`: y_rms, rpm_rms, frequency, step_y_mean or step_rpm."""
+    """The group of each column of :func:`statistics`: y_rms, rpm_rms, frequency, decay, step_y_mean or step_rpm."""
     out = []
     for seg in segments:
-        out += ["y_rms"] * 2 + ["rpm_rms"] * 2 + ["frequency"] * 2
+        # the still-water frequencies belong to the decay: a free decay gives f_n far more precisely than a flow
+        out += ["y_rms"] * 2 + ["rpm_rms"] * 2 + (["decay"] * 4 if seg["kind"] == "decay" else ["frequency"] * 2)
         out += ["step_y_mean"] * 2 + ["step_rpm"] * 3 if seg["kind"] == "step" else []
     return out
 
@@ -188,7 +213,10 @@ def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0,
     # not of its place in the batch (the default stream seed + k would let CMA-ES select lucky noise)
     plant.reset(seed=(seed + torch.arange(starts, dtype=torch.int64)).repeat(m // starts))
     ys, rpms = [], []
-    for a in log.actions.to(plant.dtype):
+    still = {seg["start"] for seg in log.segments if seg["kind"] == "decay"}   # the pump stops: still water
+    for k, a in enumerate(log.actions.to(plant.dtype)):
+        if k in still:
+            plant.set_params(flow_on=0.0)
         out = plant.step(a[None].expand(m, 2))
         ys.append(out.y_over_d)
         rpms.append(out.rpm)
@@ -221,7 +249,9 @@ class Fit:
         # a candidate the mean of ``starts`` of them, so their difference has variance spread^2 (1 + 1 / starts)
         nominal = np.array([[getattr(base, k) for k in PARAMS]])
         self.spread = self.stats(nominal, SPREAD_STARTS, seed + 1000).std(1)[0]
-        floor = FLOOR_REL * self.target.abs() + FLOOR_ABS
+        decay = torch.tensor([g == "decay" for g in statistic_groups(log.segments)])
+        floor = torch.where(decay, DECAY_FLOOR_REL * self.target.abs() + 1e-4,
+                            FLOOR_REL * self.target.abs() + FLOOR_ABS)
         self.scale = (self.spread.pow(2) * (1.0 + 1.0 / starts) + floor.pow(2)).sqrt()
 
     def stats(self, values: np.ndarray, starts: int, seed: int) -> torch.Tensor:
@@ -289,8 +319,8 @@ def _expected(values: np.ndarray, log: ProbeLog, plant: PlantCfg, first_window: 
 
 def segment_label(seg: dict) -> str:
     """A probe segment's name: ``uncontrolled``, ``step up 0.5``, ``sine down 0.25 @ 1.35 Hz``."""
-    if seg["kind"] == "uncontrolled":
-        return "uncontrolled"
+    if seg["kind"] in ("uncontrolled", "decay"):
+        return {"uncontrolled": "uncontrolled", "decay": "still-water decay"}[seg["kind"]]
     motor = ("up", "down")[seg["motor"]]
     return f"step {motor} {seg['amp']:g}" if seg["kind"] == "step" else \
         f"sine {motor} {seg['amp']:g} @ {seg['freq_hz']:g} Hz"
@@ -314,6 +344,7 @@ def response_error(f: Fit, values: np.ndarray, true_plant: PlantCfg, tolerance: 
     for seg in f.log.segments:
         lab = segment_label(seg)
         names += [(lab, "y_up"), (lab, "y_down"), (lab, "rpm_up"), (lab, "rpm_down"), (lab, "f_up"), (lab, "f_down")]
+        names += [(lab, "zeta_up"), (lab, "zeta_down")] if seg["kind"] == "decay" else []
         names += [(lab, "y_mean_up"), (lab, "y_mean_down")] + [(lab, "step")] * 3 if seg["kind"] == "step" else []
     groups = statistic_groups(f.log.segments)
     keep = torch.tensor([g in ("y_rms", "rpm_rms") for g in groups]) & (truth.abs() > 0.02)

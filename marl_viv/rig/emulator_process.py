@@ -24,6 +24,7 @@ Control (one JSON object per line on stdin; replies and events as JSON lines on 
     {"op": "force_y", "cyl": 0, "y_over_d": 1.4, "s": 1.0}   add a displacement offset (past a limit)
     {"op": "encoder_stall", "cyl": 0, "s": 1.0}        the encoder reads 0 rpm
     {"op": "estop", "on": true}                        the hardware e-stop input
+    {"op": "flow", "on": false}                        stop (or restart) the channel's flow: still water
     {"op": "faults", "flip_per_byte": 1e-3, ...}        change the fault rates (keys of FaultCfg)
     {"op": "device_id", "value": 123} / {"op": "proto_major", "value": 2}   identity faults (from the next boot)
     {"op": "quit"}
@@ -305,6 +306,8 @@ class Emulator:
             self.enc_stall.append({"cyl": int(cmd.get("cyl", 0)), "until": t + float(cmd.get("s", 1.0))})
         elif op == "estop":
             self.fw.estop = bool(cmd.get("on", True))
+        elif op == "flow":
+            self.plant.set_params(flow_on=1.0 if cmd.get("on", True) else 0.0)
         elif op == "device_id":
             self.device_id = int(cmd["value"])
         elif op == "proto_major":

@@ -1,13 +1,19 @@
 """``python -m marl_viv.rig probe``: a short identification protocol on a rig, inside every safety rule of the loop.
 
-The protocol, in physical time with the default ``--segment-s 10`` (about 3.2 minutes of channel time, plus any
-recovery after an abort):
+The protocol, in physical time with the defaults ``--segment-s 10 --decay-s 60`` (about 4.2 minutes of channel
+time, plus any recovery after an abort and the pump's stop):
 
 1. an uncontrolled segment, motors off, 3 segments long (30 s): the free VIV of both cylinders;
 2. for each motor (upstream, then downstream):
    - steps to 0.5 and 1.0: the command held for half a segment, then 0 for the other half;
    - sines of 0.5, 1.35 and 2.3 Hz (below, near and above the natural frequency) at amplitudes 0.25 and 0.5, one
-     segment each. A full-command sine at 1.35 Hz drove the emulator's upstream cylinder past the soft limit.
+     segment each. A full-command sine at 1.35 Hz drove the emulator's upstream cylinder past the soft limit;
+3. a still-water free decay (``--decay-s``, default 60 s; 0 leaves it out): the pump stopped, motors off, the
+   vibration of both cylinders dies away at their structural damping. With the flow on, the structural damping is
+   a few per cent of the cylinders' total damping and the damping ratios are hardly determined; this segment
+   determines them and the natural frequencies in water, as a free-decay test does. The emulator stops its flow
+   itself (control op ``flow``); on a physical rig the probe holds the loop with the motors off and asks the
+   operator to stop the pump, then to restart it after the segment, so it needs an interactive terminal.
 
 Every tick goes through :class:`marl_viv.rig.plant.RigPlant`: the same deadlines, checks, aborts and recoveries as
 a training run, and one step-log file per segment (``RUN/episodes/NNNNN.jsonl``). An abort ends nothing but the tick:
@@ -29,9 +35,12 @@ SINE_AMPLITUDES = (0.25, 0.5)           # sines: at full command, 1.35 Hz drives
 FREQUENCIES_HZ = (0.5, 1.35, 2.3)
 
 
-def schedule(segment_s: float = 10.0) -> list[dict]:
+DECAY_S = 60.0                          # the still-water free decay [s]
+
+
+def schedule(segment_s: float = 10.0, decay_s: float = DECAY_S) -> list[dict]:
     """The probe's segments, in order: {"kind", "motor" (0 upstream, 1 downstream, None), "amp", "freq_hz",
-    "seconds"}."""
+    "seconds"}; the last, a ``decay`` in still water, when ``decay_s`` > 0."""
     segs = [{"kind": "uncontrolled", "motor": None, "amp": 0.0, "freq_hz": 0.0, "seconds": 3 * segment_s}]
     for motor in (0, 1):
         for amp in AMPLITUDES:
@@ -39,6 +48,8 @@ def schedule(segment_s: float = 10.0) -> list[dict]:
         for f in FREQUENCIES_HZ:
             for amp in SINE_AMPLITUDES:
                 segs.append({"kind": "sine", "motor": motor, "amp": amp, "freq_hz": f, "seconds": segment_s})
+    if decay_s > 0:
+        segs.append({"kind": "decay", "motor": None, "amp": 0.0, "freq_hz": 0.0, "seconds": decay_s})
     return segs
 
 
@@ -65,9 +76,32 @@ def _run_segment(plant, seg: dict, stop) -> dict:
     return {**seg, "episode": episode, "first_step": first, "steps": plant.global_step - first, "aborts": aborts}
 
 
-def probe(rig_name: str, overrides: list[str], run_dir: str | Path, segment_s: float = 10.0) -> dict:
+def _flow(plant, on: bool, ask=input) -> None:
+    """Stop or restart the channel's flow: the emulator's own (control op ``flow``), or the operator's pump, the
+    loop held with the motors off until they confirm."""
+    if plant.emulator is not None:
+        plant.emulator.control("flow", on=on)
+        return
+    with plant.hold():
+        ask("\nprobe: " + ("restart the pump; press Enter once the flow runs again." if on else
+                            "stop the channel's pump now (the motors are off); press Enter once the water is at "
+                            "rest, and the free decay is logged.") + " ")
+
+
+def _run_decay(plant, seg: dict, stop, ask=input) -> dict:
+    _flow(plant, False, ask)
+    try:
+        return _run_segment(plant, seg, stop)
+    finally:
+        _flow(plant, True, ask)
+
+
+def probe(rig_name: str, overrides: list[str], run_dir: str | Path, segment_s: float = 10.0,
+          decay_s: float = DECAY_S) -> dict:
     """Run the protocol on the rig ``rig_name``; writes RUN/probe.json and the step logs. Returns probe.json's
     content."""
+    import sys
+
     import dataclasses
 
     from marl_viv.config import PlantCfg, load_rig_config, twin_plant
@@ -79,7 +113,14 @@ def probe(rig_name: str, overrides: list[str], run_dir: str | Path, segment_s: f
     if segment_s < 1.0:
         raise ConfigError(f"--segment-s {segment_s}: a segment must last at least 1 s (10 ticks) to show a response; "
                           f"the default is 10 s.")
+    if decay_s != 0 and decay_s < 20.0:
+        raise ConfigError(f"--decay-s {decay_s:g}: the still-water decay needs at least 20 s (its first 10 s are "
+                          f"skipped while the water comes to rest); the default is {DECAY_S:g} s, 0 leaves it out.")
     rig = load_rig_config(rig_name, overrides)
+    if decay_s > 0 and rig.port != "emulator" and not sys.stdin.isatty():
+        raise ConfigError(f"--decay-s {decay_s:g} on the physical rig {rig_name!r}: the still-water decay needs an "
+                          f"operator to stop and restart the pump, at a terminal. Run the probe interactively, or "
+                          f"pass --decay-s 0 (the damping ratios are then hardly determined).")
     run = Path(run_dir)
     if (run / "probe.json").exists():
         raise ConfigError(f"--run-dir {str(run)!r} already holds a probe (probe.json). Choose a new --run-dir.")
@@ -91,8 +132,8 @@ def probe(rig_name: str, overrides: list[str], run_dir: str | Path, segment_s: f
     segments = []
     try:
         plant.reset()
-        for seg in schedule(segment_s):
-            segments.append(_run_segment(plant, seg, stop))
+        for seg in schedule(segment_s, decay_s):
+            segments.append((_run_decay if seg["kind"] == "decay" else _run_segment)(plant, seg, stop))
             if stop.signum is not None:
                 break
     finally:
@@ -106,9 +147,9 @@ def probe(rig_name: str, overrides: list[str], run_dir: str | Path, segment_s: f
     return out
 
 
-def duration_s(segment_s: float = 10.0) -> float:
-    """Physical seconds of the protocol (without recoveries)."""
-    return sum(s["seconds"] for s in schedule(segment_s))
+def duration_s(segment_s: float = 10.0, decay_s: float = DECAY_S) -> float:
+    """Physical seconds of the protocol (without recoveries and the pump's stop)."""
+    return sum(s["seconds"] for s in schedule(segment_s, decay_s))
 
 
 __all__ = ["probe", "schedule", "command", "duration_s"]
