@@ -11,8 +11,8 @@ log on statistics that survive phase drift. For every segment these are:
 - for the steps, the mean Y/D of each cylinder from 1 s into the step to its end (the offset that a constant
   rotation gives), and the driven motor's rpm 0.1, 0.2 and 0.3 s after the step, which measures its lag;
 - for the still-water decay (the pump stopped; simulated with ``flow_on`` 0 from the segment's start), each
-  cylinder's damping ratio as a free-decay test reads it: the slope of log RMS over 5 windows from 10 s on, over
-  2 pi times the segment's dominant frequency, in per cent.
+  cylinder's natural frequency in water from the zero crossings from 10 s on, and its damping ratio as a free-decay
+  test reads it: the slope of log RMS over 5 windows, over 2 pi times that frequency, in per cent.
 
 Two properties of a real loop are modelled, because they bias a naive fit:
 
@@ -70,7 +70,7 @@ STARTS = 4                # developed starts averaged per candidate
 SPREAD_STARTS = 16        # starts that measure each statistic's spread
 START_SPAN_S = 60.0       # the starts sample the developed flow over this long (bank_extra_s)
 FLOOR_REL, FLOOR_ABS = 0.01, 0.002     # the least spread a statistic is given: 1 % of it plus 0.002
-DECAY_FLOOR_REL = 0.002                  # of a still-water decay's frequency and damping: 0.2 % of it
+DECAY_FLOOR_REL = 0.0002                 # of a still-water decay's frequency and damping: 0.02 % of it
 
 
 @dataclasses.dataclass
@@ -145,19 +145,37 @@ def peak_frequency(x: torch.Tensor, dt: float) -> torch.Tensor:
 DECAY_SKIP_S, DECAY_WINDOWS = 10.0, 5      # the decay's first 10 s are skipped (the water comes to rest)
 
 
+def crossing_frequency(x: torch.Tensor, dt: float) -> torch.Tensor:
+    """The frequency [Hz] of oscillations x (M, N, C) from their upward zero crossings (linearly interpolated): the
+    number of cycles between the first and the last crossing over the time between them. Over a free decay of 50 s
+    it resolves a few 1e-5 of f_n, where the spectral peak of :func:`peak_frequency` resolves about 1e-3. Shape
+    (M, C)."""
+    x = x - x.mean(1, keepdim=True)
+    a, b = x[:, :-1], x[:, 1:]
+    up = (a < 0) & (b >= 0)                                                        # (M, N-1, C)
+    t = (torch.arange(a.shape[1], dtype=x.dtype)[None, :, None] + a / (a - b).where(up, torch.ones_like(a))) * dt
+    first = t.where(up, torch.full_like(t, float("inf"))).amin(1)
+    last = t.where(up, torch.full_like(t, float("-inf"))).amax(1)
+    return (up.sum(1) - 1).to(x.dtype) / (last - first).clamp_min(dt)
+
+
+def _decay_record(y: torch.Tensor, dt: float) -> torch.Tensor:
+    """A decay segment's record after its first DECAY_SKIP_S (a quarter of it at most)."""
+    return y[:, min(int(round(DECAY_SKIP_S / dt)), y.shape[1] // 4):]
+
+
 def decay_damping(y: torch.Tensor, dt: float) -> torch.Tensor:
     """The damping ratio [%] of free decays y (M, N, C) as a free-decay test reads it: the least-squares slope of
     log RMS over DECAY_WINDOWS windows after the first DECAY_SKIP_S (a quarter of the record at most), over 2 pi
-    times the dominant frequency. Shape (M, C)."""
-    skip = min(int(round(DECAY_SKIP_S / dt)), y.shape[1] // 4)
-    x = y[:, skip:]
+    times the frequency of the zero crossings. Shape (M, C)."""
+    x = _decay_record(y, dt)
     w = x.shape[1] // DECAY_WINDOWS
     x = x[:, :w * DECAY_WINDOWS] - x.mean(1, keepdim=True)
     rms = x.reshape(x.shape[0], DECAY_WINDOWS, w, -1).pow(2).mean(2).sqrt().clamp_min(1e-9)   # (M, K, C)
     t = (torch.arange(DECAY_WINDOWS, dtype=y.dtype) + 0.5) * w * dt
     t = (t - t.mean())[None, :, None]
     slope = (t * rms.log()).sum(1) / t.pow(2).sum()
-    return -100.0 * slope / (2 * torch.pi * peak_frequency(x, dt))
+    return -100.0 * slope / (2 * torch.pi * crossing_frequency(x, dt))
 
 
 def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
@@ -173,9 +191,10 @@ def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
         n = yy.shape[1]
         out.append(yy[:, n // 2:].pow(2).mean(1).sqrt())
         out.append(rr.pow(2).mean(1).sqrt() / RPM_SCALE)
-        out.append(peak_frequency(yy, dt))
-        if seg["kind"] == "decay":
-            out.append(decay_damping(yy, dt))
+        if seg["kind"] == "decay":     # the still-water natural frequencies, then the damping ratios
+            out += [crossing_frequency(_decay_record(yy, dt), dt), decay_damping(yy, dt)]
+        else:
+            out.append(peak_frequency(yy, dt))
         if seg["kind"] == "step":
             out.append(yy[:, min(10, n // 4):n // 2].mean(1))  # the offset under constant rotation, after 1 s
             r = rr[:, 0:3, seg["motor"]]                      # 0.1 to 0.3 s after the step: the lag
@@ -250,7 +269,7 @@ class Fit:
         nominal = np.array([[getattr(base, k) for k in PARAMS]])
         self.spread = self.stats(nominal, SPREAD_STARTS, seed + 1000).std(1)[0]
         decay = torch.tensor([g == "decay" for g in statistic_groups(log.segments)])
-        floor = torch.where(decay, DECAY_FLOOR_REL * self.target.abs() + 1e-4,
+        floor = torch.where(decay, DECAY_FLOOR_REL * self.target.abs() + 1e-5,
                             FLOOR_REL * self.target.abs() + FLOOR_ABS)
         self.scale = (self.spread.pow(2) * (1.0 + 1.0 / starts) + floor.pow(2)).sqrt()
 

@@ -33,6 +33,15 @@ def test_the_peak_frequency_is_continuous():
     assert f[0] == pytest.approx(1.31, abs=0.005) and 0 < float(f[1] - f[0]) < 0.01
 
 
+def test_the_decay_reads_the_damping_ratio_of_a_free_decay():
+    from marl_viv.identify import decay_damping
+
+    t = torch.arange(600, dtype=torch.float64) * 0.1
+    y = torch.stack([0.4 * torch.exp(-z * 2 * np.pi * f * t) * torch.cos(2 * np.pi * f * t)
+                     for z, f in ((0.001, 1.35), (0.0025, 1.27))], 1)
+    assert decay_damping(y[None], 0.1)[0].tolist() == pytest.approx([0.1, 0.25], rel=0.01)
+
+
 def test_the_step_response_is_moved_to_the_logs_sample_times():
     # a first-order motor from rest sampled at 0.1, 0.2, 0.3 s; the log's samples came 12 ms earlier than that
     from marl_viv.identify import statistics
@@ -59,7 +68,10 @@ def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     assert abs(rel["fn_up_hz"]) < 0.03 and abs(rel["fn_down_hz"]) < 0.03, rel
     assert all(abs(rel[k]) < 0.25 for k in ("zeta_up", "zeta_down", "motor_tau_s")), rel
     assert res["evaluations"] == 120 * 32 and set(res["determined"]) == set(PARAMS)
-    assert set(res["residuals"]) == {"all", "y_rms", "rpm_rms", "frequency", "step_y_mean", "step_rpm"}
+    assert set(res["residuals"]) == {"all", "y_rms", "rpm_rms", "frequency", "decay", "step_y_mean", "step_rpm"}
+    # the still-water decay does better than the targets: it pins f_n and the damping ratios like a free-decay test
+    assert abs(rel["fn_up_hz"]) < 0.005 and abs(rel["fn_down_hz"]) < 0.005, rel
+    assert abs(rel["zeta_up"]) < 0.05 and abs(rel["zeta_down"]) < 0.05, rel
     assert res["residuals"]["all"] ** 2 == pytest.approx(res["loss"], rel=1e-6)    # the reported loss, recomputed
 
 

@@ -13,7 +13,9 @@ from marl_viv.rig.steplog import read_jsonl
 def test_the_schedule_and_its_commands():
     segs = schedule(10.0)
     assert segs[0] == {"kind": "uncontrolled", "motor": None, "amp": 0.0, "freq_hz": 0.0, "seconds": 30.0}
-    assert len(segs) == 1 + 2 * (2 + 3 * 2) and duration_s(10.0) == 190.0
+    assert len(segs) == 1 + 2 * (2 + 3 * 2) + 1 and duration_s(10.0) == 250.0 and duration_s(10.0, 0.0) == 190.0
+    assert segs[-1] == {"kind": "decay", "motor": None, "amp": 0.0, "freq_hz": 0.0, "seconds": 60.0}
+    assert command(segs[-1], 3.0).tolist() == [[0.0, 0.0]]
     step = next(s for s in segs if s["kind"] == "step" and s["motor"] == 1 and s["amp"] == 1.0)
     assert command(step, 4.9).tolist() == [[0.0, 1.0]] and command(step, 5.0).tolist() == [[0.0, 0.0]]
     sine = next(s for s in segs if s["kind"] == "sine" and s["freq_hz"] == 0.5 and s["amp"] == 0.25)
@@ -50,6 +52,16 @@ def test_a_probe_of_a_twin_logs_every_commanded_tick(tmp_path):
                 assert rec.get("abort_before_cmd") in timing, rec
                 continue
             assert rec["action"] == pytest.approx(command(seg, k * out["control_dt_s"])[0].tolist(), abs=1e-6)
+    # the still-water decay: the emulator stopped its flow, and both cylinders ring down at their damping ratios
+    from marl_viv.identify import decay_damping
+
+    import torch
+
+    decay = out["segments"][-1]
+    y = torch.tensor([lines[decay["first_step"] + k + 1]["y_over_d"] for k in range(decay["steps"] - 1)])
+    zeta = decay_damping(y[None].double(), out["control_dt_s"])[0] / 100.0
+    assert decay["kind"] == "decay" and zeta.tolist() == pytest.approx([out["plant"]["zeta_up"],
+                                                                        out["plant"]["zeta_down"]], rel=0.1)
     last = out["segments"][-1]
     assert sorted(lines)[0] == first and all(s in lines for s in range(first, last["first_step"] + last["steps"]))
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
@@ -57,3 +69,11 @@ def test_a_probe_of_a_twin_logs_every_commanded_tick(tmp_path):
     bad = subprocess.run([*cmd[:-4], str(tmp_path / "p2"), "--segment-s", "0.5"], capture_output=True, text=True,
                          timeout=240)
     assert bad.returncode == 2 and "--segment-s 0.5" in bad.stderr and not (tmp_path / "p2").exists()
+    bad = subprocess.run([*cmd[:-4], str(tmp_path / "p2"), "--decay-s", "5"], capture_output=True, text=True,
+                         timeout=240)
+    assert bad.returncode == 2 and "--decay-s 5: the still-water decay needs at least 20 s" in bad.stderr
+    # a physical rig: the operator must stop the pump, so a probe without a terminal is refused before it starts
+    bad = subprocess.run([sys.executable, "-m", "marl_viv.rig", "probe", "--rig", "example_serial", "--run-dir",
+                          str(tmp_path / "p3")], capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL)
+    assert bad.returncode == 2 and "needs an operator" in bad.stderr and "--decay-s 0" in bad.stderr
+    assert not (tmp_path / "p3").exists() and "Traceback" not in bad.stderr
