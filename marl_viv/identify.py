@@ -27,7 +27,7 @@ Two properties of a real loop are modelled, because they bias a naive fit:
 
 CMA-ES (the ``cma`` package) minimises the mean squared z-score of the difference over the ranges of ``RANGES``.
 The output file is a plant override (``plant: {...}``) that ``python -m marl_viv.train --plant FILE`` applies to
-plain runs and curricula.
+plain runs and curricula. A parameter the probe does not determine keeps its nominal (or held) value there.
 
 Next to it, FILE.json holds:
 
@@ -302,19 +302,32 @@ class Fit:
 
 def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, popsize: int = 32,
         seed: int = 0) -> dict:
-    """Fit PARAMS to ``log`` with CMA-ES; returns {"values", "loss", "determined", "residuals", "evaluations"}."""
+    """Fit PARAMS to ``log`` with CMA-ES. Returns {"values", "loss", "determined", "residuals", "evaluations",
+    "fitted", "fitted_loss", "kept_nominal"}.
+
+    ``values`` are what the plant file gets: the fit, except that a parameter the probe does not determine (a 40 %
+    change does not double the loss) keeps its nominal (or held) value, listed in ``kept_nominal``; ``fitted`` and
+    ``fitted_loss`` are CMA-ES's own best. Where the loss is flat, CMA-ES leaves a parameter wherever its search
+    drifted: the motor deadband came out 0.07 to 0.11 on rigs that have 0 to 0.05, and one main-job pre-training on
+    such a plant (``twin_flow``, seed 0) deployed 74.0 on it against 91.1 with the deadband at 0. ``loss`` and
+    ``residuals`` are those of ``values``.
+    """
     import cma
 
-    f = Fit(log, base or PlantCfg(), seed)
+    base = base or PlantCfg()
+    f = Fit(log, base, seed)
     es = cma.CMAEvolutionStrategy([0.5] * len(PARAMS), 0.2, {"popsize": popsize, "bounds": [0.0, 1.0],
                                                               "verbose": -9, "seed": seed + 1})
     for _ in range(generations):
         xs = es.ask()
         es.tell(xs, f.losses(np.array([f.decode(x) for x in xs])).tolist())
     best = f.decode(es.result.xbest)
-    return {"values": dict(zip(PARAMS, best.tolist())), "loss": float(es.result.fbest),
-            "determined": determination(f, best), "residuals": f.residuals(best),
-            "evaluations": generations * popsize}
+    det = determination(f, best)
+    kept = [k for k in PARAMS if det[k] is None]
+    values = np.array([getattr(base, k) if k in kept else v for k, v in zip(PARAMS, best.tolist())])
+    return {"values": dict(zip(PARAMS, values.tolist())), "loss": float(f.losses(values[None])[0]),
+            "determined": det, "residuals": f.residuals(values), "evaluations": generations * popsize,
+            "fitted": dict(zip(PARAMS, best.tolist())), "fitted_loss": float(es.result.fbest), "kept_nominal": kept}
 
 
 RESPONSE_WINDOWS, RESPONSE_STARTS = 8, 25     # the expected response: 8 stretches of developed flow, 25 starts each
@@ -445,7 +458,8 @@ def main(argv: list[str] | None = None) -> int:
         det, v = res["determined"][k], res["values"][k]
         true = "" if not truth else f"  (true {truth[k]:.5g}" + (
             f", {100 * (v / truth[k] - 1):+.1f} %)" if truth[k] else ")")
-        print(f"{k:20s} {v:10.5g}  " + ("not determined (±40 %)" if det is None else f"±{det:.0%}") + true)
+        print(f"{k:20s} {v:10.5g}  " + (f"not determined (±40 %): kept at its nominal value (the fit: "
+                                          f"{res['fitted'][k]:.5g})" if det is None else f"±{det:.0%}") + true)
     if truth:
         e = report["response_error"]
         worst = max(e["per_segment"], key=lambda r: r["rel"])

@@ -73,6 +73,10 @@ def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     assert abs(rel["fn_up_hz"]) < 0.005 and abs(rel["fn_down_hz"]) < 0.005, rel
     assert abs(rel["zeta_up"]) < 0.05 and abs(rel["zeta_down"]) < 0.05, rel
     assert res["residuals"]["all"] ** 2 == pytest.approx(res["loss"], rel=1e-6)    # the reported loss, recomputed
+    # what the probe does not determine keeps its nominal value in the plant file; the rest is the fit
+    assert res["kept_nominal"] == [k for k in PARAMS if res["determined"][k] is None]
+    assert all(res["values"][k] == (getattr(PlantCfg(), k) if k in res["kept_nominal"] else res["fitted"][k])
+               for k in PARAMS)
 
 
 @pytest.mark.timeout(300)
