@@ -77,3 +77,25 @@ def test_a_probe_of_a_twin_logs_every_commanded_tick(tmp_path):
                           str(tmp_path / "p3")], capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL)
     assert bad.returncode == 2 and "needs an operator" in bad.stderr and "--decay-s 0" in bad.stderr
     assert not (tmp_path / "p3").exists() and "Traceback" not in bad.stderr
+
+
+def test_a_physical_rigs_decay_asks_the_operator_while_the_loop_is_held():
+    # no emulator: the pump is the operator's; each question comes while the hold loop keeps the motors off
+    from contextlib import contextmanager
+
+    from marl_viv.rig.probe import _flow
+
+    events = []
+
+    class Rig:
+        emulator = None
+
+        @contextmanager
+        def hold(self):
+            events.append("hold")
+            yield
+            events.append("released")
+
+    _flow(Rig(), False, ask=lambda msg: events.append("stop" if "stop the channel's pump" in msg else msg))
+    _flow(Rig(), True, ask=lambda msg: events.append("restart" if "restart the pump" in msg else msg))
+    assert events == ["hold", "stop", "released", "hold", "restart", "released"]
