@@ -149,14 +149,15 @@ def crossing_frequency(x: torch.Tensor, dt: float) -> torch.Tensor:
     """The frequency [Hz] of oscillations x (M, N, C) from their upward zero crossings (linearly interpolated): the
     number of cycles between the first and the last crossing over the time between them. Over a free decay of 50 s
     it resolves a few 1e-5 of f_n, where the spectral peak of :func:`peak_frequency` resolves about 1e-3. Shape
-    (M, C)."""
+    (M, C); 0 where a trace crosses upwards fewer than twice (no oscillation to time)."""
     x = x - x.mean(1, keepdim=True)
     a, b = x[:, :-1], x[:, 1:]
     up = (a < 0) & (b >= 0)                                                        # (M, N-1, C)
     t = (torch.arange(a.shape[1], dtype=x.dtype)[None, :, None] + a / (a - b).where(up, torch.ones_like(a))) * dt
     first = t.where(up, torch.full_like(t, float("inf"))).amin(1)
     last = t.where(up, torch.full_like(t, float("-inf"))).amax(1)
-    return (up.sum(1) - 1).to(x.dtype) / (last - first).clamp_min(dt)
+    n = up.sum(1)
+    return torch.where(n >= 2, (n - 1).to(x.dtype) / (last - first).clamp_min(dt), torch.zeros_like(first))
 
 
 def _decay_record(y: torch.Tensor, dt: float) -> torch.Tensor:
@@ -167,7 +168,7 @@ def _decay_record(y: torch.Tensor, dt: float) -> torch.Tensor:
 def decay_damping(y: torch.Tensor, dt: float) -> torch.Tensor:
     """The damping ratio [%] of free decays y (M, N, C) as a free-decay test reads it: the least-squares slope of
     log RMS over DECAY_WINDOWS windows after the first DECAY_SKIP_S (a quarter of the record at most), over 2 pi
-    times the frequency of the zero crossings. Shape (M, C)."""
+    times the frequency of the zero crossings; 0 where there is no oscillation. Shape (M, C)."""
     x = _decay_record(y, dt)
     w = x.shape[1] // DECAY_WINDOWS
     x = x[:, :w * DECAY_WINDOWS] - x.mean(1, keepdim=True)
@@ -175,7 +176,8 @@ def decay_damping(y: torch.Tensor, dt: float) -> torch.Tensor:
     t = (torch.arange(DECAY_WINDOWS, dtype=y.dtype) + 0.5) * w * dt
     t = (t - t.mean())[None, :, None]
     slope = (t * rms.log()).sum(1) / t.pow(2).sum()
-    return -100.0 * slope / (2 * torch.pi * crossing_frequency(x, dt))
+    f = crossing_frequency(x, dt)
+    return torch.where(f > 0, -100.0 * slope / (2 * torch.pi * f.clamp_min(1e-9)), torch.zeros_like(f))
 
 
 def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,

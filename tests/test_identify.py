@@ -40,6 +40,13 @@ def test_the_decay_reads_the_damping_ratio_of_a_free_decay():
     y = torch.stack([0.4 * torch.exp(-z * 2 * np.pi * f * t) * torch.cos(2 * np.pi * f * t)
                      for z, f in ((0.001, 1.35), (0.0025, 1.27))], 1)
     assert decay_damping(y[None], 0.1)[0].tolist() == pytest.approx([0.1, 0.25], rel=0.01)
+    # a cylinder at rest (noise only, or nothing) has no frequency to time: 0, not a negative or infinite figure
+    from marl_viv.identify import crossing_frequency
+
+    still = torch.stack([torch.zeros(600, dtype=torch.float64), torch.linspace(0, 1, 600, dtype=torch.float64)], 1)
+    assert crossing_frequency(still[None], 0.1)[0].tolist() == [0.0, 0.0]
+    assert decay_damping(still[None], 0.1)[0].tolist() == [0.0, 0.0]
+    assert crossing_frequency(y[None], 0.1)[0].tolist() == pytest.approx([1.35, 1.27], rel=1e-4)
 
 
 def test_the_step_response_is_moved_to_the_logs_sample_times():
