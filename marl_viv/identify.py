@@ -10,6 +10,8 @@ log on statistics that survive phase drift. For every segment these are:
 - the dominant frequency of each cylinder's Y/D;
 - for the steps, the mean Y/D of each cylinder from 1 s into the step to its end (the offset that a constant
   rotation gives), and the driven motor's rpm 0.1, 0.2 and 0.3 s after the step, which measures its lag;
+- for the constant rotations (``spin``, each way), the mean Y/D of each cylinder from 2 s into the segment to its
+  end: the Magnus lift's offset, which determines the Magnus slope ``magnus_k``;
 - for the still-water decay (the pump stopped; simulated with ``flow_on`` 0 from the segment's start), each
   cylinder's natural frequency in water from the zero crossings from 10 s on, and its damping ratio as a free-decay
   test reads it: the slope of log RMS over 5 windows, over 2 pi times that frequency, in per cent.
@@ -37,11 +39,12 @@ Next to it, FILE.json holds:
 - the true values, when the probe ran on the emulator.
 
 The fitted parameters and their ranges are ``RANGES``: both natural frequencies and damping ratios, the motor lag,
-top speeds and deadband, and how strongly the rate of rotation forces the wake (``rotation_forcing_cr``). Without
-the last, a rig whose rotation forcing differs (``twin_flow``: +20 %) had it absorbed into the damping: zeta_up came
-out 28 % high on two probes of it, and 5 and 15 % with it fitted. The flow speed (hold the channel's measured one)
-and the other fluid constants stay nominal; the Magnus slope ``magnus_k`` was tried as well and is not determined
-by the probe (a 40 % change does not double the loss).
+top speeds and deadband, how strongly the rate of rotation forces the wake (``rotation_forcing_cr``) and the Magnus
+slope (``magnus_k``). Without ``rotation_forcing_cr``, a rig whose rotation forcing differs (``twin_flow``: +20 %)
+had it absorbed into the damping: zeta_up came out 28 % high on two probes of it, and 5 and 15 % with it fitted.
+Before the probe held constant rotations (``spin``), ``magnus_k`` was not determined (a 40 % change did not double
+the loss) and came out -15 and +19 % on a rig with -20 %. A probe without spin segments leaves it at its nominal
+value. The flow speed (hold the channel's measured one) and the other fluid constants stay nominal.
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ from marl_viv.errors import ConfigError
 # absolute bounds (uniform) where the nominal value is 0
 RANGES = {"fn_up_hz": (1 / 1.5, 1.5), "fn_down_hz": (1 / 1.5, 1.5), "zeta_up": (1 / 2, 2), "zeta_down": (1 / 2, 2),
           "motor_tau_s": (1 / 2, 2), "motor_max_rpm_up": (1 / 1.5, 1.5), "motor_max_rpm_down": (1 / 1.5, 1.5),
-          "motor_deadband": ("abs", 0.0, 0.15), "rotation_forcing_cr": (1 / 1.5, 1.5)}
+          "motor_deadband": ("abs", 0.0, 0.15), "rotation_forcing_cr": (1 / 1.5, 1.5), "magnus_k": (1 / 1.5, 1.5)}
 PARAMS = tuple(RANGES)
 STEPS_PROFILE = (0.02, 0.05, 0.1, 0.2, 0.4)
 RPM_SCALE = 600.0
@@ -206,16 +209,20 @@ def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
                 delay = torch.tensor(seg["delay_s"], dtype=r.dtype)
                 r = final + (r - final) * torch.exp(delay[None] / tau[:, None].to(r.dtype))
             out.append(r / RPM_SCALE)
+        if seg["kind"] == "spin":
+            out.append(yy[:, min(20, n // 4):].mean(1))      # the Magnus offset, from 2 s on
     return torch.cat([o.reshape(o.shape[0], -1) for o in out], 1)
 
 
 def statistic_groups(segments: list) -> list[str]:
-    """The group of each column of :func:`statistics`: y_rms, rpm_rms, frequency, decay, step_y_mean or step_rpm."""
+    """The group of each column of :func:`statistics`: y_rms, rpm_rms, frequency, decay, step_y_mean, step_rpm or
+    spin_y_mean."""
     out = []
     for seg in segments:
         # the still-water frequencies belong to the decay: a free decay gives f_n far more precisely than a flow
         out += ["y_rms"] * 2 + ["rpm_rms"] * 2 + (["decay"] * 4 if seg["kind"] == "decay" else ["frequency"] * 2)
         out += ["step_y_mean"] * 2 + ["step_rpm"] * 3 if seg["kind"] == "step" else []
+        out += ["spin_y_mean"] * 2 if seg["kind"] == "spin" else []
     return out
 
 
@@ -352,12 +359,13 @@ def _expected(values: np.ndarray, log: ProbeLog, plant: PlantCfg, first_window: 
 
 
 def segment_label(seg: dict) -> str:
-    """A probe segment's name: ``uncontrolled``, ``step up 0.5``, ``sine down 0.25 @ 1.35 Hz``."""
+    """A probe segment's name: ``uncontrolled``, ``step up 0.5``, ``sine down 0.25 @ 1.35 Hz``, ``spin up -1``."""
     if seg["kind"] in ("uncontrolled", "decay"):
         return {"uncontrolled": "uncontrolled", "decay": "still-water decay"}[seg["kind"]]
     motor = ("up", "down")[seg["motor"]]
-    return f"step {motor} {seg['amp']:g}" if seg["kind"] == "step" else \
-        f"sine {motor} {seg['amp']:g} @ {seg['freq_hz']:g} Hz"
+    if seg["kind"] in ("step", "spin"):
+        return f"{seg['kind']} {motor} {seg['amp']:g}"
+    return f"sine {motor} {seg['amp']:g} @ {seg['freq_hz']:g} Hz"
 
 
 def response_error(f: Fit, values: np.ndarray, true_plant: PlantCfg, tolerance: float = 0.1) -> dict:
@@ -380,6 +388,7 @@ def response_error(f: Fit, values: np.ndarray, true_plant: PlantCfg, tolerance: 
         names += [(lab, "y_up"), (lab, "y_down"), (lab, "rpm_up"), (lab, "rpm_down"), (lab, "f_up"), (lab, "f_down")]
         names += [(lab, "zeta_up"), (lab, "zeta_down")] if seg["kind"] == "decay" else []
         names += [(lab, "y_mean_up"), (lab, "y_mean_down")] + [(lab, "step")] * 3 if seg["kind"] == "step" else []
+        names += [(lab, "y_mean_up"), (lab, "y_mean_down")] if seg["kind"] == "spin" else []
     groups = statistic_groups(f.log.segments)
     keep = torch.tensor([g in ("y_rms", "rpm_rms") for g in groups]) & (truth.abs() > 0.02)
     rel = (fitted - truth).abs() / truth.abs()

@@ -69,13 +69,16 @@ def test_the_step_response_is_moved_to_the_logs_sample_times():
 def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     torch.set_num_threads(1)
     true = {**{k: getattr(PlantCfg(), k) for k in PARAMS}, "fn_up_hz": 1.40, "fn_down_hz": 1.27, "zeta_up": 0.0015,
-            "zeta_down": 0.002, "motor_tau_s": 0.09}
+            "zeta_down": 0.002, "motor_tau_s": 0.09, "magnus_k": 1.6}
     res = fit(_synthetic(true, seed=5), seed=0)          # the fit simulates with its own seed: other noise
     rel = {k: res["values"][k] / true[k] - 1 for k in PARAMS if true[k]}
     assert abs(rel["fn_up_hz"]) < 0.03 and abs(rel["fn_down_hz"]) < 0.03, rel
     assert all(abs(rel[k]) < 0.25 for k in ("zeta_up", "zeta_down", "motor_tau_s")), rel
     assert res["evaluations"] == 120 * 32 and set(res["determined"]) == set(PARAMS)
-    assert set(res["residuals"]) == {"all", "y_rms", "rpm_rms", "frequency", "decay", "step_y_mean", "step_rpm"}
+    assert set(res["residuals"]) == {"all", "y_rms", "rpm_rms", "frequency", "decay", "step_y_mean", "step_rpm",
+                                     "spin_y_mean"}
+    # the constant rotations' offsets determine the Magnus slope (20 % below nominal here)
+    assert res["determined"]["magnus_k"] is not None and abs(rel["magnus_k"]) < 0.05, rel
     # the still-water decay does better than the targets: it pins f_n and the damping ratios like a free-decay test
     assert abs(rel["fn_up_hz"]) < 0.005 and abs(rel["fn_down_hz"]) < 0.005, rel
     assert abs(rel["zeta_up"]) < 0.05 and abs(rel["zeta_down"]) < 0.05, rel

@@ -13,13 +13,17 @@ from marl_viv.rig.steplog import read_jsonl
 def test_the_schedule_and_its_commands():
     segs = schedule(10.0)
     assert segs[0] == {"kind": "uncontrolled", "motor": None, "amp": 0.0, "freq_hz": 0.0, "seconds": 30.0}
-    assert len(segs) == 1 + 2 * (2 + 3 * 2) + 1 and duration_s(10.0) == 250.0 and duration_s(10.0, 0.0) == 190.0
+    assert len(segs) == 1 + 2 * (2 + 3 * 2 + 2) + 1 and duration_s(10.0) == 330.0 and duration_s(10.0, 0.0) == 270.0
     assert segs[-1] == {"kind": "decay", "motor": None, "amp": 0.0, "freq_hz": 0.0, "seconds": 60.0}
     assert command(segs[-1], 3.0).tolist() == [[0.0, 0.0]]
     step = next(s for s in segs if s["kind"] == "step" and s["motor"] == 1 and s["amp"] == 1.0)
     assert command(step, 4.9).tolist() == [[0.0, 1.0]] and command(step, 5.0).tolist() == [[0.0, 0.0]]
     sine = next(s for s in segs if s["kind"] == "sine" and s["freq_hz"] == 0.5 and s["amp"] == 0.25)
     assert command(sine, 0.5)[0, 0] == pytest.approx(0.25) and command(sine, 0.5)[0, 1] == 0.0
+    spins = [s for s in segs if s["kind"] == "spin"]      # constant rotation each way, two segments long
+    assert [(s["motor"], s["amp"], s["seconds"]) for s in spins] == [(0, 1.0, 20.0), (0, -1.0, 20.0), (1, 1.0, 20.0),
+                                                                     (1, -1.0, 20.0)]
+    assert command(spins[1], 0.0).tolist() == [[-1.0, 0.0]] and command(spins[1], 19.9).tolist() == [[-1.0, 0.0]]
 
 
 @pytest.mark.timeout(300)
