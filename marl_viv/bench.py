@@ -14,6 +14,9 @@ law (:mod:`marl_viv.bench_underactuated`).
 ``transfer``: rig episodes to Delta >= 0.9 on emulated rigs (twins), from scratch and after pre-training on the
 nominal, a randomised and the identified surrogate (:mod:`marl_viv.bench_transfer`).
 
+``robustness``: a run's policy deployed on surrogates that depart from its plant one parameter at a time, against
+the run's own plant (:mod:`marl_viv.bench_robustness`).
+
 ``plant``: env-steps per second of the batched surrogate (one env-step = 0.1 s of physical time) for several batch
 sizes, against a baseline that steps single-env plants one after another in Python, and the ratio. The first
 call of each batch size is timed separately (``first_call_s``), and the start-up of the ahead-of-time compiled
@@ -229,8 +232,22 @@ def main_transfer(args) -> int:
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
+def main_robustness(args) -> int:
+    """``bench robustness``: see marl_viv.bench_robustness."""
+    from marl_viv import bench_robustness as br
+
+    cpu_threads()
+    out = _out_dir(args, "robustness")
+    res = br.run(Path(args.run), args.values, log=(lambda *a: None) if args.json else print)
+    out.mkdir(parents=True, exist_ok=True)
+    w = res["worst"]
+    return _report(res, out, args.json, f"worst: {w['param']} = {w['value']:g}, score {w['score']:.1f} "
+                                        f"({w['score_change']:+.1f})")
+
+
 def parser() -> argparse.ArgumentParser:
-    """The command line of ``python -m marl_viv.bench`` (subcommands plant, train, underactuated, transfer)."""
+    """The command line of ``python -m marl_viv.bench`` (subcommands plant, train, underactuated, transfer,
+    robustness)."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.bench", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
     pp = sub.add_parser("plant", help="batched surrogate vs serial single-env plants")
@@ -284,6 +301,14 @@ def parser() -> argparse.ArgumentParser:
     xp.add_argument("--scratch-episodes", type=int, default=30, help="rig episodes allowed from scratch")
     xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")
     xp.add_argument("--json", action="store_true")
+    rp = sub.add_parser("robustness", help="a run's policy on surrogates that depart from its plant, one parameter "
+                                           "at a time: where it stops working")
+    rp.add_argument("run", help="a run directory of python -m marl_viv.train")
+    rp.add_argument("--values", nargs="*", default=[], metavar="plant.KEY=V1,V2",
+                    help="absolute values to deploy on instead of the default departures (e.g. "
+                         "plant.fn_up_hz=1.28,1.42)")
+    rp.add_argument("--out", default=None, help="folder of bench.json (default runs/bench-robustness-<time>)")
+    rp.add_argument("--json", action="store_true")
     return ap
 
 
@@ -294,6 +319,8 @@ def main(argv: list[str] | None = None) -> int:
         return main_underactuated(args)
     if args.what == "transfer":
         return main_transfer(args)
+    if args.what == "robustness":
+        return main_robustness(args)
     cpu_threads(args.device, args.threads, key="--device")
     return main_train(args) if args.what == "train" else main_plant(args)
 

@@ -27,7 +27,10 @@ Two properties of a real loop are modelled, because they bias a naive fit:
   its own spread over 16 developed starts that span a minute of the uncontrolled flow (at the nominal parameters),
   and each candidate is the mean of ``STARTS`` such starts; a statistic that the start decides hardly counts.
 
-CMA-ES (the ``cma`` package) minimises the mean squared z-score of the difference over the ranges of ``RANGES``.
+CMA-ES (the ``cma`` package) minimises the mean squared z-score of the difference over the ranges of ``RANGES``,
+in two stages where the probe ends in a still-water decay: the natural frequencies and damping ratios to the
+decay's statistics alone, then the rest with those held. The flow's driven downstream amplitudes are so steep in
+f_n that a one-stage fit traded the decay's precise frequency for a better match of their chaotic scatter.
 The output file is a plant override (``plant: {...}``) that ``python -m marl_viv.train --plant FILE`` applies to
 plain runs and curricula. A parameter the probe does not determine keeps its nominal (or held) value there.
 
@@ -74,6 +77,8 @@ SPREAD_STARTS = 16        # starts that measure each statistic's spread
 START_SPAN_S = 60.0       # the starts sample the developed flow over this long (bank_extra_s)
 FLOOR_REL, FLOOR_ABS = 0.01, 0.002     # the least spread a statistic is given: 1 % of it plus 0.002
 DECAY_FLOOR_REL = 0.0002                 # of a still-water decay's frequency and damping: 0.02 % of it
+STRUCTURAL = ("fn_up_hz", "fn_down_hz", "zeta_up", "zeta_down")   # fitted to the still-water decay first
+DECAY_GENERATIONS, DECAY_POPSIZE = 40, 16
 
 
 @dataclasses.dataclass
@@ -82,7 +87,8 @@ class ProbeLog:
 
     actions, y, rpm: Shape (S, 2) each (PWM commands, Y/D, rpm); segments: probe.json's segment dicts with
     ``start`` and ``stop`` indices into the ticks; dt: the control period [s]; plant: the emulator's true
-    parameters (None on a physical rig).
+    parameters (None on a physical rig); times: Shape (S,), when the device sampled each measurement [s] (its
+    telemetry clock ``t_dev_us``), None where the log lacks it.
     """
 
     actions: torch.Tensor
@@ -91,6 +97,7 @@ class ProbeLog:
     segments: list
     dt: float
     plant: dict | None
+    times: torch.Tensor | None = None
 
 
 def read_probe(run: Path) -> ProbeLog:
@@ -104,7 +111,7 @@ def read_probe(run: Path) -> ProbeLog:
     meta = json.loads(path.read_text())
     lines = {r["step"]: r for p in sorted((Path(run) / "episodes").glob("*.jsonl")) for r in read_jsonl(p)
              if "step" in r}
-    acts, ys, rpms, segs = [], [], [], []
+    acts, ys, rpms, segs, times = [], [], [], [], []
     for seg in meta["segments"]:
         start = len(acts)
         for step in range(seg["first_step"], seg["first_step"] + seg["steps"]):
@@ -115,11 +122,15 @@ def read_probe(run: Path) -> ProbeLog:
             acts.append(rec.get("action", [0.0, 0.0]))   # an aborted tick sent no command: the device was DISARMed
             ys.append(nxt["y_over_d"])          # the measurement that followed the command
             rpms.append(nxt["rpm"])
+            times.append(nxt.get("t_dev_us"))
         segs.append({**seg, "start": start, "stop": len(acts)})
         if seg["kind"] == "step":
             segs[-1]["delay_s"] = _step_delays(lines, seg["first_step"], float(meta["control_dt_s"]))
     as_t = lambda v: torch.tensor(v, dtype=torch.float64)   # noqa: E731
-    return ProbeLog(as_t(acts), as_t(ys), as_t(rpms), segs, float(meta["control_dt_s"]), meta.get("plant"))
+    # the device's clock of each measurement: the host reads the newest telemetry frame (50 Hz), so a sample is now
+    # and then one frame (20 ms) older than its tick
+    t = as_t(times) * 1e-6 if all(v is not None for v in times) else None
+    return ProbeLog(as_t(acts), as_t(ys), as_t(rpms), segs, float(meta["control_dt_s"]), meta.get("plant"), t)
 
 
 def _step_delays(lines: dict, first: int, dt: float) -> list[float]:
@@ -148,19 +159,29 @@ def peak_frequency(x: torch.Tensor, dt: float) -> torch.Tensor:
 DECAY_SKIP_S, DECAY_WINDOWS = 10.0, 5      # the decay's first 10 s are skipped (the water comes to rest)
 
 
-def crossing_frequency(x: torch.Tensor, dt: float) -> torch.Tensor:
-    """The frequency [Hz] of oscillations x (M, N, C) from their upward zero crossings (linearly interpolated): the
-    number of cycles between the first and the last crossing over the time between them. Over a free decay of 50 s
-    it resolves a few 1e-5 of f_n, where the spectral peak of :func:`peak_frequency` resolves about 1e-3. Shape
-    (M, C); 0 where a trace crosses upwards fewer than twice (no oscillation to time)."""
+def crossing_frequency(x: torch.Tensor, dt: float, times: torch.Tensor | None = None) -> torch.Tensor:
+    """The frequency [Hz] of oscillations x (M, N, C) from their upward zero crossings (linearly interpolated
+    between samples): 1 over the least-squares slope of crossing time against crossing number. Over a free decay of
+    50 s it resolves a few 1e-5 of f_n, where the spectral peak of :func:`peak_frequency` resolves about 1e-3.
+
+    ``times`` (N,) [s]: when each sample was taken (a log's device clock); None: every ``dt``. A sample one
+    telemetry frame (20 ms) older than its tick next to the first or the last crossing moved the old estimate (the
+    cycles between those two over the time between them) by 0.04 % over 50 s: a rig's f_n came out 0.035 % high on
+    both cylinders. Shape (M, C); 0 where a trace crosses upwards fewer than twice (no oscillation to time)."""
     x = x - x.mean(1, keepdim=True)
     a, b = x[:, :-1], x[:, 1:]
     up = (a < 0) & (b >= 0)                                                        # (M, N-1, C)
-    t = (torch.arange(a.shape[1], dtype=x.dtype)[None, :, None] + a / (a - b).where(up, torch.ones_like(a))) * dt
-    first = t.where(up, torch.full_like(t, float("inf"))).amin(1)
-    last = t.where(up, torch.full_like(t, float("-inf"))).amax(1)
-    n = up.sum(1)
-    return torch.where(n >= 2, (n - 1).to(x.dtype) / (last - first).clamp_min(dt), torch.zeros_like(first))
+    ts = torch.arange(x.shape[1], dtype=x.dtype) * dt if times is None else times.to(x.dtype)
+    t0, t1 = ts[:-1][None, :, None], ts[1:][None, :, None]
+    t = t0 + (t1 - t0) * a / (a - b).where(up, torch.ones_like(a))
+    n = up.sum(1)                                                                  # (M, C)
+    upf = up.to(x.dtype)
+    j = upf.cumsum(1) - 1.0                                                        # the crossing's number
+    mj = (j * upf).sum(1) / n.clamp_min(1)
+    mt = (t.where(up, torch.zeros_like(t))).sum(1) / n.clamp_min(1)
+    dj, dtt = (j - mj[:, None]) * upf, (t - mt[:, None]).where(up, torch.zeros_like(t))
+    period = (dj * dtt).sum(1) / dj.pow(2).sum(1).clamp_min(1e-12)
+    return torch.where(n >= 2, 1.0 / period.clamp_min(dt), torch.zeros_like(period))
 
 
 def _decay_record(y: torch.Tensor, dt: float) -> torch.Tensor:
@@ -168,27 +189,31 @@ def _decay_record(y: torch.Tensor, dt: float) -> torch.Tensor:
     return y[:, min(int(round(DECAY_SKIP_S / dt)), y.shape[1] // 4):]
 
 
-def decay_damping(y: torch.Tensor, dt: float) -> torch.Tensor:
+def decay_damping(y: torch.Tensor, dt: float, times: torch.Tensor | None = None) -> torch.Tensor:
     """The damping ratio [%] of free decays y (M, N, C) as a free-decay test reads it: the least-squares slope of
     log RMS over DECAY_WINDOWS windows after the first DECAY_SKIP_S (a quarter of the record at most), over 2 pi
-    times the frequency of the zero crossings; 0 where there is no oscillation. Shape (M, C)."""
+    times the frequency of the zero crossings (``times``: see :func:`crossing_frequency`); 0 where there is no
+    oscillation. Shape (M, C)."""
     x = _decay_record(y, dt)
+    times = None if times is None else _decay_record(times[None, :, None], dt)[0, :, 0]
     w = x.shape[1] // DECAY_WINDOWS
     x = x[:, :w * DECAY_WINDOWS] - x.mean(1, keepdim=True)
     rms = x.reshape(x.shape[0], DECAY_WINDOWS, w, -1).pow(2).mean(2).sqrt().clamp_min(1e-9)   # (M, K, C)
     t = (torch.arange(DECAY_WINDOWS, dtype=y.dtype) + 0.5) * w * dt
     t = (t - t.mean())[None, :, None]
     slope = (t * rms.log()).sum(1) / t.pow(2).sum()
-    f = crossing_frequency(x, dt)
+    f = crossing_frequency(x, dt, None if times is None else times[:x.shape[1]])
     return torch.where(f > 0, -100.0 * slope / (2 * torch.pi * f.clamp_min(1e-9)), torch.zeros_like(f))
 
 
 def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
-               tau: torch.Tensor | None = None) -> torch.Tensor:
+               tau: torch.Tensor | None = None, times: torch.Tensor | None = None) -> torch.Tensor:
     """The fit's statistics of batched traces y, rpm (M, S, 2). Returns Shape (M, F).
 
     ``tau`` (M,) [s]: the motor lag of simulated traces; with it, each step's three samples are moved to the log's
     effective sample times (``delay_s``) by the first-order motor law. None for the log itself.
+    ``times`` (S,) [s]: a log's sample times (ProbeLog.times), which the decay's zero crossings are timed by; None:
+    every ``dt`` (simulated traces).
     """
     out = []
     for seg in segments:
@@ -197,7 +222,9 @@ def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
         out.append(yy[:, n // 2:].pow(2).mean(1).sqrt())
         out.append(rr.pow(2).mean(1).sqrt() / RPM_SCALE)
         if seg["kind"] == "decay":     # the still-water natural frequencies, then the damping ratios
-            out += [crossing_frequency(_decay_record(yy, dt), dt), decay_damping(yy, dt)]
+            ts = None if times is None else times[seg["start"]:seg["stop"]]
+            rec = None if ts is None else _decay_record(ts[None, :, None], dt)[0, :, 0]
+            out += [crossing_frequency(_decay_record(yy, dt), dt, rec), decay_damping(yy, dt, ts)]
         else:
             out.append(peak_frequency(yy, dt))
         if seg["kind"] == "step":
@@ -265,7 +292,7 @@ class Fit:
     def __init__(self, log: ProbeLog, base: PlantCfg, seed: int = 0, starts: int = STARTS):
         self.log, self.seed, self.starts = log, seed, starts
         self.base = dataclasses.replace(base, bank_extra_s=START_SPAN_S)
-        self.target = statistics(log.y[None], log.rpm[None], log.segments, log.dt)[0]
+        self.target = statistics(log.y[None], log.rpm[None], log.segments, log.dt, times=log.times)[0]
         self.log_scale = np.array([RANGES[k][0] != "abs" for k in PARAMS])
         lo, hi = [], []
         for k in PARAMS:
@@ -291,10 +318,18 @@ class Fit:
         v = self.lo + np.clip(x, 0.0, 1.0) * (self.hi - self.lo)
         return np.where(self.log_scale, np.exp(v), v)
 
-    def losses(self, values: np.ndarray) -> torch.Tensor:
-        """Mean squared z-score of each row of ``values`` (its mean over the starts against the log). Shape (M,)."""
+    def losses(self, values: np.ndarray, columns: torch.Tensor | None = None) -> torch.Tensor:
+        """Mean squared z-score of each row of ``values`` (its mean over the starts against the log), over the
+        statistics ``columns`` (a bool mask; None: all). Shape (M,)."""
         s = self.stats(values, self.starts, self.seed).mean(1)
-        return ((s - self.target) / self.scale).pow(2).mean(1)
+        z = ((s - self.target) / self.scale).pow(2)
+        return (z if columns is None else z[:, columns]).mean(1)
+
+    def pin(self, values: dict) -> None:
+        """Hold the parameters of ``values`` at those values in every later decode (the search ignores them)."""
+        for k, v in values.items():
+            i = PARAMS.index(k)
+            self.lo[i] = self.hi[i] = np.log(v) if self.log_scale[i] else v
 
     def residuals(self, values: np.ndarray) -> dict:
         """RMS z-score (the difference over each statistic's spread) of all statistics and of each group
@@ -309,10 +344,20 @@ class Fit:
         return out
 
 
+def _decode_subset(f: Fit, idx: list[int], x) -> np.ndarray:
+    """Search coordinates in [0, 1] of the parameters ``idx`` of PARAMS -> their values."""
+    lo, hi = f.lo[idx], f.hi[idx]
+    v = lo + np.clip(np.asarray(x), 0.0, 1.0) * (hi - lo)
+    return np.where(f.log_scale[idx], np.exp(v), v)
+
+
 def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, popsize: int = 32,
         seed: int = 0) -> dict:
     """Fit PARAMS to ``log`` with CMA-ES. Returns {"values", "loss", "determined", "residuals", "evaluations",
-    "fitted", "fitted_loss", "kept_nominal"}.
+    "fitted", "fitted_loss", "kept_nominal", "from_decay"}.
+
+    Where the probe has a still-water decay, the natural frequencies and damping ratios (STRUCTURAL, listed in
+    ``from_decay``) are fitted to its statistics alone first and held in the fit of the rest.
 
     ``values`` are what the plant file gets: the fit, except that a parameter the probe does not determine (a 40 %
     change does not double the loss) keeps its nominal (or held) value, listed in ``kept_nominal``; ``fitted`` and
@@ -325,18 +370,45 @@ def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, pop
 
     base = base or PlantCfg()
     f = Fit(log, base, seed)
+    decay = torch.tensor([g == "decay" for g in statistic_groups(log.segments)])
+    structural = {}
+    if bool(decay.any()):
+        # the still-water decay first, on its own statistics: it measures the structure alone (no flow, motors
+        # off), as a free-decay test does. Held in the main fit, these cannot buy a better match of the flow's
+        # chaotic statistics: left free there, f_n up moved +0.08 % off the decay's value (4 of its floors) and the
+        # driven downstream amplitudes of the fitted plant differed from the twin's by up to 44 %.
+        idx = [PARAMS.index(k) for k in STRUCTURAL]
+        nominal = np.array([getattr(base, k) for k in PARAMS])
+
+        def with_structure(xs):     # the nominal plant with the structural parameters of each candidate
+            rows = np.repeat(nominal[None], len(xs), 0)
+            for r, x in zip(rows, xs):
+                r[idx] = _decode_subset(f, idx, x)
+            return rows
+        es = cma.CMAEvolutionStrategy([0.5] * len(idx), 0.2, {"popsize": DECAY_POPSIZE, "bounds": [0.0, 1.0],
+                                                             "verbose": -9, "seed": seed + 1})
+        for _ in range(DECAY_GENERATIONS):
+            xs = es.ask()
+            es.tell(xs, f.losses(with_structure(xs), decay).tolist())
+        structural = dict(zip(STRUCTURAL, _decode_subset(f, idx, es.result.xbest).tolist()))
+        ranges = f.lo.copy(), f.hi.copy()
+        f.pin(structural)
     es = cma.CMAEvolutionStrategy([0.5] * len(PARAMS), 0.2, {"popsize": popsize, "bounds": [0.0, 1.0],
                                                               "verbose": -9, "seed": seed + 1})
     for _ in range(generations):
         xs = es.ask()
         es.tell(xs, f.losses(np.array([f.decode(x) for x in xs])).tolist())
     best = f.decode(es.result.xbest)
+    if structural:
+        f.lo, f.hi = ranges            # unpinned: the determination moves every parameter
     det = determination(f, best)
     kept = [k for k in PARAMS if det[k] is None]
     values = np.array([getattr(base, k) if k in kept else v for k, v in zip(PARAMS, best.tolist())])
+    evaluations = generations * popsize + (DECAY_GENERATIONS * DECAY_POPSIZE if structural else 0)
     return {"values": dict(zip(PARAMS, values.tolist())), "loss": float(f.losses(values[None])[0]),
-            "determined": det, "residuals": f.residuals(values), "evaluations": generations * popsize,
-            "fitted": dict(zip(PARAMS, best.tolist())), "fitted_loss": float(es.result.fbest), "kept_nominal": kept}
+            "determined": det, "residuals": f.residuals(values), "evaluations": evaluations,
+            "fitted": dict(zip(PARAMS, best.tolist())), "fitted_loss": float(es.result.fbest), "kept_nominal": kept,
+            "from_decay": list(structural)}
 
 
 RESPONSE_WINDOWS, RESPONSE_STARTS = 8, 25     # the expected response: 8 stretches of developed flow, 25 starts each

@@ -147,3 +147,39 @@ def test_bench_transfer_underactuated_rig_stage_is_the_main_jobs_task(tmp_path):
     assert (cfg.env.num_envs, cfg.train.init_std, cfg.train.std_cap_end) == (1, 0.1, 0.1)
     assert at_target(0.70, 0.94, "underactuated", 0.889) and not at_target(0.50, 0.92, "underactuated", 0.889)
     assert at_target(0.95, 0.91, "fully_actuated", 0.9) and not at_target(0.95, 0.85, "fully_actuated", 0.9)
+
+
+def test_bench_robustness_deploys_a_runs_policy_on_departed_plants(tmp_path):
+    """bench robustness: the run's own plant, then one key moved at a time; the same value reproduces the nominal
+    row exactly (the deployment depends on the plant alone), the defaults are factors of the run's plant, and a bad
+    --values is a one-paragraph error before anything is written."""
+    from marl_viv.bench_robustness import DEPARTURES, departures
+    from marl_viv.config import load_config
+
+    run = tmp_path / "run"
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--run-dir", str(run), "--no-eval",
+                          "train.iterations=1", "env.num_envs=2", "env.episode_steps=8", "train.num_steps_per_env=8",
+                          "train.hidden=[16,16]", "plant.fn_up_hz=1.30"], capture_output=True, text=True,
+                         timeout=300, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    cmd = [sys.executable, "-m", "marl_viv.bench", "robustness", str(run), "--json", "--out", str(tmp_path / "b"),
+           "--values", "plant.fn_up_hz=1.30,1.17"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout)
+    same, low = out["departures"]
+    assert (same["param"], same["value"], same["nominal"], same["rel"]) == ("fn_up_hz", 1.30, 1.30, 0.0)
+    assert {k: same[k] for k in ("delta_u", "delta_d", "score")} == out["nominal"] and same["score_change"] == 0
+    assert low["rel"] == pytest.approx(-0.1) and low["delta_u"] != same["delta_u"]
+    assert low["score_change"] == pytest.approx(low["score"] - out["nominal"]["score"], abs=0.02)
+    assert out["worst"]["score"] == min(same["score"], low["score"])
+    assert json.loads((tmp_path / "b" / "bench.json").read_text())["departures"] == out["departures"]
+    plant = load_config(overrides=["plant.fn_up_hz=1.30"]).plant
+    rows = departures(plant, [])
+    assert {k for k, _ in rows} == set(DEPARTURES) and ("fn_up_hz", 1.17) in rows and ("motor_deadband", 0.1) in rows
+    for bad, needle in (("plant.fn_up_hx=1.3", "Did you mean 'plant.fn_up_hz'"), ("fn_up_hz=1.3", "plant.KEY=V1"),
+                        ("plant.fn_up_hz=1.3,x", "not a comma-separated list"), ("plant.fn_up_hz=-1", "fn_up_hz")):
+        res = subprocess.run([*cmd[:-1], bad, "--out", str(tmp_path / "bad")], capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 2 and needle in res.stderr and "Traceback" not in res.stderr, (bad, res.stderr)
+        assert not (tmp_path / "bad").exists()

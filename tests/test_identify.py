@@ -49,6 +49,23 @@ def test_the_decay_reads_the_damping_ratio_of_a_free_decay():
     assert crossing_frequency(y[None], 0.1)[0].tolist() == pytest.approx([1.35, 1.27], rel=1e-4)
 
 
+def test_zero_crossings_are_timed_by_the_devices_clock():
+    # a rig's host reads the newest 50 Hz telemetry frame, so now and then a sample is 20 ms older than its tick;
+    # timed by the device clock the crossings give f_n to 1e-5, timed by the ticks a few such samples move it
+    from marl_viv.identify import crossing_frequency
+
+    tick = torch.arange(500, dtype=torch.float64) * 0.1
+    stale = torch.zeros(500, dtype=torch.float64)
+    stale[[3, 4, 5, 10, 11, 12, 200, 201, 202]] = 0.02
+    stale[-40:] = 0.02                                             # the pick slips by a frame for the last 4 s
+    t = tick - stale
+    y = torch.stack([torch.exp(-0.01 * t) * torch.sin(2 * np.pi * f * t) for f in (1.35, 1.31)], 1)[None]
+    clock = crossing_frequency(y, 0.1, t)[0]
+    assert clock.tolist() == pytest.approx([1.35, 1.31], rel=1e-5)
+    ticks = crossing_frequency(y, 0.1)[0]
+    assert all(abs(float(v) / f - 1) > 1e-4 for v, f in zip(ticks, (1.35, 1.31))), ticks
+
+
 def test_the_step_response_is_moved_to_the_logs_sample_times():
     # a first-order motor from rest sampled at 0.1, 0.2, 0.3 s; the log's samples came 12 ms earlier than that
     from marl_viv.identify import statistics
@@ -74,7 +91,8 @@ def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     rel = {k: res["values"][k] / true[k] - 1 for k in PARAMS if true[k]}
     assert abs(rel["fn_up_hz"]) < 0.03 and abs(rel["fn_down_hz"]) < 0.03, rel
     assert all(abs(rel[k]) < 0.25 for k in ("zeta_up", "zeta_down", "motor_tau_s")), rel
-    assert res["evaluations"] == 120 * 32 and set(res["determined"]) == set(PARAMS)
+    assert res["evaluations"] == 120 * 32 + 40 * 16 and set(res["determined"]) == set(PARAMS)
+    assert res["from_decay"] == ["fn_up_hz", "fn_down_hz", "zeta_up", "zeta_down"]    # the decay's own stage
     assert set(res["residuals"]) == {"all", "y_rms", "rpm_rms", "frequency", "decay", "step_y_mean", "step_rpm",
                                      "spin_y_mean"}
     # the constant rotations' offsets determine the Magnus slope (20 % below nominal here)

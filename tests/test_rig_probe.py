@@ -13,7 +13,10 @@ from marl_viv.rig.steplog import read_jsonl
 def test_the_schedule_and_its_commands():
     segs = schedule(10.0)
     assert segs[0] == {"kind": "uncontrolled", "motor": None, "amp": 0.0, "freq_hz": 0.0, "seconds": 30.0}
-    assert len(segs) == 1 + 2 * (2 + 3 * 2 + 2) + 1 and duration_s(10.0) == 330.0 and duration_s(10.0, 0.0) == 270.0
+    assert len(segs) == 1 + 2 * (2 + 3 * 2 + 1 + 2) + 1 and duration_s(10.0) == 350.0 and \
+        duration_s(10.0, 0.0) == 290.0
+    small = [s for s in segs if s["kind"] == "sine" and s["amp"] == 0.1]     # the deadband's: one per motor
+    assert [(s["motor"], s["freq_hz"]) for s in small] == [(0, 0.5), (1, 0.5)]
     assert segs[-1] == {"kind": "decay", "motor": None, "amp": 0.0, "freq_hz": 0.0, "seconds": 60.0}
     assert command(segs[-1], 3.0).tolist() == [[0.0, 0.0]]
     step = next(s for s in segs if s["kind"] == "step" and s["motor"] == 1 and s["amp"] == 1.0)

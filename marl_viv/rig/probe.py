@@ -1,6 +1,6 @@
 """``python -m marl_viv.rig probe``: a short identification protocol on a rig, inside every safety rule of the loop.
 
-The protocol, in physical time with the defaults ``--segment-s 10 --decay-s 60`` (about 5.5 minutes of channel
+The protocol, in physical time with the defaults ``--segment-s 10 --decay-s 60`` (about 5.8 minutes of channel
 time, plus any recovery after an abort and the pump's stop):
 
 1. an uncontrolled segment, motors off, 3 segments long (30 s): the free VIV of both cylinders;
@@ -8,6 +8,8 @@ time, plus any recovery after an abort and the pump's stop):
    - steps to 0.5 and 1.0: the command held for half a segment, then 0 for the other half;
    - sines of 0.5, 1.35 and 2.3 Hz (below, near and above the natural frequency) at amplitudes 0.25 and 0.5, one
      segment each. A full-command sine at 1.35 Hz drove the emulator's upstream cylinder past the soft limit;
+   - a small sine, 0.1 at 0.5 Hz, one segment: a deadband of 0.05 zeroes a third of it, one of 0.1 all of it. The
+     larger commands hardly tell a deadband of 0.1 from none (the loss was flat from 0 to 0.12);
    - constant full-command rotation one way, then the other, two segments each (``spin``): the mean offset of each
      cylinder measures the Magnus lift. The steps' half-segment offsets are too short for it: the VIV beats move a
      4 s mean by about as much as a 20 % weaker Magnus slope does, and a 20 s mean by a fifth of that;
@@ -36,6 +38,7 @@ import torch
 AMPLITUDES = (0.5, 1.0)                 # steps
 SINE_AMPLITUDES = (0.25, 0.5)           # sines: at full command, 1.35 Hz drives a cylinder past the soft limit
 FREQUENCIES_HZ = (0.5, 1.35, 2.3)
+SMALL_SINE = (0.1, 0.5)                 # amplitude, Hz: a command the motor's deadband swallows in part
 SPIN_AMPLITUDES = (1.0, -1.0)           # constant rotation, each way, for 2 segments: the Magnus offsets
 
 
@@ -52,6 +55,8 @@ def schedule(segment_s: float = 10.0, decay_s: float = DECAY_S) -> list[dict]:
         for f in FREQUENCIES_HZ:
             for amp in SINE_AMPLITUDES:
                 segs.append({"kind": "sine", "motor": motor, "amp": amp, "freq_hz": f, "seconds": segment_s})
+        amp, f = SMALL_SINE
+        segs.append({"kind": "sine", "motor": motor, "amp": amp, "freq_hz": f, "seconds": segment_s})
         for amp in SPIN_AMPLITUDES:
             segs.append({"kind": "spin", "motor": motor, "amp": amp, "freq_hz": 0.0, "seconds": 2 * segment_s})
     if decay_s > 0:
