@@ -269,13 +269,43 @@ def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0,
     plant.reset(seed=(seed + torch.arange(starts, dtype=torch.int64)).repeat(m // starts))
     ys, rpms = [], []
     still = {seg["start"] for seg in log.segments if seg["kind"] == "decay"}   # the pump stops: still water
+    gaps, off = recovery_gaps(log), torch.zeros(m, 2, dtype=plant.dtype)
     for k, a in enumerate(log.actions.to(plant.dtype)):
         if k in still:
             plant.set_params(flow_on=0.0)
+        for _ in range(gaps[k]):              # the rig recovering from an abort: time passed, the motors DISARMed
+            plant.step(off)
         out = plant.step(a[None].expand(m, 2))
         ys.append(out.y_over_d)
         rpms.append(out.rpm)
     return torch.stack(ys, 1).double(), torch.stack(rpms, 1).double()
+
+
+MAX_GAP_S = 10.0        # a longer pause inside a segment is not simulated beyond this
+
+
+def recovery_gaps(log: ProbeLog) -> list[int]:
+    """Control periods that passed on the device before each tick beyond the one the tick itself takes: where an
+    abort's recovery (reconnect, settle, ARM) paused the loop, the device clock moved on with the motors DISARMed.
+    From the device clock within each segment (its first tick: none); all 0 without one. Shape (S,).
+
+    Left out, a recovery of 0.36 s inside a sine put the rig's later segments into another branch of the downstream
+    response than every simulated start (a 0.6 D amplitude where the model said 0.39), and the fit's loss was 3.3
+    where a probe without an abort ends at 0.2 to 0.3."""
+    gaps = [0] * len(log.actions)
+    if log.times is None:
+        return gaps
+    t = log.times.tolist()
+    cap = int(round(MAX_GAP_S / log.dt))
+    for seg in log.segments:
+        prev = 0
+        for k in range(seg["start"] + 1, seg["stop"]):
+            # the control period of tick k since the segment's first, by the device clock; a sample one telemetry
+            # frame stale reads 20 ms early and rounds to its own tick
+            idx = max(prev + 1, int(round((t[k] - t[seg["start"]]) / log.dt)))
+            gaps[k] = min(idx - prev - 1, cap)
+            prev = idx
+    return gaps
 
 
 def start_statistics(values: np.ndarray, log: ProbeLog, base: PlantCfg, starts: int, seed: int) -> torch.Tensor:
