@@ -66,6 +66,31 @@ def test_zero_crossings_are_timed_by_the_devices_clock():
     assert all(abs(float(v) / f - 1) > 1e-4 for v, f in zip(ticks, (1.35, 1.31))), ticks
 
 
+def test_an_aborts_recovery_runs_on_the_plant_with_the_motors_off():
+    # the device clock shows two more control periods passing over an abort's ticks (reconnect, settle, ARM); a
+    # stale sample (20 ms early) is its own tick. The model runs the missing periods with the motors DISARMed.
+    from marl_viv.identify import recovery_gaps
+
+    segs = [{"kind": "sine", "motor": 0, "amp": 0.5, "freq_hz": 1.35, "seconds": 3.0, "start": 0, "stop": 30},
+            {"kind": "sine", "motor": 1, "amp": 0.5, "freq_hz": 1.35, "seconds": 3.0, "start": 30, "stop": 60}]
+    acts = torch.stack([command(sg, k * 0.1)[0] for sg in segs for k in range(30)]).double()
+    t = torch.arange(60, dtype=torch.float64) * 0.1
+    t[10] -= 0.02                                  # a stale telemetry frame: no gap
+    t[20] -= 0.06                                  # the abort's tick read a stale frame ...
+    t[21:] += 0.2                                  # ... and its recovery let 0.2 s more pass
+    t[30:] += 5.0                                  # between segments (an operator's pause): not simulated
+    log = ProbeLog(acts, None, None, segs, 0.1, None, t)
+    gaps = recovery_gaps(log)
+    assert gaps[21] == 2 and sum(gaps) == 2, [(k, g) for k, g in enumerate(gaps) if g]
+    true = np.array([[getattr(PlantCfg(), k) for k in PARAMS]])
+    y_gap, _ = simulate(true, log, PlantCfg(), seed=1)
+    log.times = None                               # no device clock: one control period per tick
+    assert recovery_gaps(log) == [0] * 60
+    y, _ = simulate(true, log, PlantCfg(), seed=1)
+    assert y_gap.shape == y.shape == (1, 60, 2)
+    assert torch.equal(y_gap[:, :21], y[:, :21]) and not torch.allclose(y_gap[:, 21:], y[:, 21:])
+
+
 def test_the_step_response_is_moved_to_the_logs_sample_times():
     # a first-order motor from rest sampled at 0.1, 0.2, 0.3 s; the log's samples came 12 ms earlier than that
     from marl_viv.identify import statistics
