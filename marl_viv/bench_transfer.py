@@ -217,8 +217,9 @@ def at_target(delta_u: float, delta_d: float, task: str, target: float) -> bool:
 def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float, task: str = "fully_actuated",
              variants=VARIANTS) -> dict:
     """Per rig and variant: the seeds that reached the target and the median rig episodes (unreached count as
-    their budget); and whether identified pre-training reached it on every seed within ``episodes`` and needed no
-    more episodes than nominal pre-training."""
+    their budget); and whether identified pre-training reached it on every seed within ``episodes``
+    (``identified_within_budget``) and in a median of fewer rig episodes than nominal pre-training
+    (``identified_beats_nominal``)."""
     import statistics
 
     out = {}
