@@ -301,6 +301,12 @@ def parser() -> argparse.ArgumentParser:
     xp.add_argument("--scratch-episodes", type=int, default=30, help="rig episodes allowed from scratch")
     xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")
     xp.add_argument("--json", action="store_true")
+    _robustness_parser(sub)
+    return ap
+
+
+def _robustness_parser(sub) -> None:
+    """The ``robustness`` subcommand's arguments."""
     rp = sub.add_parser("robustness", help="a run's policy on surrogates that depart from its plant, one parameter "
                                            "at a time: where it stops working")
     rp.add_argument("run", help="a run directory of python -m marl_viv.train")
@@ -309,7 +315,6 @@ def parser() -> argparse.ArgumentParser:
                          "plant.fn_up_hz=1.28,1.42)")
     rp.add_argument("--out", default=None, help="folder of bench.json (default runs/bench-robustness-<time>)")
     rp.add_argument("--json", action="store_true")
-    return ap
 
 
 def main(argv: list[str] | None = None) -> int:

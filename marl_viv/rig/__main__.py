@@ -94,9 +94,10 @@ def main(argv=None) -> int:
     b.add_argument("overrides", nargs="*", help="rig KEY=VALUE overrides (e.g. time_scale=5)")
     from marl_viv.rig.probe import duration_s
 
-    p = sub.add_parser("probe", help=f"the identification protocol: an uncontrolled segment, steps, sines and constant "
-                                     f"rotation each way on each motor, a still-water free decay (about {duration_s() / 60:.1f} min of channel "
-                                     f"time with the defaults; physical time, divided by rig.time_scale)")
+    p = sub.add_parser("probe", help=f"the identification protocol: an uncontrolled segment, steps, sines and "
+                                     f"constant rotation each way on each motor, a still-water free decay (about "
+                                     f"{duration_s() / 60:.1f} min of channel time with the defaults; physical time, "
+                                     f"divided by rig.time_scale)")
     p.add_argument("--rig", default="emulator", help="a rig of rigs/ (NAME or YAML path), e.g. a twin")
     p.add_argument("--run-dir", required=True, help="where the step logs and probe.json go (a new directory)")
     p.add_argument("--segment-s", type=float, default=10.0, help="seconds per step or sine segment (the "
