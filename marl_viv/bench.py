@@ -222,13 +222,14 @@ def main_transfer(args) -> int:
                           f"separated (e.g. --variants nominal,identified).")
     for key, v, lo, hi in (("--time-scale", args.time_scale, 1.0, 20.0), ("--target", args.target, 0.0, 1.0),
                            ("--episodes", args.episodes, 1, 1000), ("--scratch-episodes", args.scratch_episodes,
-                                                                    1, 1000)):
+                                                                    1, 1000), ("--population", args.population, 1, 16)):
         if v is not None and not lo <= v <= hi:
             raise ConfigError(f"{key} {v}: give a value from {lo} to {hi}.")
     cpu_threads()
     out = _out_dir(args, "transfer")
     res = bt.run(rigs, seeds, out, args.time_scale, args.target, args.episodes, args.scratch_episodes,
-                 log=(lambda *a: None) if args.json else print, task=args.task, variants=variants)
+                 log=(lambda *a: None) if args.json else print, task=args.task, variants=variants,
+                 population=args.population)
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
@@ -299,6 +300,9 @@ def parser() -> argparse.ArgumentParser:
                     help="comma-separated ways into the rig (default all four)")
     xp.add_argument("--episodes", type=int, default=10, help="rig episodes allowed after pre-training")
     xp.add_argument("--scratch-episodes", type=int, default=30, help="rig episodes allowed from scratch")
+    xp.add_argument("--population", type=int, default=None,
+                    help="candidates of the pre-training's last stage, the best on its surrogate's validator going "
+                         "on (surrogate time, no rig time; default 3 underactuated, 1 fully_actuated)")
     xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")
     xp.add_argument("--json", action="store_true")
     _robustness_parser(sub)

@@ -43,13 +43,16 @@ PRETRAIN = {"reward.w_u": 0.5, "reward.w_d": 0.5}
 # metric and its default target, and the pre-training (None: the one-stage run of _curriculum; a curriculum name:
 # that curriculum as shipped). The underactuated target is 0.95 x the best classical law's score on the nominal
 # surrogate (93.6, python -m marl_viv.baseline --config staggered_2stage), the underactuated benchmark's pass mark.
+# "fine_tune": what a warm-started rig stage adds; "population": the candidates of the pre-training's last stage
+# (the best by the surrogate's validator goes on; see the module docstring).
 TASKS = {
     "fully_actuated": {"base": "fully_actuated", "overrides": PRETRAIN, "metric": "delta_min", "target": 0.9,
-                       "pretrain": None},
+                       "pretrain": None, "fine_tune": {}, "population": 1},
     "underactuated": {"base": "underactuated_staggered",
                       "overrides": {"reward.w_u": 0.2, "reward.w_d": 0.8, "reward.w_rate": 0.05,
                                     "train.noise_tau_s": 1.0, "train.squash_mean": True},
-                      "metric": "score", "target": 0.889, "pretrain": "staggered_2stage"},
+                      "metric": "score", "target": 0.889, "pretrain": "staggered_2stage",
+                      "fine_tune": {"train.learning_rate": 3e-4, "train.lr_schedule": "fixed"}, "population": 3},
 }
 
 
@@ -73,7 +76,8 @@ def _curriculum(path: Path, rig: str | None, reset: str, target: float, episodes
         stage = {"name": "pretrain", "overrides": {**PRETRAIN, "env.reset_plant": reset},
                  "advance": {"metric": "delta_downstream", "threshold": 0.9, "patience": 5, "max_episodes": 100}}
     else:
-        cap = {"train.init_std": FINE_TUNE_STD, "train.std_cap_end": FINE_TUNE_STD} if fine_tune else {}
+        cap = ({"train.init_std": FINE_TUNE_STD, "train.std_cap_end": FINE_TUNE_STD, **spec["fine_tune"]}
+               if fine_tune else {})
         stage = {"name": "rig", "rig": rig, "overrides": {**spec["overrides"], "train.num_steps_per_env": 256, **cap},
                  "advance": {"metric": spec["metric"], "threshold": target, "patience": 1, "max_episodes": episodes}}
     import yaml
@@ -91,29 +95,54 @@ def _done(run: Path) -> dict | None:
     return s if not s.get("interrupted") and s.get("exit_code", 0) == 0 and s.get("stage_ends") else None
 
 
+def _pretrain_curriculum(out: Path, task: str, variant: str, population: int) -> tuple[str, list[str]]:
+    """The pre-training's curriculum (a file in ``out`` or a shipped name) and its CLI overrides: ``task``'s, its
+    last stage trained as ``population`` candidates when more than one."""
+    import yaml
+
+    from marl_viv import curriculum
+
+    reset = "randomised" if variant == "randomised" else "never"
+    shipped = TASKS[task]["pretrain"]
+    if shipped is None:
+        path, extra = _curriculum(out / f"pretrain-{variant}.yaml", None, reset, 0.9, 0, False), []
+    else:
+        path, extra = curriculum.source_path(shipped), ([f"env.reset_plant={reset}"] if variant == "randomised"
+                                                         else [])
+    if population == 1:
+        return str(path) if shipped is None else shipped, extra
+    spec = yaml.safe_load(Path(path).read_text())
+    spec["stages"][-1]["population"] = population
+    dest = out / f"pretrain-{task}-{variant}-p{population}.yaml"
+    dest.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return str(dest), extra
+
+
 def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: str,
-             task: str = "fully_actuated") -> dict:
+             task: str = "fully_actuated", population: int = 1) -> dict:
     """The surrogate run a variant warm-starts from (reused when finished): its newest checkpoint and cost. The
     underactuated task pre-trains with the main job's curriculum (``randomised``: every episode from a randomised
-    developed state, ``env.reset_plant=randomised`` on every stage)."""
-    run = out / f"pretrain-{tag}-s{seed}"
+    developed state, ``env.reset_plant=randomised`` on every stage); ``population`` > 1: its last stage's
+    candidates (run ``pretrain-TAG-pK-sSEED``)."""
+    name = f"pretrain-{tag}{_pop(population)}-s{seed}"
+    run = out / name
     if _done(run) is None:
         shutil.rmtree(run, ignore_errors=True)
-        reset = "randomised" if variant == "randomised" else "never"
-        shipped = TASKS[task]["pretrain"]
-        if shipped is None:
-            cur, extra = str(_curriculum(out / f"pretrain-{variant}.yaml", None, reset, 0.9, 0, False)), []
-        else:
-            cur, extra = shipped, ([f"env.reset_plant={reset}"] if variant == "randomised" else [])
+        cur, extra = _pretrain_curriculum(out, task, variant, population)
         extra += ["--plant", str(plant_file)] if plant_file is not None else []
         _cmd(["marl_viv.train", "--curriculum", cur, "--seed", str(seed), "--run-dir", str(run), "--no-eval",
-              *extra], out / f"pretrain-{tag}-s{seed}.log")
+              *extra], out / f"{name}.log")
     s = _done(run)
     from marl_viv.run_dir import latest_checkpoint
 
     return {"run": str(run), "checkpoint": str(latest_checkpoint(run, ".pt")), "env_steps": s["env_steps"],
             "wall_s": s["wall_s"],
             "delta_downstream": s["last_log"].get("VIV/delta_downstream")}
+
+
+def _pop(population: int) -> str:
+    """The name suffix of runs that come from a pre-training with a population (none for one candidate)."""
+    return "" if population == 1 else f"-p{population}"
 
 
 def identify_rig(out: Path, rig: str, scale: float) -> tuple[Path, dict]:
@@ -165,38 +194,48 @@ def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale
             "aborts": rig_sum.get("aborts", {}), "rig_wall_s": s["wall_s"]}
 
 
+def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None, scale: float, target: float,
+                 episodes: int, task: str, population: int) -> dict:
+    """One row of the bench: ``variant``'s pre-training (none from scratch) and zero-shot deployment on ``rig``,
+    then its rig stage and deployment."""
+    pre, zero, label = None, {}, variant
+    if variant != "scratch":
+        label = f"{variant}{_pop(population)}"
+        tag = f"identified-{rig}" if variant == "identified" else variant
+        pre = pretrain(out, variant, seed, fit, tag, task, population)
+        ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{rig}-s{seed}-{label}")
+        zero = {"zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"]}
+    return {"rig": rig, "seed": seed, "variant": variant, **zero,
+            **on_rig(out, rig, seed, label, pre and pre["checkpoint"], scale, target, episodes, task),
+            "pretrain_env_steps": pre and pre["env_steps"]}
+
+
 def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float | None = None,
         episodes: int = 10, scratch_episodes: int = 30, log=print, task: str = "fully_actuated",
-        variants=VARIANTS) -> dict:
-    """Every rig, seed and variant (see the module docstring) of ``task``; returns the bench's JSON."""
+        variants=VARIANTS, population: int | None = None) -> dict:
+    """Every rig, seed and variant (see the module docstring) of ``task``; returns the bench's JSON.
+    ``population``: the pre-training's last-stage candidates (default: the task's)."""
     target = TASKS[task]["target"] if target is None else target
+    population = TASKS[task]["population"] if population is None else population
     out.mkdir(parents=True, exist_ok=True)
     fits = {rig: identify_rig(out, rig, scale) for rig in rigs} if "identified" in variants else {}
     rows = []
     for seed in seeds:             # seed by seed: an interrupted bench has every rig of its first seeds
         for rig in rigs:
             for variant in [v for v in VARIANTS if v in variants]:
-                pre, zero = None, {}
-                if variant != "scratch":
-                    tag = f"identified-{rig}" if variant == "identified" else variant
-                    pre = pretrain(out, variant, seed, fits[rig][0] if variant == "identified" else None, tag,
-                                   task)
-                    ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{rig}-s{seed}-{variant}")
-                    zero = {"zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"]}
-                row = {"rig": rig, "seed": seed, "variant": variant, **zero,
-                       **on_rig(out, rig, seed, variant, pre and pre["checkpoint"], scale, target,
-                                scratch_episodes if variant == "scratch" else episodes, task),
-                       "pretrain_env_steps": pre and pre["env_steps"]}
+                row = _variant_row(out, rig, seed, variant, fits[rig][0] if variant == "identified" else None,
+                                   scale, target, scratch_episodes if variant == "scratch" else episodes, task,
+                                   population)
                 rows.append(row)
                 (out / "partial.json").write_text(json.dumps(rows, indent=1))     # what an interrupted bench has
-                shot = "" if not zero else (f"zero-shot {100 * zero['zero_shot_delta_u']:.1f} / "
-                                            f"{100 * zero['zero_shot_delta_d']:.1f} %; ")
+                shot = "" if "zero_shot_delta_u" not in row else (f"zero-shot {100 * row['zero_shot_delta_u']:.1f}"
+                                                                  f" / {100 * row['zero_shot_delta_d']:.1f} %; ")
                 log(f"{rig} seed {seed} {variant:10s}: {shot}{row['rig_episodes']:3d} rig episodes "
                     f"({'reached' if row['reached'] else 'not reached'}); deployed after them "
                     f"{100 * row['deployed_delta_u']:.1f} / {100 * row['deployed_delta_d']:.1f} %")
     return {"results": rows, "identified": {rig: _fit_table(rep) for rig, (_, rep) in fits.items()},
             "summary": _summary(rows, rigs, episodes, target, task, variants), "task": task,
-            "metric": TASKS[task]["metric"], "target": target, "time_scale": scale}
+            "metric": TASKS[task]["metric"], "target": target, "time_scale": scale, "population": population}
 
 
 def _fit_table(rep: dict) -> dict:
