@@ -15,14 +15,18 @@ cylinders (``delta_min``), or after ``--episodes``:
   ``python -m marl_viv.identify`` with the rig's flow speed held, as a channel's flow meter gives it).
 
 A warm-started rig stage caps its exploration at a standard deviation of 0.1 (``train.init_std`` and
-``train.std_cap_end``): the pre-trained policies learned 0.2 to 0.3, which on a rig costs some 10 points of Delta
-in every training episode. The rig stage from scratch keeps the preset's exploration (0.5). A pre-training is the
-``fully_actuated`` curriculum's stage (Delta_d >= 0.9 for 5 iterations, at most 100 episodes
-per env); the nominal and randomised ones serve every rig. Each pre-trained policy is first deployed on the rig as
-it is (zero-shot: deterministic, 100 s from the developed uncontrolled vibration, the last 40 s measured, ``python
--m marl_viv.evaluate --policy FILE --rig NAME``), and so is the policy after the rig stage. The training episodes
-of the rig stage carry PPO's exploration noise and start, the first one, from the uncontrolled vibration; the
-deployments carry neither. A run in ``--out`` that finished is reused, so an interrupted bench goes on where it
+``train.std_cap_end``): the pre-trained policies learned 0.2 to 0.3, which on a rig costs some 10 points of Delta in
+every training episode. The underactuated one also fine-tunes at learning rate 3e-4, fixed (the main job's stage-2
+rate; at 1e-3 single noisy updates undid on-target policies). The rig stage from scratch keeps the preset's
+exploration (0.5). A pre-training is the ``fully_actuated`` curriculum's stage (Delta_d >= 0.9 for 5 iterations, at
+most 100 episodes per env), or underactuated the main job's curriculum with its last stage trained as
+``--population`` candidates (default 3) from the same stage-1 policy, the best by the trainers' validator on the
+pre-training's own surrogate going on: surrogate time, no rig time (one candidate in three of that stage collapsed
+on identified plants). The nominal and randomised ones serve every rig. Each pre-trained policy is first deployed on
+the rig as it is (zero-shot: deterministic, 100 s from the developed uncontrolled vibration, the last 40 s measured,
+``python -m marl_viv.evaluate --policy FILE --rig NAME``), and so is the policy after the rig stage. The training
+episodes of the rig stage carry PPO's exploration noise and start, the first one, from the uncontrolled vibration;
+the deployments carry neither. A run in ``--out`` that finished is reused, so an interrupted bench goes on where it
 stopped.
 """
 
@@ -114,7 +118,9 @@ def _pretrain_curriculum(out: Path, task: str, variant: str, population: int) ->
     spec = yaml.safe_load(Path(path).read_text())
     spec["stages"][-1]["population"] = population
     dest = out / f"pretrain-{task}-{variant}-p{population}.yaml"
-    dest.write_text(yaml.safe_dump(spec, sort_keys=False))
+    tmp = dest.with_name(f"{dest.name}.{os.getpid()}")      # atomic: pre-trainings of several rigs share the file
+    tmp.write_text(yaml.safe_dump(spec, sort_keys=False))
+    os.replace(tmp, dest)
     return str(dest), extra
 
 

@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -75,6 +76,7 @@ def test_bench_train_reports_both_algorithms_and_the_speedup_per_seed():
     (["transfer", "--time-scale", "50"], "--time-scale 50.0: give a value from 1.0 to 20.0"),
     (["transfer", "--task", "inline"], "--task: invalid choice: 'inline'"),
     (["transfer", "--variants", "nominal,identfied"], "--variants 'nominal,identfied': name one or more of"),
+    (["transfer", "--population", "0"], "--population 0: give a value from 1 to 16"),
 ])
 def test_bench_bad_arguments_are_one_paragraph_errors(args, needle):
     res = _bench(*args, timeout=120)
@@ -145,8 +147,39 @@ def test_bench_transfer_underactuated_rig_stage_is_the_main_jobs_task(tmp_path):
                       ("train", "hidden"), ("train", "activation")):
         assert getattr(getattr(cfg, part), key) == getattr(getattr(main, part), key), (part, key)
     assert (cfg.env.num_envs, cfg.train.init_std, cfg.train.std_cap_end) == (1, 0.1, 0.1)
+    # warm-started, it is refined at the main job's stage-2 learning rate, fixed (the preset's 1e-3 undid
+    # on-target policies on the twins); from scratch it keeps the preset's
+    assert (cfg.train.learning_rate, cfg.train.lr_schedule) == (3e-4, "fixed") == (main.train.learning_rate, "fixed")
+    (cold,) = curriculum.stage_configs(curriculum.load(str(_curriculum(tmp_path / "cold.yaml", "twin_stiff", "never",
+                                                                       0.889, 10, False, "underactuated"))), "ppo")
+    assert (cold.train.learning_rate, cold.train.init_std) == (1e-3, 0.5)
     assert at_target(0.70, 0.94, "underactuated", 0.889) and not at_target(0.50, 0.92, "underactuated", 0.889)
     assert at_target(0.95, 0.91, "fully_actuated", 0.9) and not at_target(0.95, 0.85, "fully_actuated", 0.9)
+
+
+def test_bench_transfer_pretraining_population_is_the_shipped_curriculum_with_candidates(tmp_path):
+    """--population K: the pre-training is the task's curriculum as shipped, its last stage trained as K candidates
+    (the rest unchanged, so K = 1 is the shipped file itself); the runs it warm-starts are named apart."""
+    import yaml
+
+    from marl_viv import curriculum
+    from marl_viv.bench_transfer import TASKS, _pop, _pretrain_curriculum
+
+    assert TASKS["underactuated"]["population"] == 3 and TASKS["fully_actuated"]["population"] == 1
+    assert _pretrain_curriculum(tmp_path, "underactuated", "nominal", 1) == ("staggered_2stage", [])
+    path, extra = _pretrain_curriculum(tmp_path, "underactuated", "randomised", 3)
+    assert extra == ["env.reset_plant=randomised"]
+    shipped = yaml.safe_load(curriculum.source_path("staggered_2stage").read_text())
+    got = yaml.safe_load(Path(path).read_text())
+    assert got["stages"][-1].pop("population") == 3 and got == shipped
+    cur = curriculum.load(path)
+    assert [s.population for s in cur.stages] == [1, 3]
+    fa, _ = _pretrain_curriculum(tmp_path, "fully_actuated", "nominal", 2)
+    assert [s.population for s in curriculum.load(fa).stages] == [2]
+    assert (_pop(1), _pop(3)) == ("", "-p3")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pretrain-fully_actuated-nominal-p2.yaml",
+                                                           "pretrain-nominal.yaml",
+                                                           "pretrain-underactuated-randomised-p3.yaml"]
 
 
 def test_bench_robustness_deploys_a_runs_policy_on_departed_plants(tmp_path):
