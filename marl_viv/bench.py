@@ -283,6 +283,13 @@ def parser() -> argparse.ArgumentParser:
     up.add_argument("--train-overrides", nargs="*", default=[], metavar="KEY=VALUE",
                     help="extra key=value overrides for every training (default none: the shipped commands)")
     up.add_argument("--json", action="store_true")
+    _transfer_parser(sub)
+    _robustness_parser(sub)
+    return ap
+
+
+def _transfer_parser(sub) -> None:
+    """``bench transfer``'s arguments."""
     xp = sub.add_parser("transfer", help="rig episodes to Delta >= 0.9 on emulated rigs (twins): from scratch, or "
                                          "pre-trained on the nominal, a randomised or the identified surrogate")
     xp.add_argument("--rig", default="twin_stiff,twin_slow_motor,twin_flow",
@@ -305,8 +312,6 @@ def parser() -> argparse.ArgumentParser:
                          "on (surrogate time, no rig time; default 3 underactuated, 1 fully_actuated)")
     xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")
     xp.add_argument("--json", action="store_true")
-    _robustness_parser(sub)
-    return ap
 
 
 def _robustness_parser(sub) -> None:
