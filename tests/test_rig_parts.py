@@ -193,3 +193,55 @@ def test_the_write_timeout_stays_in_real_time_at_a_time_scale():
         assert tr.read(8) == b"abc"
     finally:
         tr.close()
+
+
+class _Device:
+    """An in-memory transport whose device answers each HELLO with ``reply`` (wire bytes) or stays silent."""
+
+    def __init__(self, reply=None):
+        self.reply, self.inbox = reply, b""
+
+    def open(self):
+        pass
+
+    def read(self, n):
+        out, self.inbox = self.inbox[:n], self.inbox[n:]
+        if not out:
+            time.sleep(0.002)
+        return out
+
+    def write(self, data):
+        body = C.StreamDecoder().feed(data)
+        if self.reply is not None and any(m.type == C.HELLO for m in body):
+            self.inbox += self.reply(body[-1].seq)
+
+    def reset_input(self):
+        self.inbox = b""
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("nack, error", [
+    (None, "no HELLO_ACK within 0.5 s"),                        # silent: a timeout, even after an earlier NACK
+    ((C.HELLO, C.NACK_STALE_SEQ), "no HELLO_ACK within 0.5 s"),   # another NACK of HELLO is no version refusal
+    ((C.HELLO, C.NACK_BAD_VERSION), "refused HELLO (NACK): it does not speak protocol 1.x"),
+])
+def test_only_a_version_nack_of_hello_is_called_a_protocol_mismatch(nack, error):
+    """A NACK counted before the handshake (a stale CMD before a reconnect) once turned a plain handshake timeout
+    on a loaded machine into "does not speak protocol 1.x"."""
+    from marl_viv.errors import RigError
+    from marl_viv.rig.link import Clock, LinkDown, RigLink
+
+    reply = None if nack is None else (lambda seq: C.encode(C.NACK, 1, ref_type=nack[0], ref_seq=seq,
+                                                            reason=nack[1]))
+    link = RigLink(dataclasses.replace(CFG, handshake_timeout_s=0.5), lambda: _Device(reply), Clock(1.0))
+    link.open()
+    try:
+        link.counters.nacks = 1                     # a NACK of a stale CMD, before this handshake
+        with pytest.raises(RigError) as got:            # LinkDown is a RigError: a reconnect may follow
+            link._hello()
+        assert error in str(got.value)
+        assert isinstance(got.value, LinkDown) != (nack is not None and nack[1] == C.NACK_BAD_VERSION)
+    finally:
+        link.close()

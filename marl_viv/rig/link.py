@@ -171,6 +171,7 @@ class RigLink:
         self.last_rx = None
         self.down = False
         self.hello_ack: C.Message | None = None
+        self.hello_refused = False       # a NACK of HELLO for its protocol version (not any NACK: see _hello)
         self.boot_id: int | None = None
         self.rebooted = False
         self._tlm_seq: int | None = None
@@ -260,6 +261,8 @@ class RigLink:
             self._pong[msg.fields["nonce"]] = (t_rx, msg.fields["t_dev_us"])
         elif msg.type == C.NACK:
             self.counters.nacks += 1
+            if msg.fields["ref_type"] == C.HELLO and msg.fields["reason"] == C.NACK_BAD_VERSION:
+                self.hello_refused = True
             self.on_event("nack", ref_type=msg.fields["ref_type"], ref_seq=msg.fields["ref_seq"],
                           reason=msg.fields["reason"])
 
@@ -356,7 +359,7 @@ class RigLink:
         self.transport.reset_input()
         with self.write_lock:
             self.transport.write(b"\x00\x00")          # end any partial frame on the device
-        self.hello_ack = None
+        self.hello_ack, self.hello_refused = None, False
         self._ack_event.clear()
         end = self.clock.now() + cfg.handshake_timeout_s
         while self.hello_ack is None and self.clock.now() < end and not self.down:
@@ -367,7 +370,9 @@ class RigLink:
             raise LinkDown("the link dropped during the handshake")
         if self.hello_ack is None:
             self.counters.handshake_failures += 1
-            if self.counters.nacks:
+            # only a version NACK of HELLO says so: a NACK left from before a reconnect (a stale CMD) said it
+            # wrongly once, when the handshake had merely timed out on a loaded machine
+            if self.hello_refused:
                 raise RigError(f"The device at {cfg.port!r} refused HELLO (NACK): it does not speak protocol "
                                f"{C.PROTO_MAJOR}.x. Update the firmware or marl_viv; nothing was armed.")
             raise LinkDown(f"no HELLO_ACK within {cfg.handshake_timeout_s} s")
