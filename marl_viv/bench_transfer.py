@@ -21,13 +21,13 @@ rate; at 1e-3 single noisy updates undid on-target policies). The rig stage from
 exploration (0.5). A pre-training is the ``fully_actuated`` curriculum's stage (Delta_d >= 0.9 for 5 iterations, at
 most 100 episodes per env), or underactuated the main job's curriculum with its last stage trained as
 ``--population`` candidates (default 3) from the same stage-1 policy, the best by the trainers' validator on the
-pre-training's own surrogate going on: surrogate time, no rig time (one candidate in three of that stage collapsed
-on identified plants). The nominal and randomised ones serve every rig. Each pre-trained policy is first deployed on
-the rig as it is (zero-shot: deterministic, 100 s from the developed uncontrolled vibration, the last 40 s measured,
-``python -m marl_viv.evaluate --policy FILE --rig NAME``), and so is the policy after the rig stage. The training
-episodes of the rig stage carry PPO's exploration noise and start, the first one, from the uncontrolled vibration;
-the deployments carry neither. A run in ``--out`` that finished is reused, so an interrupted bench goes on where it
-stopped.
+pre-training's own surrogate going on: surrogate time, no rig time (with one candidate, three of nine pre-trainings
+on identified plants missed). The nominal and randomised ones serve every rig. Each pre-trained policy is first
+deployed on the rig as it is (zero-shot: deterministic, 100 s from the developed uncontrolled vibration, the last 40
+s measured, ``python -m marl_viv.evaluate --policy FILE --rig NAME``), and so is the policy after the rig stage. The
+training episodes of the rig stage carry PPO's exploration noise and start, the first one, from the uncontrolled
+vibration; the deployments carry neither. A run in ``--out`` that finished is reused, so an interrupted bench goes
+on where it stopped.
 """
 
 from __future__ import annotations
