@@ -10,6 +10,7 @@ import time
 from types import SimpleNamespace
 
 import pytest
+import torch
 
 from marl_viv.config import load_rig_config
 from marl_viv.rig import codec as C
@@ -245,3 +246,101 @@ def test_only_a_version_nack_of_hello_is_called_a_protocol_mismatch(nack, error)
         assert isinstance(got.value, LinkDown) != (nack is not None and nack[1] == C.NACK_BAD_VERSION)
     finally:
         link.close()
+
+
+# ---------------------------------------------------------------------------------------- pause and resume
+class HeldPlant:
+    """A rig's pause / resume over the surrogate (num_envs = 1): ``resume`` runs ``held`` ticks of the safe action,
+    as the hold's thread does, and every tick goes to ``recent`` as RigPlant keeps it; ``calls`` records the order."""
+
+    def __init__(self, cfg, held: int = 7):
+        import collections
+
+        from marl_viv.plant.surrogate import SurrogatePlant
+
+        self.inner = SurrogatePlant(cfg.plant, num_envs=1, seed=cfg.seed)
+        self.held, self.calls, self.paused = held, [], False
+        self.recent = collections.deque(maxlen=1000)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def step(self, a):
+        self.calls.append("step")
+        out = self.inner.step(a)
+        self.recent.append((out.y_over_d[0].tolist(), a[0].clamp(-1, 1).tolist()))
+        return out
+
+    def idle(self):
+        self.calls.append("idle")
+        self.paused = True
+
+    def resume(self):
+        self.calls.append("resume")
+        was, self.paused = self.paused, False
+        for _ in range(self.held if was else 0):
+            out = self.inner.step(torch.zeros(1, 2, dtype=self.inner.dtype))
+            self.recent.append((out.y_over_d[0].tolist(), [0.0, 0.0]))
+        return was
+
+
+def _held_core(*over):
+    from marl_viv.config import load_config
+    from marl_viv.envs import TandemCore
+
+    cfg = load_config(overrides=["env.num_envs=1", "env.episode_steps=16", "train.num_steps_per_env=16", *over])
+    plant = HeldPlant(cfg)
+    return cfg, TandemCore(cfg, plant=plant), plant
+
+
+def test_a_resumed_core_observes_the_held_ticks():
+    """After a hold the history and RMS window are the rig's last T and N_w ticks, held ones included (their
+    command 0), not what they were when the hold began."""
+    cfg, core, plant = _held_core()
+    core.reset(seed=0)
+    for k in range(20):
+        core.step(torch.full((1, 2), 0.5 if k % 2 else -0.5))
+    assert core.pause_plant() and plant.paused
+    before = core.hist.clone()
+    assert core.resume_plant() and not core.resume_plant()      # the second: nothing was held
+    t, w = cfg.obs.history, cfg.reward.window
+    ticks = list(plant.recent)
+    y = torch.tensor([p[0] for p in ticks[-t:]], dtype=core.dtype)
+    a = torch.tensor([p[1] for p in ticks[-t:]], dtype=core.dtype)
+    assert torch.equal(core.hist[0, 0:2], y.T) and torch.equal(core.hist[0, 2:4], a.T)
+    assert torch.equal(core.ywin[0], y[-w:]) and torch.equal(core.last_action, a[-1:])
+    assert torch.equal(core.hist[0, 2:4, -7:], torch.zeros(2, 7)) and torch.equal(core.hist[0, 2:4, :8].abs(),
+                                                                                  torch.full((2, 8), 0.5))
+    assert not torch.equal(before, core.hist)
+    from marl_viv.envs import TandemCore
+
+    surrogate = TandemCore(cfg)                 # no rig: nothing to hold, nothing changes
+    surrogate.reset(seed=0)
+    h = surrogate.hist.clone()
+    assert not surrogate.pause_plant() and not surrogate.resume_plant() and torch.equal(h, surrogate.hist)
+
+
+def test_the_trainer_holds_a_rig_between_rollouts_and_acts_on_fresh_ticks():
+    """ppo on a rig: held from its reset to the first rollout and from each rollout's end to the next one's first
+    action (GAE, update, checkpoint, logs), and each rollout's first action is computed on the resumed history."""
+    from marl_viv.runner import make_trainer
+
+    cfg, core, plant = _held_core("train.algo=ppo")
+    seen = []
+    resume = core.resume_plant
+
+    def spy():
+        fresh = resume()
+        seen.append(core.observation().float().clone())
+        return fresh
+    core.resume_plant = spy
+    tr = make_trainer(cfg, None, core=core)
+    tr.after_update = lambda t: plant.calls.append("checkpoint")
+    warm = ["step"] * cfg.obs.history            # the reset's uncontrolled steps, then the hold
+    assert plant.calls == warm + ["idle"]
+    tr.iterate()
+    tr.iterate()
+    rollout = ["resume"] + ["step"] * 16 + ["idle", "checkpoint"]
+    assert plant.calls == warm + ["idle"] + rollout + rollout
+    first = tr.algs[0].storage.observations["policy"][0]       # what the second rollout's first action saw
+    assert torch.equal(first, seen[-1]) and torch.equal(seen[-1].reshape(4, 15)[2:4, -7:], torch.zeros(2, 7))

@@ -355,3 +355,31 @@ def test_bench_command_prints_the_timing_table(emu, tmp_path, capsys):
     assert "wake lateness" in out and "PING" in out and "lost 0" in out
     assert (tmp_path / "bench.json").exists()
 
+
+
+def test_idle_holds_the_rig_until_resume_and_keeps_the_held_ticks(emu, tmp_path):
+    """RigPlant.idle: the learner busy for 0.5 s (5 control periods) between steps, held, not a watchdog stop; the
+    held ticks in ``recent`` with the safe action; a hold inside idle adopts it; close ends it first."""
+    import threading
+
+    p = make(emu, tmp_path)
+    p.reset()
+    steps(p, 5, (0.3, -0.3))
+    p.idle()
+    p.idle()                                # already held: the same hold
+    p.clock.sleep(0.5)
+    assert p.resume() and not p.resume()
+    acts = [a for _, a in p.recent]
+    held = len(acts) - 5
+    assert held >= 3 and acts[5:] == [[0.0, 0.0]] * held
+    assert torch.allclose(torch.tensor(acts[:5]), torch.tensor([[0.3, -0.3]] * 5))
+    assert not aborts(steps(p, 3, (0.2, 0.2)))
+    p.idle()
+    with p.hold():                          # the update's hold inside an idle one: one thread, ended by the block
+        assert sum(t.name == "rig-hold" for t in threading.enumerate()) == 1
+    assert not p.resume()
+    p.idle()
+    s = p.close()                           # the trainer left a hold running: close stops it, then the motors
+    recs = [r for f in sorted((tmp_path / "episodes").glob("*.jsonl")) for r in read_jsonl(f) if "step" in r]
+    assert s["motors_stopped_at_close"] and s["steps_lost"] == 0 and s["host_watchdog_stops"] == 0
+    assert s["steps_held"] >= held + 1 and sum(bool(r.get("held")) for r in recs) == s["steps_held"]

@@ -99,6 +99,7 @@ class RslTrainer:
         # reproducible only if that generator is seeded (and checkpointed: see state / restore_counters).
         torch.manual_seed(int(cfg.seed))
         self.env = ClippedActions(core if core is not None else cfg, device=t.device)
+        self.env.core.pause_plant()      # a rig holds from its reset to the first rollout (models built, warm start)
         self.specs = learner_specs(cfg, self.env.core.agents)
         # only the groups the models read: rsl-rl's storage copies every group of every step
         self.env.groups = sorted({g for spec in self.specs for g in spec["actor"] + spec["critic"]})
@@ -208,10 +209,13 @@ class RslTrainer:
     def iterate(self) -> dict:
         """One iteration: rollout of num_steps_per_env steps in every env, GAE, PPO update(s). Returns the log."""
         env = self.env
+        fresh = env.core.resume_plant()     # a rig held since the last rollout: act on its newest ticks
         if self._obs is None:
             self._obs = env.get_observations()
             for alg in self.algs:
                 alg.train_mode()
+        elif fresh:
+            self._obs = env.get_observations()
         self._schedule()          # before the rollout: rollout and update see the same std bound
         t0 = time.time()
         logs = []
@@ -225,20 +229,21 @@ class RslTrainer:
                     logs.append(extras["log"])
                     self.episodes += int(dones.sum())
             collect = time.time() - t0
+            # a rig: held from here to the next rollout's first action (GAE, update, checkpoint, logs, and whatever
+            # the loop does between iterations), every tick logged as hold; the surrogate: nothing to do
+            env.core.pause_plant()
             for alg in self.algs:
                 alg.compute_returns(self._obs)
         if logs:     # before the update: a rig's checkpoint inside the hold records this rollout's episodes
             keys = dict.fromkeys(k for d in logs for k in d)      # some tags come only with some episodes
             self.last_log = {k: sum(d[k] for d in logs if k in d) / sum(k in d for d in logs) for k in keys}
         t1 = time.time()
-        hold = getattr(env.core.plant, "hold", None)    # a rig: keep it controlled while the learner updates
-        with hold() if hold is not None else contextlib.nullcontext():
-            losses = [alg.update() for alg in self.algs]
-            learn = time.time() - t1
-            self.env_steps += self.num_steps * env.num_envs
-            self.iteration += 1
-            if self.after_update is not None:
-                self.after_update(self)
+        losses = [alg.update() for alg in self.algs]
+        learn = time.time() - t1
+        self.env_steps += self.num_steps * env.num_envs
+        self.iteration += 1
+        if self.after_update is not None:      # a rig's checkpoint: written while the rig still holds
+            self.after_update(self)
         self.last_log["steps_per_s"] = self.num_steps * env.num_envs / (collect + learn)
         for i, loss in enumerate(losses):
             suffix = f"_{env.core.agents[i]}" if len(losses) > 1 else ""

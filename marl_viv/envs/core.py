@@ -198,6 +198,33 @@ class TandemCore:
         self.ep_restarted[ids] = False
         self.ep_restarted[fresh] = True
 
+    def pause_plant(self) -> bool:
+        """A rig (a plant with ``idle``): hold it (safe action, logged) until :meth:`resume_plant`, while the learner
+        is busy with anything but acting. Whether the plant can (False on the surrogate: nothing to do)."""
+        idle = getattr(self.plant, "idle", None)
+        if idle is None:
+            return False
+        idle()
+        return True
+
+    def resume_plant(self) -> bool:
+        """End a :meth:`pause_plant` hold and rebuild the observation history and RMS window from the rig's newest
+        ticks (``plant.recent``: Y/D and the command of each tick, the held ones' safe action included), so the
+        next action is computed on the measurements of now, not of the hold's start. Whether there was a hold."""
+        resume = getattr(self.plant, "resume", None)
+        if resume is None or not resume():
+            return False
+        ticks = list(self.plant.recent)                 # [(y (2,), a (2,))], oldest first; num_envs = 1
+        n, m = min(len(ticks), self.history), min(len(ticks), self.window)
+        if n:
+            y = torch.tensor([t[0] for t in ticks[-n:]], dtype=self.dtype, device=self.device)     # (n, 2)
+            a = torch.tensor([t[1] for t in ticks[-n:]], dtype=self.dtype, device=self.device)
+            # new tensors, not in-place writes: the rollout's tensors are inference tensors
+            self.hist = torch.cat((self.hist[:, :, :self.history - n], torch.cat((y, a), dim=1).T[None]), dim=2)
+            self.ywin = torch.cat((self.ywin[:, :self.window - m], y[-m:][None]), dim=1)
+            self.last_action = a[-1:].clone()
+        return True
+
     def _clear_episode(self, ids: torch.Tensor) -> None:
         self.ep_len[ids] = 0
         self.ep_y[ids] = 0.0

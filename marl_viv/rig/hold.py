@@ -34,6 +34,8 @@ class HoldLoop:
             self._errors.append(err)
 
     def __enter__(self) -> "HoldLoop":
+        if self._thread is not None:     # already holding (RigPlant.idle): the block adopts the running hold
+            return self
         self.enter()
         self._thread = threading.Thread(target=self._loop, name="rig-hold", daemon=True)
         self._thread.start()

@@ -7,7 +7,9 @@ episode must end (the device is then DISARMed; the next step recovers: reconnect
 allowed CLEAR_FAULT, the soft-limit settling wait, ARM). A supervisor thread DISARMs a step whose compute runs past
 ``host_wdt_ms`` after its wake-up. :meth:`hold` runs the same loop with the safe action (motors off, still ARMED,
 every tick logged as ``hold``) on its own thread while the learner updates, so the rig is never uncontrolled and
-those steps never enter a training batch.
+those steps never enter a training batch; :meth:`idle` starts such a hold that lasts until :meth:`resume` (a trainer
+holds from the end of one rollout to the start of the next), and :attr:`recent` keeps the last ticks, held ones
+included, so the first action after a hold is computed on the newest measurements.
 
 Each tick becomes one line of ``RUN/episodes/NNNNN.jsonl`` (timestamps of docs/rig.md, obs, action,
 reward, flags, TLM seq and device time); ``run_summary.json`` holds the counters of
@@ -22,6 +24,7 @@ Example::
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import gc
 import json
@@ -38,7 +41,7 @@ from marl_viv.errors import ActionError, ConfigError
 from marl_viv.plant.surrogate import PlantStep
 from marl_viv.rig import codec as C
 from marl_viv.rig.emulator import EmulatorProcess
-from marl_viv.errors import DiskError, LinkDown
+from marl_viv.errors import DiskError, LinkDown, RigLost
 from marl_viv.rig.checks import TelemetryChecks
 from marl_viv.rig.hold import HoldLoop
 from marl_viv.rig.link import Clock, RigLink, SerialTransport
@@ -48,6 +51,7 @@ from marl_viv.rig.safety import HostWatchdog, LoopState, Safety
 from marl_viv.rig.steplog import StepLog
 from marl_viv.rig.timing import pct, timing_table
 
+RECENT_TICKS = 1000   # ticks kept in RigPlant.recent: more than any observation history or RMS window
 COUNTERS = ("steps_executed", "steps_held", "steps_logged", "steps_lost", "steps_orphaned", "host_watchdog_stops",
             "device_watchdog_trips", "soft_limit_stops", "hard_limit_stops", "estops", "encoder_faults",
             "invalid_samples", "obs_stale_steps", "overruns", "overrun_steps", "recoveries", "reconnects",
@@ -128,6 +132,10 @@ class RigPlant:
         self.loop = LoopState(wake=self.clock.now())
         self._late_cmd = False
         self._rec: dict | None = None
+        self._idle: HoldLoop | None = None
+        # the last ticks, held ones included: (Y/D (upstream, downstream), the tick's command in [-1, 1], (2,) each),
+        # oldest first; the core rebuilds its observation history from them after a hold (TandemCore.resume_plant)
+        self.recent: collections.deque = collections.deque(maxlen=RECENT_TICKS)
         self._stop_requested = False
         self._stop_counted = False
         self._closed = False
@@ -217,6 +225,8 @@ class RigPlant:
                               "policy output for a diverged network.")
         self.clip_count += (a.abs() > 1.0).long()
         a = a.clamp(-1.0, 1.0)[0].tolist()
+        if self._idle is not None:           # the caller did not resume: its action is as old as the hold
+            self.resume()
         with self._loop_lock:
             return self._step(a, held=False)
 
@@ -232,9 +242,29 @@ class RigPlant:
 
     def hold(self) -> HoldLoop:
         """Keep the rig controlled (safe action, logged as ``hold``, never trained on) while the learner updates:
-        ``with rig.hold(): learner.update()``."""
+        ``with rig.hold(): learner.update()``. Inside an :meth:`idle` hold, that hold (it ends with the block)."""
+        if self._idle is not None:
+            held, self._idle = self._idle, None
+            return held
         return HoldLoop(lambda: self._step([0.0, 0.0], held=True), self._loop_lock,
                         enter=lambda: self.rec.next_episode("hold"), leave=self._end_hold)
+
+    def idle(self) -> None:
+        """Hold from now until :meth:`resume` (or the next :meth:`step`, :meth:`hold` or :meth:`close`): the safe
+        action, every tick logged as ``hold``, while the learner does anything but act (its update, checkpoint,
+        logs, the loop's bookkeeping). A no-op while already held."""
+        if self._idle is None:
+            self._idle = self.hold()
+            self._idle.__enter__()
+
+    def resume(self) -> bool:
+        """End an :meth:`idle` hold (the learner acts next, on :attr:`recent`); whether there was one. Raises what
+        the hold's thread raised (RigLost, DiskError)."""
+        if self._idle is None:
+            return False
+        held, self._idle = self._idle, None
+        held.__exit__(None, None, None)
+        return True
 
     def _end_hold(self) -> None:
         self.rec.next_episode("train")
@@ -268,7 +298,7 @@ class RigPlant:
         tick = self.pacer.wait()
         self.loop.wake = tick.wake
         self.loop.busy = not held
-        return self._after_wake(tick, held, abort)
+        return self._after_wake(tick, held, abort, [0.0, 0.0] if held else a)
 
     def _command(self, rec: dict, a: list[float]) -> str | None:
         """Send this tick's PWM command; returns "link_down" if it could not be sent."""
@@ -299,8 +329,9 @@ class RigPlant:
         self.loop.overrun_run += 1
         return ["overrun"]
 
-    def _after_wake(self, tick, held: bool, abort: str | None) -> PlantStep:
-        """Timing, the measurement and its checks at the wake-up; the record of the next tick; the abort."""
+    def _after_wake(self, tick, held: bool, abort: str | None, a: list[float]) -> PlantStep:
+        """Timing, the measurement and its checks at the wake-up; the record of the next tick; the abort.
+        ``a``: the command of the tick that ended (the safe action if held), kept in :attr:`recent`."""
         self.counters["steps_held"] += int(held)
         self.global_step += 1
         self.rec.ep_steps += 1
@@ -311,6 +342,7 @@ class RigPlant:
         flags = self._overrun_flags(tick)
         y, rpm, info = self.checks.measure(self.link, tick.wake)
         flags += info["flags"]
+        self.recent.append((y, a))
         abort = abort or info["abort"]
         if abort is None and (self.loop.overrun_run >= 3 or self.rec.ep_overruns > max(2, 0.02 * self.episode_steps)):
             abort = "overrun"
@@ -383,6 +415,12 @@ class RigPlant:
         if self._closed:
             return self.summary()
         self._closed = True
+        if self._idle is not None:          # a hold the trainer left running: stop its thread first
+            held, self._idle = self._idle, None
+            try:
+                held.__exit__(None, None, None)
+            except (LinkDown, DiskError, RigLost) as err:   # the link or disk is gone: shut down all the same
+                self._event("hold_error_at_close", why=str(err))   # the motors first; the error is in the log
         self.loop.busy = False
         gc.enable()
         sys.setswitchinterval(self._switch)

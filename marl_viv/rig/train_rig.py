@@ -91,6 +91,7 @@ def _session(cfg, rig_cfg, run: Path, resume: bool, stop, plant_cfg: PlantCfg, b
     try:
         tr = make_trainer(cfg, run, core=TandemCore(cfg, plant=plant))
         body(tr, plant, ck)
+        plant.resume()          # the hold the trainer left after its last update: what its thread raised counts here
     except (RigLost, DiskError) as err:
         code, error = err.exit_code, str(err)
     except KeyboardInterrupt:           # the second signal: shut down now, no checkpoint
