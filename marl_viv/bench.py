@@ -292,8 +292,8 @@ def _transfer_parser(sub) -> None:
     """``bench transfer``'s arguments."""
     xp = sub.add_parser("transfer", help="rig episodes to Delta >= 0.9 on emulated rigs (twins): from scratch, or "
                                          "pre-trained on the nominal, a randomised or the identified surrogate")
-    xp.add_argument("--rig", default="twin_stiff,twin_slow_motor,twin_flow",
-                    help="comma-separated emulator rigs of rigs/ (default: the three shipped twins)")
+    xp.add_argument("--rig", default="twin_stiff,twin_slow_motor,twin_flow,twin_respring",
+                    help="comma-separated emulator rigs of rigs/ (default: the four shipped twins)")
     xp.add_argument("--seeds", default="0,1,2", help="comma-separated seeds")
     xp.add_argument("--time-scale", type=float, default=5.0, help="the emulator's time scale (default 5)")
     xp.add_argument("--task", choices=("fully_actuated", "underactuated"), default="fully_actuated",

@@ -10,7 +10,7 @@ import pytest
 from marl_viv.config import PlantCfg, load_config, load_rig_config, twin_plant
 from marl_viv.errors import ConfigError
 
-TWINS = ("twin_slow_motor", "twin_stiff", "twin_flow")
+TWINS = ("twin_slow_motor", "twin_stiff", "twin_flow", "twin_respring")
 
 
 @pytest.mark.parametrize("name", TWINS)

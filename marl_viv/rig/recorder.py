@@ -38,6 +38,7 @@ class EpisodeRecorder:
         self.prev_reward: float | None = None
         self._prev_cmd: tuple | None = None
         self._last_dev_cmd = None
+        self._held_before = False
         self.open_episode("train")
 
     def _next_index(self) -> int:
@@ -55,6 +56,12 @@ class EpisodeRecorder:
         if kind == "train":
             gc.disable()          # no collector pauses inside a controlled episode (docs/rig.md, timing)
         else:
+            if not self._held_before:
+                # what the learner built since connecting (its imports and models) leaves the collector too: the
+                # first collection would scan all of it, holding the GIL while the hold's thread waits to command
+                # (a 25 to 69 ms generation-0 collection on the first hold, measured on 2026-12-17)
+                self._held_before = True
+                gc.freeze()
             gc.enable()           # young generations only: everything older was frozen at connect
 
     def next_episode(self, kind: str) -> None:
