@@ -344,3 +344,28 @@ def test_the_trainer_holds_a_rig_between_rollouts_and_acts_on_fresh_ticks():
     assert plant.calls == warm + ["idle"] + rollout + rollout
     first = tr.algs[0].storage.observations["policy"][0]       # what the second rollout's first action saw
     assert torch.equal(first, seen[-1]) and torch.equal(seen[-1].reshape(4, 15)[2:4, -7:], torch.zeros(2, 7))
+
+
+def test_sb3_holds_a_rig_between_rollouts_and_acts_on_fresh_ticks():
+    """sb3_ppo on a rig (the paper's protocol): held from each rollout's end to the next one's first action, which
+    SB3 computes on the resumed history, not on the observation it kept from before the hold."""
+    from marl_viv.runner import make_trainer
+
+    cfg, core, plant = _held_core("train.algo=sb3_ppo", "train.batch_size=16")
+    seen = []
+    resume = core.resume_plant
+
+    def spy():
+        fresh = resume()
+        seen.append(core.observation().float().numpy().copy())
+        return fresh
+    core.resume_plant = spy
+    tr = make_trainer(cfg, None, core=core)
+    tr.after_update = lambda t: plant.calls.append("checkpoint")
+    tr.iterate()
+    tr.iterate()
+    warm = ["step"] * cfg.obs.history             # SB3 resets in its first learn()
+    assert plant.calls == (["resume"] + warm + ["step"] * 16 + ["idle", "checkpoint"]
+                           + ["resume"] + ["step"] * 16 + ["idle", "checkpoint"])
+    first = tr.model.rollout_buffer.observations[0]           # what the second rollout's first action saw
+    assert (first == seen[-1]).all() and (seen[-1].reshape(4, 15)[2:4, -7:] == 0).all()

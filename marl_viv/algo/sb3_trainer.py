@@ -84,10 +84,9 @@ def _callback_class():
             return True
 
         def _on_rollout_end(self) -> None:
-            hold = getattr(self.trainer.env.core.plant, "hold", None)
-            if hold is not None:          # a rig: keep it controlled (safe action) while the learner updates
-                self.trainer._hold = hold()
-                self.trainer._hold.__enter__()
+            # a rig: held (safe action, logged) from here to the next rollout's first action (the update, the
+            # checkpoint, the loop's bookkeeping); the surrogate: nothing to do
+            self.trainer.env.core.pause_plant()
 
     return VivCallback
 
@@ -119,7 +118,6 @@ class SB3Trainer:
         self.stage_index = None
         self.after_update = None     # called after each update, inside a rig's hold (its checkpoint)
         self.interrupted = lambda: False
-        self._hold = None
         self._callback = _callback_class()(self)
 
     def _set_logger(self) -> None:
@@ -148,15 +146,13 @@ class SB3Trainer:
     def iterate(self) -> dict:
         """One rollout and one PPO update through SB3's own ``learn`` loop; returns last_log."""
         before = self.iteration
-        try:
-            self.model.learn(total_timesteps=self.model.n_steps * self.env.num_envs, callback=self._callback,
-                             reset_num_timesteps=False, progress_bar=False)
-            if self.after_update is not None and self.iteration > before:
-                self.after_update(self)
-        finally:
-            if self._hold is not None:
-                hold, self._hold = self._hold, None
-                hold.__exit__(None, None, None)
+        if self.env.core.resume_plant() and self.model._last_obs is not None:
+            # a rig held since the last rollout: its first action acts on the newest ticks, not SB3's kept obs
+            self.model._last_obs = self.env.core.observation().cpu().numpy().astype(np.float32)
+        self.model.learn(total_timesteps=self.model.n_steps * self.env.num_envs, callback=self._callback,
+                         reset_num_timesteps=False, progress_bar=False)
+        if self.after_update is not None and self.iteration > before:
+            self.after_update(self)
         return self.last_log
 
     # -- checkpoints -------------------------------------------------------------------------------------------
