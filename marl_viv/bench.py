@@ -303,8 +303,9 @@ def _transfer_parser(sub) -> None:
                     help="what ends the rig stage: Delta on both cylinders (fully_actuated, default 0.9), or the "
                          "score 0.2 Delta_u + 0.8 Delta_d (underactuated, default 0.889: 0.95 x the best "
                          "classical law)")
-    xp.add_argument("--variants", default=",".join(("scratch", "nominal", "randomised", "identified")),
-                    help="comma-separated ways into the rig (default all four)")
+    xp.add_argument("--variants", default="scratch,nominal,randomised,identified",
+                    help="comma-separated ways into the rig: scratch, nominal, randomised, identified (the default) "
+                         "and tuned (the nominal pre-training's last stage again on the identified surrogate)")
     xp.add_argument("--episodes", type=int, default=10, help="rig episodes allowed after pre-training")
     xp.add_argument("--scratch-episodes", type=int, default=30, help="rig episodes allowed from scratch")
     xp.add_argument("--population", type=int, default=None,

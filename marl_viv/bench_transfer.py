@@ -12,7 +12,12 @@ cylinders (``delta_min``), or after ``--episodes``:
 - ``nominal``: warm-started from a run on the nominal surrogate;
 - ``randomised``: from a run on a domain-randomised surrogate (``env.reset_plant=randomised``);
 - ``identified``: from a run on the surrogate identified from the rig (``python -m marl_viv.rig probe``, then
-  ``python -m marl_viv.identify`` with the rig's flow speed held, as a channel's flow meter gives it).
+  ``python -m marl_viv.identify`` with the rig's flow speed held, as a channel's flow meter gives it);
+- ``tuned`` (only when named in ``--variants``): the nominal pre-training, then its last stage once more on the
+  identified surrogate, warm-started from it (``train --stage LAST --init NOMINAL --plant FIT``; surrogate time,
+  no rig time). On ``twin_respring`` the main job's curriculum learns nothing from scratch on the identified
+  plant (score 14 on both seeds tried, every candidate), while its last stage warm-started from the nominal policy
+  gets Delta 72 to 77 / 84 to 87 % in 85 episodes per env.
 
 A warm-started rig stage caps its exploration at a standard deviation of 0.1 (``train.init_std`` and
 ``train.std_cap_end``): the pre-trained policies learned 0.2 to 0.3, which on a rig costs some 10 points of Delta in
@@ -40,7 +45,8 @@ import sys
 import time
 from pathlib import Path
 
-VARIANTS = ("scratch", "nominal", "randomised", "identified")
+VARIANTS = ("scratch", "nominal", "randomised", "identified", "tuned")
+DEFAULT_VARIANTS = ("scratch", "nominal", "randomised", "identified")
 FINE_TUNE_STD = 0.1     # a pre-trained policy is refined on the rig, not explored again (train.std_cap_end)
 PRETRAIN = {"reward.w_u": 0.5, "reward.w_d": 0.5}
 # --task: the rig stage's base config, its overrides (the pre-training's reward and exploration), the advance
@@ -138,12 +144,43 @@ def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: s
         extra += ["--plant", str(plant_file)] if plant_file is not None else []
         _cmd(["marl_viv.train", "--curriculum", cur, "--seed", str(seed), "--run-dir", str(run), "--no-eval",
               *extra], out / f"{name}.log")
-    s = _done(run)
+    return _pretrained(run)
+
+
+def _pretrained(run: Path) -> dict:
+    """A finished pre-training's newest checkpoint and cost."""
     from marl_viv.run_dir import latest_checkpoint
 
+    s = _done(run)
     return {"run": str(run), "checkpoint": str(latest_checkpoint(run, ".pt")), "env_steps": s["env_steps"],
-            "wall_s": s["wall_s"],
-            "delta_downstream": s["last_log"].get("VIV/delta_downstream")}
+            "wall_s": s["wall_s"], "delta_downstream": s["last_log"].get("VIV/delta_downstream")}
+
+
+def _last_stage(cur: str) -> str:
+    """The name of the last stage of a curriculum (a file, or a shipped name)."""
+    import yaml
+
+    from marl_viv import curriculum
+
+    path = Path(cur) if Path(cur).is_file() else curriculum.source_path(cur)
+    return yaml.safe_load(Path(path).read_text())["stages"][-1]["name"]
+
+
+def tune(out: Path, seed: int, plant_file: Path, rig: str, task: str = "fully_actuated", population: int = 1) -> dict:
+    """The ``tuned`` variant's surrogate run (reused when finished): the nominal pre-training of ``seed``, then the
+    pre-training's last stage on the identified surrogate ``plant_file``, warm-started from it (run
+    ``pretrain-tuned-RIG[-pK]-sSEED``). Its checkpoint and cost (the nominal run's env-steps added)."""
+    nominal = pretrain(out, "nominal", seed, None, "nominal", task, population)
+    name = f"pretrain-tuned-{rig}{_pop(population)}-s{seed}"
+    run = out / name
+    if _done(run) is None:
+        shutil.rmtree(run, ignore_errors=True)
+        cur, extra = _pretrain_curriculum(out, task, "tuned", population)
+        _cmd(["marl_viv.train", "--curriculum", cur, "--stage", _last_stage(cur), "--init", nominal["checkpoint"],
+              "--plant", str(plant_file), "--seed", str(seed), "--run-dir", str(run), "--no-eval", *extra],
+             out / f"{name}.log")
+    tuned = _pretrained(run)
+    return {**tuned, "env_steps": tuned["env_steps"] + nominal["env_steps"]}
 
 
 def _pop(population: int) -> str:
@@ -208,7 +245,8 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
     if variant != "scratch":
         label = f"{variant}{_pop(population)}"
         tag = f"identified-{rig}" if variant == "identified" else variant
-        pre = pretrain(out, variant, seed, fit, tag, task, population)
+        pre = (tune(out, seed, fit, rig, task, population) if variant == "tuned"
+               else pretrain(out, variant, seed, fit, tag, task, population))
         ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{rig}-s{seed}-{label}")
         zero = {"zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"]}
     return {"rig": rig, "seed": seed, "variant": variant, **zero,
@@ -218,18 +256,19 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
 
 def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float | None = None,
         episodes: int = 10, scratch_episodes: int = 30, log=print, task: str = "fully_actuated",
-        variants=VARIANTS, population: int | None = None) -> dict:
+        variants=DEFAULT_VARIANTS, population: int | None = None) -> dict:
     """Every rig, seed and variant (see the module docstring) of ``task``; returns the bench's JSON.
     ``population``: the pre-training's last-stage candidates (default: the task's)."""
     target = TASKS[task]["target"] if target is None else target
     population = TASKS[task]["population"] if population is None else population
     out.mkdir(parents=True, exist_ok=True)
-    fits = {rig: identify_rig(out, rig, scale) for rig in rigs} if "identified" in variants else {}
+    fitted = {"identified", "tuned"} & set(variants)
+    fits = {rig: identify_rig(out, rig, scale) for rig in rigs} if fitted else {}
     rows = []
     for seed in seeds:             # seed by seed: an interrupted bench has every rig of its first seeds
         for rig in rigs:
             for variant in [v for v in VARIANTS if v in variants]:
-                row = _variant_row(out, rig, seed, variant, fits[rig][0] if variant == "identified" else None,
+                row = _variant_row(out, rig, seed, variant, fits[rig][0] if variant in fitted else None,
                                    scale, target, scratch_episodes if variant == "scratch" else episodes, task,
                                    population)
                 rows.append(row)
@@ -260,11 +299,11 @@ def at_target(delta_u: float, delta_d: float, task: str, target: float) -> bool:
 
 
 def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float, task: str = "fully_actuated",
-             variants=VARIANTS) -> dict:
+             variants=DEFAULT_VARIANTS) -> dict:
     """Per rig and variant: the seeds that reached the target and the median rig episodes (unreached count as
-    their budget); and whether identified pre-training reached it on every seed within ``episodes``
+    their budget); and whether identified (and tuned) pre-training reached it on every seed within ``episodes``
     (``identified_within_budget``) and in a median of fewer rig episodes than nominal pre-training
-    (``identified_beats_nominal``)."""
+    (``identified_beats_nominal``; ``tuned_...`` likewise)."""
     import statistics
 
     out = {}
@@ -276,14 +315,12 @@ def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float, ta
                       "median_rig_episodes": statistics.median(r["rig_episodes"] for r in rs) if rs else None,
                       "zero_shot_at_target": sum(at_target(r.get("zero_shot_delta_u", 0), r.get("zero_shot_delta_d", 0),
                                                            task, target) for r in rs)}
-        if "identified" not in per or "nominal" not in per:
-            out[rig] = per
-            continue
-        ide, nom = per["identified"], per["nominal"]
-        per["identified_within_budget"] = ide["reached"] == ide["seeds"] and ide["median_rig_episodes"] <= episodes
-        per["identified_beats_nominal"] = (ide["median_rig_episodes"] or 0) < (nom["median_rig_episodes"] or 0)
+        for v in [v for v in ("identified", "tuned") if v in per and "nominal" in per]:
+            ide, nom = per[v], per["nominal"]
+            per[f"{v}_within_budget"] = ide["reached"] == ide["seeds"] and ide["median_rig_episodes"] <= episodes
+            per[f"{v}_beats_nominal"] = (ide["median_rig_episodes"] or 0) < (nom["median_rig_episodes"] or 0)
         out[rig] = per
     return out
 
 
-__all__ = ["run", "VARIANTS"]
+__all__ = ["run", "VARIANTS", "DEFAULT_VARIANTS"]

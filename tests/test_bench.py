@@ -216,3 +216,40 @@ def test_bench_robustness_deploys_a_runs_policy_on_departed_plants(tmp_path):
                              timeout=120)
         assert res.returncode == 2 and needle in res.stderr and "Traceback" not in res.stderr, (bad, res.stderr)
         assert not (tmp_path / "bad").exists()
+
+
+def test_bench_transfer_tuned_is_the_nominal_pretraining_refit_on_the_identified_plant(tmp_path, monkeypatch):
+    """tuned: the nominal pre-training (reused), then the pre-training's last stage on the identified surrogate,
+    warm-started from the nominal checkpoint; its cost counts both; the summary compares it with nominal too."""
+    import json
+
+    from marl_viv import bench_transfer as bt
+
+    def finished(run: Path, steps: int) -> None:
+        (run / "checkpoints").mkdir(parents=True)
+        (run / "checkpoints" / "ckpt-7.pt").write_bytes(b"")
+        (run / "summary.json").write_text(json.dumps({"stage_ends": [{"stage": "x"}], "env_steps": steps,
+                                                      "wall_s": 1.0, "last_log": {}}))
+    finished(tmp_path / "pretrain-nominal-p3-s4", 100)
+    calls = []
+
+    def cmd(args, log):
+        calls.append(args)
+        finished(Path(args[args.index("--run-dir") + 1]), 30)
+        return 0.0
+    monkeypatch.setattr(bt, "_cmd", cmd)
+    fit = tmp_path / "identified-twin_respring.yaml"
+    got = bt.tune(tmp_path, 4, fit, "twin_respring", "underactuated", 3)
+    (args,) = calls                                   # the nominal run was reused, not trained again
+    assert args[:2] == ["marl_viv.train", "--curriculum"] and args[2].endswith("pretrain-underactuated-tuned-p3.yaml")
+    assert args[args.index("--stage") + 1] == "both_weighted" == bt._last_stage("staggered_2stage")
+    assert args[args.index("--init") + 1] == str(tmp_path / "pretrain-nominal-p3-s4" / "checkpoints" / "ckpt-7.pt")
+    assert args[args.index("--plant") + 1] == str(fit) and args[args.index("--seed") + 1] == "4"
+    assert got["run"].endswith("pretrain-tuned-twin_respring-p3-s4") and got["env_steps"] == 130
+    assert bt.tune(tmp_path, 4, fit, "twin_respring", "underactuated", 3) == got and len(calls) == 1   # reused
+    assert bt._last_stage(bt._pretrain_curriculum(tmp_path, "fully_actuated", "tuned", 1)[0]) == "pretrain"
+    rows = [{"rig": "r", "seed": s, "variant": v, "rig_episodes": e, "reached": e <= 10}
+            for s in (0, 1) for v, e in (("nominal", 11), ("tuned", 3))]
+    summary = bt._summary(rows, ["r"], 10, 0.889, "underactuated", ("nominal", "tuned"))["r"]
+    assert summary["tuned_within_budget"] and summary["tuned_beats_nominal"]
+    assert "identified_beats_nominal" not in summary
