@@ -16,8 +16,8 @@ cylinders (``delta_min``), or after ``--episodes``:
 - ``tuned`` (only when named in ``--variants``): the nominal pre-training, then its last stage once more on the
   identified surrogate, warm-started from it (``train --stage LAST --init NOMINAL --plant FIT``; surrogate time,
   no rig time). On ``twin_respring`` the main job's curriculum learns nothing from scratch on the identified
-  plant (score 14 on both seeds tried, every candidate), while its last stage warm-started from the nominal policy
-  gets Delta 72 to 77 / 84 to 87 % in 85 episodes per env.
+  plant (every candidate of both seeds tried validated at 14), while its last stage warm-started from the nominal
+  policy validates at 91.0 to 94.3 (docs/sim-to-real.md).
 
 A warm-started rig stage caps its exploration at a standard deviation of 0.1 (``train.init_std`` and
 ``train.std_cap_end``): the pre-trained policies learned 0.2 to 0.3, which on a rig costs some 10 points of Delta in
@@ -169,7 +169,8 @@ def _last_stage(cur: str) -> str:
 def tune(out: Path, seed: int, plant_file: Path, rig: str, task: str = "fully_actuated", population: int = 1) -> dict:
     """The ``tuned`` variant's surrogate run (reused when finished): the nominal pre-training of ``seed``, then the
     pre-training's last stage on the identified surrogate ``plant_file``, warm-started from it (run
-    ``pretrain-tuned-RIG[-pK]-sSEED``). Its checkpoint and cost (the nominal run's env-steps added)."""
+    ``pretrain-tuned-RIG[-pK]-sSEED``). Its checkpoint and cost: both runs' env-steps, every candidate's (the
+    warm start carries the nominal run's counter, which is taken off)."""
     nominal = pretrain(out, "nominal", seed, None, "nominal", task, population)
     name = f"pretrain-tuned-{rig}{_pop(population)}-s{seed}"
     run = out / name
@@ -180,7 +181,8 @@ def tune(out: Path, seed: int, plant_file: Path, rig: str, task: str = "fully_ac
               "--plant", str(plant_file), "--seed", str(seed), "--run-dir", str(run), "--no-eval", *extra],
              out / f"{name}.log")
     tuned = _pretrained(run)
-    return {**tuned, "env_steps": tuned["env_steps"] + nominal["env_steps"]}
+    carried = _done(Path(nominal["run"]))["stage_ends"][-1]["env_steps"]   # the counter the warm start took over
+    return {**tuned, "env_steps": tuned["env_steps"] - carried + nominal["env_steps"]}
 
 
 def _pop(population: int) -> str:

@@ -225,17 +225,17 @@ def test_bench_transfer_tuned_is_the_nominal_pretraining_refit_on_the_identified
 
     from marl_viv import bench_transfer as bt
 
-    def finished(run: Path, steps: int) -> None:
+    def finished(run: Path, steps: int, counter: int) -> None:
         (run / "checkpoints").mkdir(parents=True)
         (run / "checkpoints" / "ckpt-7.pt").write_bytes(b"")
-        (run / "summary.json").write_text(json.dumps({"stage_ends": [{"stage": "x"}], "env_steps": steps,
-                                                      "wall_s": 1.0, "last_log": {}}))
-    finished(tmp_path / "pretrain-nominal-p3-s4", 100)
+        (run / "summary.json").write_text(json.dumps({"stage_ends": [{"stage": "x", "env_steps": counter}],
+                                                      "env_steps": steps, "wall_s": 1.0, "last_log": {}}))
+    finished(tmp_path / "pretrain-nominal-p3-s4", 100, 40)     # 40 on the selected candidate's path, 60 unselected
     calls = []
 
     def cmd(args, log):
         calls.append(args)
-        finished(Path(args[args.index("--run-dir") + 1]), 30)
+        finished(Path(args[args.index("--run-dir") + 1]), 40 + 30, 40 + 10)   # the nominal counter carried over
         return 0.0
     monkeypatch.setattr(bt, "_cmd", cmd)
     fit = tmp_path / "identified-twin_respring.yaml"
@@ -245,7 +245,7 @@ def test_bench_transfer_tuned_is_the_nominal_pretraining_refit_on_the_identified
     assert args[args.index("--stage") + 1] == "both_weighted" == bt._last_stage("staggered_2stage")
     assert args[args.index("--init") + 1] == str(tmp_path / "pretrain-nominal-p3-s4" / "checkpoints" / "ckpt-7.pt")
     assert args[args.index("--plant") + 1] == str(fit) and args[args.index("--seed") + 1] == "4"
-    assert got["run"].endswith("pretrain-tuned-twin_respring-p3-s4") and got["env_steps"] == 130
+    assert got["run"].endswith("pretrain-tuned-twin_respring-p3-s4") and got["env_steps"] == 100 + 30
     assert bt.tune(tmp_path, 4, fit, "twin_respring", "underactuated", 3) == got and len(calls) == 1   # reused
     assert bt._last_stage(bt._pretrain_curriculum(tmp_path, "fully_actuated", "tuned", 1)[0]) == "pretrain"
     rows = [{"rig": "r", "seed": s, "variant": v, "rig_episodes": e, "reached": e <= 10}
