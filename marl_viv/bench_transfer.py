@@ -3,10 +3,10 @@
 The fully actuated task (inline, both motors, equal weights; ``--task underactuated``: the main job's task,
 staggered, the upstream motor alone, weights 0.2 / 0.8, its rig stage ended by the score ``0.2 Delta_u + 0.8
 Delta_d`` and pre-trained by ``--curriculum staggered_2stage``), on rigs that are device emulators at a time scale (a
-twin, ``rigs/twin_*.yaml``). Per rig and seed, four ways into the rig, each ending in the same rig stage, a
-curriculum run of ``python -m marl_viv.train`` (one env that is never reset, one PPO update per 256-step episode,
-every update inside the rig's hold), which ends at the first training episode with Delta >= ``--target`` on both
-cylinders (``delta_min``), or after ``--episodes``:
+twin, ``rigs/twin_*.yaml``). Per rig and seed, four ways into the rig (five with ``tuned``), each ending in the
+same rig stage, a curriculum run of ``python -m marl_viv.train`` (one env that is never reset, one PPO update per
+256-step episode, every update inside the rig's hold), which ends at the first training episode with Delta >=
+``--target`` on both cylinders (``delta_min``), or after ``--episodes``:
 
 - ``scratch``: the rig stage alone, from a fresh policy (the paper's protocol; budget ``--scratch-episodes``);
 - ``nominal``: warm-started from a run on the nominal surrogate;
