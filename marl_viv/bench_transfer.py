@@ -158,12 +158,9 @@ def _pretrained(run: Path) -> dict:
 
 def _last_stage(cur: str) -> str:
     """The name of the last stage of a curriculum (a file, or a shipped name)."""
-    import yaml
-
     from marl_viv import curriculum
 
-    path = Path(cur) if Path(cur).is_file() else curriculum.source_path(cur)
-    return yaml.safe_load(Path(path).read_text())["stages"][-1]["name"]
+    return curriculum.load(cur).stages[-1].name
 
 
 def tune(out: Path, seed: int, plant_file: Path, rig: str, task: str = "fully_actuated", population: int = 1) -> dict:

@@ -375,6 +375,8 @@ def test_idle_holds_the_rig_until_resume_and_keeps_the_held_ticks(emu, tmp_path)
     assert torch.allclose(torch.tensor(acts[:5]), torch.tensor([[0.3, -0.3]] * 5))
     assert not aborts(steps(p, 3, (0.2, 0.2)))
     p.idle()
+    assert not aborts(steps(p, 2, (0.2, 0.2))) and not p.resume()    # a step without resume ends the hold itself
+    p.idle()
     with p.hold():                          # the update's hold inside an idle one: one thread, ended by the block
         assert sum(t.name == "rig-hold" for t in threading.enumerate()) == 1
     assert not p.resume()
