@@ -28,6 +28,8 @@ in batches (env k of a batch starts from its own developed state); the best law 
 
 from __future__ import annotations
 
+from typing import Callable
+
 import argparse
 import copy
 import json
@@ -160,6 +162,7 @@ class FeedbackFamily:
 def _eval_cfg(cfg: Cfg, num_envs: int, steps: int, seed: int) -> Cfg:
     ecfg = copy.deepcopy(cfg)
     ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.reset_plant = num_envs, steps + 1, "never"
+    ecfg.env.randomise.redraw = "never"
     ecfg.env.device = "cpu"
     ecfg.seed = seed
     return ecfg
@@ -195,19 +198,123 @@ def score_of(delta: np.ndarray, cfg: Cfg) -> np.ndarray:
     return 100.0 * (delta @ w) / max(w.sum(), 1e-12)
 
 
+def law_policy(family, theta: np.ndarray) -> Callable:
+    """A ``core -> actions`` function that runs one law in every env of a core, its clock counting control steps
+    from the first call (a fresh function per deployment)."""
+    th = torch.as_tensor(np.asarray(theta, dtype=np.float64)[None])
+    k = [0]
+
+    def act(core):
+        a = family.actions(th.expand(core.num_envs, -1), k[0], core)
+        k[0] += 1
+        return a.to(core.dtype)
+    return act
+
+
+def law_of(found: dict) -> tuple:
+    """(family, theta) of a law as :func:`best_laws` reports it (``family``, ``wave``, ``params``, ``motors``
+    from the number of parameters)."""
+    try:
+        params = found["params"]
+        per = 7 if found["family"] == "open_loop" else 5
+        motors = len(params) // per
+        fam = OpenLoopFamily(motors, found["wave"]) if found["family"] == "open_loop" else FeedbackFamily(motors)
+        return fam, np.array([float(params[k]) for k in fam.labels()])
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
+        raise ConfigError(f"The law {str(found)[:200]!r} is not a law of marl_viv.baseline ({type(err).__name__}: "
+                          f"{err}): it needs 'family' (open_loop or feedback), 'wave' and 'params' as "
+                          f"'python -m marl_viv.baseline --json' prints them under 'best'. Give that file's "
+                          f"output, or leave the option out to search the law.") from None
+
+
 def deploy_law(cfg: Cfg, family, theta: np.ndarray, seed: int = 12345) -> dict:
     """The law run by the deployment protocol itself (marl_viv.evaluate.deploy, one env from the same start)."""
     from marl_viv.evaluate import deploy
 
-    th = torch.as_tensor(np.asarray(theta)[None], dtype=torch.float64)
-    k = [0]
-
-    def act(core):
-        a = family.actions(th, k[0], core)
-        k[0] += 1
-        return a.to(core.dtype)
-    res = deploy(cfg, act, cfg.train.eval_steps, seed)
+    res = deploy(cfg, law_policy(family, theta), cfg.train.eval_steps, seed)
     return {key: v for key, v in res.items() if not key.startswith("_")}
+
+
+# ------------------------------------------------------------------------------------------------------- imitation
+IMITATION_ENVS, IMITATION_STEPS, IMITATION_ROLLOUTS = 256, 600, 2
+
+
+def resolve_law(cfg: Cfg, spec: str, log=print) -> dict:
+    """The law a ``train.imitate_law`` value names: searched (``search``), or the ``best`` of a JSON file."""
+    from marl_viv.config import law_path
+
+    path = law_path(spec)
+    if path is None:
+        log("imitation: searching the task's best classical law (marl_viv.baseline, quick budget) ...")
+        return best_laws(cfg, "quick", log=lambda *a: None)[0]
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"train.imitate_law = {spec!r}: {path} cannot be read as JSON ({err}). Give the output of "
+                          f"'python -m marl_viv.baseline --config TASK --json' saved to a file.") from None
+    found = data.get("best", data) if isinstance(data, dict) else data
+    check_law(cfg, found, f"train.imitate_law = {spec!r}")
+    return found
+
+
+def check_law(cfg: Cfg, found: dict, where: str) -> None:
+    """``found`` is a law of marl_viv.baseline for as many motors as ``cfg``'s task actuates (ConfigError)."""
+    fam, _ = law_of(found)
+    motors = 2 if cfg.env.actuation == "fully_actuated" else 1
+    if fam.motors != motors:
+        raise ConfigError(f"{where} is a law for {fam.motors} motor(s), but this task actuates {motors} "
+                          f"(env.actuation={cfg.env.actuation!r}). Search a law for this task: python -m "
+                          f"marl_viv.baseline --config TASK --json.")
+
+
+def imitation_data(cfg: Cfg, law: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """Observations and the law's commands from IMITATION_ROLLOUTS batched rollouts of the law, each from developed
+    uncontrolled starts (the law's clock shifted by 7 steps per rollout), on randomised plants when the config
+    trains across plants. Returns (obs (M, 4T) float32, commands (M, actuated motors) float32)."""
+    fam, theta = law_of(law)
+    ecfg = copy.deepcopy(cfg)
+    ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.device = IMITATION_ENVS, IMITATION_STEPS + 1, "cpu"
+    ecfg.env.reset_plant = "randomised" if cfg.env.randomise.redraw == "episode" else "never"
+    ecfg.env.randomise.redraw, ecfg.env.uncontrolled_fraction = "never", 0.0
+    core = TandemCore(ecfg)
+    xs, ys = [], []
+    for r in range(IMITATION_ROLLOUTS):
+        core.reset(seed=int(cfg.seed) + 7919 * (r + 1))
+        act = law_policy(fam, theta)
+        for _ in range(7 * r):
+            act(core)
+        for k in range(IMITATION_STEPS):
+            a = act(core).clamp(-1.0, 1.0)
+            if k >= core.history:          # the history is the law's own by now
+                xs.append(core.observation().float().clone())
+                ys.append(a.float().clone())
+            core.step(a)
+    return torch.cat(xs), torch.cat(ys)
+
+
+def imitate_into(trainer, cfg: Cfg, log=print) -> dict | None:
+    """``train.imitate_law``: behaviour-clone the law into ``trainer``'s actor (a fresh ppo run or first stage).
+
+    Returns the imitation's summary (law, samples, final loss, the law's and the imitating actor's validation
+    scores) or None without ``train.imitate_law``.
+    """
+    from marl_viv.evaluate import validate
+
+    if cfg.train.imitate_law is None:
+        return None
+    t0 = time.time()
+    law = resolve_law(cfg, cfg.train.imitate_law, log)
+    obs, actions = imitation_data(cfg, law)
+    loss = trainer.imitate(obs, actions, cfg.train.imitate_steps)
+    fam, theta = law_of(law)
+    ref = validate(cfg, law_policy(fam, theta), cfg.train.eval_steps)["score"]
+    got = validate(cfg, trainer.core_policy(), cfg.train.eval_steps)["score"]
+    out = {"law": law.get("law"), "samples": int(obs.shape[0]), "loss": round(loss, 5), "law_score": round(ref, 2),
+           "actor_score": round(got, 2), "wall_s": round(time.time() - t0, 1)}
+    log(f"imitation of {out['law']}: {out['samples']:,} samples, {cfg.train.imitate_steps} steps, loss "
+        f"{loss:.4f}; validation score: law {ref:.1f}, actor {got:.1f} ({out['wall_s']:.0f} s)")
+    trainer.add_text("imitation", json.dumps(out))
+    return out
 
 
 # ------------------------------------------------------------------------------------------------------- search

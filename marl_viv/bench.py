@@ -179,7 +179,10 @@ def main_underactuated(args) -> int:
     res = bu.run(cases, seeds, out, args.jobs, args.ratio, args.budget, args.train_overrides,
                  log=(lambda *a: None) if args.json else print)
     return _report(res, out, args.json,
-                   "passed (seeds): " + ", ".join(f"{c} {n}/{len(seeds)}" for c, n in res["passed"].items()))
+                   "passed, nominal and robust (seeds): " + ", ".join(f"{c} {n}/{len(seeds)}" for c, n in
+                                                                    res["passed"].items())
+                   + "; nominal only: " + ", ".join(f"{c} {n}/{len(seeds)}" for c, n in
+                                                     res["passed_nominal"].items()))
 
 
 def _out_dir(args, name: str) -> Path:
@@ -239,11 +242,13 @@ def main_robustness(args) -> int:
 
     cpu_threads()
     out = _out_dir(args, "robustness")
-    res = br.run(Path(args.run), args.values, log=(lambda *a: None) if args.json else print)
+    res = br.run(Path(args.run), args.values, log=(lambda *a: None) if args.json else print, law_file=args.law)
     out.mkdir(parents=True, exist_ok=True)
     w = res["worst"]
-    return _report(res, out, args.json, f"worst: {w['param']} = {w['value']:g}, score {w['score']:.1f} "
-                                        f"({w['score_change']:+.1f})")
+    return _report(res, out, args.json, f"worst departure: {w['param']} = {w['value']:g}, score {w['score']:.1f} "
+                                        f"({w['score_change']:+.1f}); over R: worst {res['robust_worst']:.1f}, mean "
+                                        f"{res['robust_mean']:.1f} (best law: {res['baseline_robust_worst']:.1f}, "
+                                        f"{res['baseline_robust_mean']:.1f})")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -323,6 +328,9 @@ def _robustness_parser(sub) -> None:
     rp.add_argument("--values", nargs="*", default=[], metavar="plant.KEY=V1,V2",
                     help="absolute values to deploy on instead of the default departures (e.g. "
                          "plant.fn_up_hz=1.28,1.42)")
+    rp.add_argument("--law", default=None, metavar="FILE",
+                    help="the best classical law to score over R beside the policy: a JSON of python -m "
+                         "marl_viv.baseline --json (its 'best'); default: searched (quick budget)")
     rp.add_argument("--out", default=None, help="folder of bench.json (default runs/bench-robustness-<time>)")
     rp.add_argument("--json", action="store_true")
 

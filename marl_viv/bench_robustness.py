@@ -10,8 +10,13 @@ The default departures (``DEPARTURES``) are those a re-assembled or different ch
 frequencies +-5 and +-10 %, damping ratios halved and doubled, the flow speed +-5 and +-10 %, a motor lag of 2 and 3
 times, top speeds -10 and -20 %, a deadband of 0.05 and 0.1, Magnus slope and rotation forcing +-20 and +-40 %, and
 2 and 5 times the sensor noise. ``--values plant.KEY=V1,V2`` replaces them by absolute values (each checked by the
-typed config). Where a departure costs the policy little, a policy pre-trained on the nominal surrogate transfers
-to such a rig as it is, and identifying the rig first cannot shorten its rig stage.
+typed config). Beside them it prints the worst and the mean score over the fixed robustness set R
+(:data:`marl_viv.evaluate.ROBUST_SET`, 24 conditions: the nominal plant; f_n up, down and both x0.9, 0.95, 1.05,
+1.1; flow speed x0.9, 1.1; both damping ratios x0.5, x2; motor lag x2; upstream top speed x0.8; Magnus slope and
+rotation forcing each x0.8, 1.2; sensor noise x3) for the policy and for the task's best classical law in the same
+run (``--law FILE``, or searched by :mod:`marl_viv.baseline`). Where a departure costs the policy little, a policy
+pre-trained on the nominal surrogate transfers to such a rig as it is, and identifying the rig first cannot shorten
+its rig stage.
 """
 
 from __future__ import annotations
@@ -58,14 +63,50 @@ def departures(plant, values: list[str]) -> list[tuple[str, float]]:
     return out
 
 
-def run(run_dir: Path, values: list[str], log=print) -> dict:
-    """Deploy ``run_dir``'s policy on its own plant and on each departure; the bench's JSON."""
+def best_law(cfg, law_file: str | None, log=print) -> dict:
+    """The task's best classical law: from ``law_file`` (the JSON of ``python -m marl_viv.baseline --json`` or a
+    bench's ``baseline-<task>.json``: its ``best``), else searched on ``cfg`` by :mod:`marl_viv.baseline` (quick)."""
+    import json
+
+    from marl_viv import baseline
+
+    if law_file is None:
+        log("searching the task's best classical law (marl_viv.baseline, quick budget) ...")
+        return baseline.best_laws(cfg, "quick", log=lambda *a: None)[0]
+    path = Path(law_file)
+    try:
+        found = json.loads(path.read_text()).get("best")
+    except (OSError, ValueError, AttributeError) as err:
+        raise ConfigError(f"--law {law_file!r} cannot be read as JSON ({type(err).__name__}: {err}). Give the "
+                          f"output of 'python -m marl_viv.baseline --config TASK --json' saved to a file, or a "
+                          f"bench's baseline-<task>.json; or leave --law out to search the law.") from None
+    baseline.check_law(cfg, found, f"--law {law_file!r}")      # checked now, before any deployment
+    return found
+
+
+def robust_figures(cfg, act, law: dict) -> dict:
+    """The robust score over R of ``act`` and of ``law`` (:func:`marl_viv.evaluate.validate_robust`), same run."""
+    from marl_viv import baseline
+    from marl_viv.evaluate import validate_robust
+
+    fam, theta = baseline.law_of(law)
+    pol, ref = validate_robust(cfg, act, STEPS), validate_robust(cfg, baseline.law_policy(fam, theta), STEPS)
+    return {"robust_worst": pol["worst"], "robust_mean": pol["mean"], "robust_worst_condition": pol["worst_condition"],
+            "baseline_robust_worst": ref["worst"], "baseline_robust_mean": ref["mean"],
+            "baseline_robust_worst_condition": ref["worst_condition"], "baseline_law": law.get("law"),
+            "robust_rows": [{**p, **{"baseline_" + k: q[k] for k in ("score", "delta_u", "delta_d")}}
+                            for p, q in zip(pol["rows"], ref["rows"])]}
+
+
+def run(run_dir: Path, values: list[str], log=print, law_file: str | None = None) -> dict:
+    """Deploy ``run_dir``'s policy on its own plant and on each departure, and over R beside the best law."""
     from marl_viv.evaluate import validate
     from marl_viv.runner import load_run
 
     cfg, tr = load_run(Path(run_dir))
     act = tr.core_policy()
-    todo = departures(cfg.plant, values)      # before any deployment: a bad --values loses nothing
+    todo = departures(cfg.plant, values)      # before any deployment: a bad --values or --law loses nothing
+    law = best_law(cfg, law_file, log) if law_file is not None else None
 
     def one(c) -> dict:
         r = validate(c, act, STEPS)
@@ -86,6 +127,15 @@ def run(run_dir: Path, values: list[str], log=print) -> dict:
         log(f"{key:20s} {v:10.5g} ({rel}): Delta {100 * row['delta_u']:.1f} / {100 * row['delta_d']:.1f} %, score "
             f"{row['score']:.1f} ({row['score_change']:+.1f})")
     worst = min(rows, key=lambda r: r["score"])
+    law = law or best_law(cfg, None, log)
+    rob = robust_figures(cfg, act, law)
+    log(f"robustness set R ({len(rob['robust_rows'])} conditions), score of the policy | of the best law "
+        f"({rob['baseline_law']}):")
+    for r in rob["robust_rows"]:
+        log(f"  {r['condition']:22s} {r['score']:7.1f} | {r['baseline_score']:7.1f}")
+    log(f"over R: policy worst {rob['robust_worst']:.1f} ({rob['robust_worst_condition']}), mean "
+        f"{rob['robust_mean']:.1f}; best law worst {rob['baseline_robust_worst']:.1f} "
+        f"({rob['baseline_robust_worst_condition']}), mean {rob['baseline_robust_mean']:.1f}")
     return {"run": str(run_dir), "steps": STEPS, "starts": 8, "nominal": nominal, "departures": rows,
             "worst": {"param": worst["param"], "value": worst["value"], "score": worst["score"],
-                      "score_change": worst["score_change"]}}
+                      "score_change": worst["score_change"]}, **rob}

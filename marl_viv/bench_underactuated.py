@@ -11,7 +11,10 @@ then reads the run's deterministic deployment (``eval.json``) and its last train
 measures, where some envs restart from the uncontrolled state; ``train_all_delta_*`` over all of them),
 and sets the deployment's score ``w_u Delta_u + w_d Delta_d`` (the final reward weights) beside the score of the
 best law that :mod:`marl_viv.baseline` finds for the same task (searched once per case, deployed by the same
-protocol). A seed passes when its score is at least ``--ratio`` (0.95) of the baseline's and Delta_d >= 0.85. A
+protocol). A seed passes when its score is at least ``--ratio`` (0.95) of the baseline's, Delta_d >= 0.85, and
+over the robustness set R (:func:`marl_viv.evaluate.validate_robust`) its worst score is >= 84 and its mean >= 90
+(``robust_worst``, ``robust_mean``, beside the best law's ``baseline_robust_worst`` / ``_mean``; the nominal-only
+count is ``passed_nominal``). A
 (case, seed) whose run in ``--out`` finished is reused (the same command repeats a run exactly), so an interrupted
 bench goes on where it stopped.
 """
@@ -33,6 +36,8 @@ CASES = {
     "inline": {"args": ["--curriculum", "inline_asym"], "task": "inline_asym"},
 }
 DELTA_D_MIN = 0.85
+ROBUST_WORST_MIN = 84.0     # over the robustness set R: 0.9 x the best law's nominal 93.6
+ROBUST_MEAN_MIN = 90.0
 
 
 def baseline_score(task: str, out: Path, budget: str = "full", overrides=()) -> dict:
@@ -111,16 +116,43 @@ def run(cases: list[str], seeds: list[int], out: Path, jobs: int = 1, ratio: flo
         r["score"] = round(100 * (w_u * r["delta_u"] + w_d * r["delta_d"]) / (w_u + w_d), 2)
         r["baseline_score"] = round(base[r["case"]]["best"]["score"], 2)
         r["ratio"] = round(r["score"] / r["baseline_score"], 3)
-        r["passed"] = bool(r["ratio"] >= ratio and r["delta_d"] >= DELTA_D_MIN)
+        r["passed_nominal"] = bool(r["ratio"] >= ratio and r["delta_d"] >= DELTA_D_MIN)
+        rob = robust_of(r, out, base[r["case"]]["best"])
+        r.update({k: rob[k] for k in ("robust_worst", "robust_mean", "robust_worst_condition", "baseline_robust_worst",
+                                      "baseline_robust_mean")})
+        r["passed"] = bool(r["passed_nominal"] and r["robust_worst"] >= ROBUST_WORST_MIN
+                           and r["robust_mean"] >= ROBUST_MEAN_MIN)
         gaps = [abs(r[k] - r["train_" + k]) for k in ("delta_u", "delta_d") if r["train_" + k] is not None]
         r["deploy_gap_pts"] = round(100 * max(gaps), 1) if gaps else None
         log(f"{r['case']:6s} seed {r['seed']}: deployed {100 * r['delta_u']:5.1f} / {100 * r['delta_d']:5.1f} % "
             f"(training {100 * (r['train_delta_u'] or float('nan')):5.1f} / "
             f"{100 * (r['train_delta_d'] or float('nan')):5.1f} %), score {r['score']:5.1f} = {r['ratio']:.2f} x "
-            f"baseline, {r['dominant_freq_hz']:.2f} Hz, {r['env_steps']:,} env-steps, {r['wall_s']:.0f} s training")
+            f"baseline, {r['dominant_freq_hz']:.2f} Hz, {r['env_steps']:,} env-steps, {r['wall_s']:.0f} s training; "
+            f"over R worst {r['robust_worst']:.1f} ({r['robust_worst_condition']}), mean {r['robust_mean']:.1f} (best "
+            f"law {r['baseline_robust_worst']:.1f}, {r['baseline_robust_mean']:.1f})")
     passed = {c: sum(r["passed"] for r in results if r["case"] == c) for c in cases}
-    return {"results": results, "passed": passed, "seeds": seeds, "ratio": ratio, "delta_d_min": DELTA_D_MIN,
+    nominal = {c: sum(r["passed_nominal"] for r in results if r["case"] == c) for c in cases}
+    return {"results": results, "passed": passed, "passed_nominal": nominal, "seeds": seeds, "ratio": ratio,
+            "delta_d_min": DELTA_D_MIN, "robust_worst_min": ROBUST_WORST_MIN, "robust_mean_min": ROBUST_MEAN_MIN,
             "baselines": {c: base[c]["best"] for c in cases}}
+
+
+def robust_of(r: dict, out: Path, law: dict) -> dict:
+    """The robust figures over R of a finished (case, seed) run and of the case's best law (cached in the run's
+    ``robust.json``, so a rerun bench reuses them)."""
+    from marl_viv.bench_robustness import robust_figures
+    from marl_viv.run_dir import atomic_write_text
+    from marl_viv.runner import load_run
+
+    run = out / f"{r['case']}-s{r['seed']}"
+    path = run / "robust.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    cfg, tr = load_run(run)
+    rob = robust_figures(cfg, tr.core_policy(), law)
+    tr.close()
+    atomic_write_text(path, json.dumps(rob, indent=1))
+    return rob
 
 
 def parse_cases(text: str) -> list[str]:

@@ -31,6 +31,7 @@ from typing import Any, Optional, Sequence
 from marl_viv.errors import ConfigError
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+LAWS_DIR = CONFIG_DIR.parent / "curricula" / "laws"     # classical laws a policy can imitate (train.imitate_law)
 
 
 def knob(default: Any, lo: float | None = None, hi: float | None = None, choices: Sequence[Any] | None = None,
@@ -165,6 +166,48 @@ class PlantCfg:
     """Number of developed-state snapshots per parameter set in the reset bank [-]."""
 
 
+RANDOMISED_FIELDS = ("fn_up_hz", "fn_down_hz", "zeta_up", "zeta_down", "u_reduced", "motor_tau_s",
+                     "motor_max_rpm_up", "motor_max_rpm_down", "magnus_k", "rotation_forcing_cr", "sensor_noise_std")
+
+
+@dataclass
+class RandomiseCfg:
+    """Ranges of the per-env plant parameters, as factors [low, high] of the task's own plant value (uniform draws).
+
+    The defaults hold the robustness set R of ``python -m marl_viv.bench robustness`` (f_n x0.9-1.1, damping x0.5-2,
+    flow speed x0.9-1.1, motor lag x2, top speeds -20 %, Magnus slope and rotation forcing x0.8-1.2, sensor noise x3)
+    with a margin. [1, 1] holds a parameter at its nominal value.
+    """
+
+    redraw: str = knob("never", choices=("never", "episode"))
+    """never: every env keeps the task's plant (reset_plant=randomised still draws from these ranges); episode: every
+    env draws a new parameter set from the pool at each episode start. The plant's state runs on into the new set
+    (as a rig that drifts) unless the env restarts (env.uncontrolled_fraction, reset_plant), which then starts
+    from the new set's developed uncontrolled state."""
+    fn_up_hz: list = knob(None, 0.05, 20.0, factory=lambda: [0.88, 1.12])
+    """Upstream natural frequency f_n,u, factor range [-]."""
+    fn_down_hz: list = knob(None, 0.05, 20.0, factory=lambda: [0.88, 1.12])
+    """Downstream natural frequency f_n,d, factor range [-]."""
+    zeta_up: list = knob(None, 0.0, 100.0, factory=lambda: [0.4, 2.5])
+    """Upstream damping ratio zeta_u, factor range [-]."""
+    zeta_down: list = knob(None, 0.0, 100.0, factory=lambda: [0.4, 2.5])
+    """Downstream damping ratio zeta_d, factor range [-]."""
+    u_reduced: list = knob(None, 0.05, 20.0, factory=lambda: [0.88, 1.12])
+    """Flow speed (reduced velocity U), factor range [-]."""
+    motor_tau_s: list = knob(None, 0.05, 20.0, factory=lambda: [0.8, 2.5])
+    """Motor lag (time constant), factor range [-]."""
+    motor_max_rpm_up: list = knob(None, 0.05, 20.0, factory=lambda: [0.75, 1.05])
+    """Upstream motor top speed, factor range [-]."""
+    motor_max_rpm_down: list = knob(None, 0.05, 20.0, factory=lambda: [0.75, 1.05])
+    """Downstream motor top speed, factor range [-]."""
+    magnus_k: list = knob(None, 0.0, 20.0, factory=lambda: [0.75, 1.25])
+    """Magnus lift slope, factor range [-]."""
+    rotation_forcing_cr: list = knob(None, 0.0, 20.0, factory=lambda: [0.75, 1.25])
+    """Rotation forcing of the wake c_r, factor range [-]."""
+    sensor_noise_std: list = knob(None, 0.0, 100.0, factory=lambda: [1.0, 4.0])
+    """Displacement sensor noise, factor range [-]."""
+
+
 @dataclass
 class EnvCfg:
     """The control task, shared by every view (PettingZoo, Gymnasium, rsl-rl, SB3)."""
@@ -186,7 +229,11 @@ class EnvCfg:
     safety_limit: float = knob(2.5, 0.05, 100.0)
     """|Y/D| above this terminates the episode (safety abort) [D]."""
     randomised_pool: int = knob(64, 1, 100_000)
-    """Number of pre-warmed randomised parameter sets that reset_plant=randomised draws from."""
+    """Number of pre-warmed parameter sets drawn from env.randomise's ranges, which reset_plant=randomised and
+    randomise.redraw=episode draw from (each set's developed states and uncontrolled RMS are warmed up once,
+    batched)."""
+    randomise: RandomiseCfg = field(default_factory=RandomiseCfg)
+    """Training across plants: the ranges of the per-env plant parameters and when they are redrawn."""
     device: str = "cpu"
     """Torch device of the plant and core: cpu, cuda or cuda:N (train --device sets it with train.device; the
     rsl-rl view moves observations to the learner's device where the two differ)."""
@@ -200,6 +247,10 @@ class ObsCfg:
     """T, the number of past control steps in the observation."""
     include_neighbour: bool = False
     """Multi-agent: add the other cylinder's Y/D history to each agent's local observation."""
+    critic_params: bool = False
+    """Asymmetric actor-critic: the global state (the critic's input) also holds the plant's parameters that
+    env.randomise draws, as log factors of the task's values (0 = nominal; a rig, whose values are unknown, gives
+    0). The actor, and so the exported policy, never sees them."""
 
 
 @dataclass
@@ -290,6 +341,16 @@ class TrainCfg:
     """Torch device of the learner: cpu, cuda or cuda:N (train --device sets it and env.device)."""
     threads: int = knob(1, 1, 256)
     """torch CPU threads (1 avoids erratic small-MLP timings on few cores)."""
+    imitate_law: Optional[str] = None
+    """ppo: before the first update, fit the actor's deterministic command to a classical law by behaviour cloning
+    on rollouts of the law (on randomised plants when env.randomise.redraw=episode), so PPO starts from the law.
+    A name of curricula/laws/ (e.g. staggered_2stage), a path to the JSON of python -m marl_viv.baseline --json,
+    or 'search' (marl_viv.baseline's quick search on this config first); null: no imitation."""
+    imitate_steps: int = knob(4000, 1, 10**6)
+    """Adam steps (mini-batches of 1024 observations) of the behaviour cloning of train.imitate_law."""
+    critic_warmup: int = knob(0, 0, 10**6)
+    """ppo after train.imitate_law: the first this many iterations update only the critic, the actor keeps the
+    imitated law (an untrained critic's advantages would otherwise undo the imitation within tens of updates)."""
     save_interval: int = knob(10, 1, 10**7)
     """Checkpoint every this many iterations (episodes for sb3_ppo)."""
     eval_steps: int = knob(1000, 10, 10**6)
@@ -565,7 +626,55 @@ def load_config(files: Sequence[str | Path] = (), overrides: Sequence[str] = (),
                               f"argument in the shell if it has spaces or brackets.") from None
     cfg = OmegaConf.to_object(schema)
     validate(cfg)
+    if isinstance(cfg, Cfg):
+        check_randomise(cfg)
+        check_imitation(cfg)
     return cfg
+
+
+def law_path(spec: str) -> Path | None:
+    """The JSON file of a ``train.imitate_law`` value (a path, or a name of curricula/laws/); None for 'search'."""
+    if spec == "search":
+        return None
+    path = Path(spec)
+    return path if path.suffix == ".json" and path.exists() else LAWS_DIR / f"{spec}.json"
+
+
+def check_imitation(cfg: Cfg) -> None:
+    """``train.imitate_law`` names a law that exists, and the algorithm is one that can imitate it (ppo)."""
+    spec = cfg.train.imitate_law
+    if spec is None:
+        return
+    if cfg.train.algo != "ppo":
+        raise ConfigError(f"train.imitate_law = {spec!r} with train.algo = {cfg.train.algo!r}: behaviour cloning of a "
+                          f"classical law warm-starts the one actor of ppo (the underactuated task). Use --algo ppo, "
+                          f"or set train.imitate_law=null.")
+    path = law_path(spec)
+    if path is not None and not path.exists():
+        avail = sorted(p.stem for p in LAWS_DIR.glob("*.json"))
+        raise ConfigError(f"train.imitate_law = {spec!r} is neither a JSON file nor a law of curricula/laws/ "
+                          f"(available: {', '.join(avail) or 'none'}), nor 'search'. Give one of those, or the "
+                          f"output of 'python -m marl_viv.baseline --config TASK --json' saved as a .json file.")
+
+
+def check_randomise(cfg: Cfg) -> None:
+    """Each ``env.randomise`` range is [low, high] with low <= high, and both ends give plant values the plant
+    field allows (ConfigError naming the key, the range, the plant values and the allowed range)."""
+    meta = {f.name: f.metadata for f in dataclasses.fields(PlantCfg)}
+    for name in RANDOMISED_FIELDS:
+        key, rng = f"env.randomise.{name}", getattr(cfg.env.randomise, name)
+        if len(rng) != 2 or float(rng[0]) > float(rng[1]):
+            raise ConfigError(f"Config key '{key}' is {rng!r}, but it must be a range [low, high] of two factors of "
+                              f"the nominal plant value with low <= high (e.g. [0.9, 1.1]; [1, 1] holds it at "
+                              f"nominal). Fix the YAML file or the '{key}=[low,high]' override.")
+        nominal = float(getattr(cfg.plant, name))
+        ends = [nominal * float(v) for v in rng]
+        try:
+            check_value(f"plant.{name}", ends, meta[name])
+        except ConfigError:
+            raise ConfigError(f"Config key '{key}' = {list(rng)} gives plant.{name} from {ends[0]:g} to {ends[1]:g} "
+                              f"(nominal {nominal:g}), outside what the plant allows: {_range_text(meta[name])}. "
+                              f"Narrow the range.") from None
 
 
 def resolve_config_path(name: str | Path, config_dir: Path = CONFIG_DIR) -> Path:

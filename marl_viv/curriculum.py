@@ -42,8 +42,10 @@ from marl_viv.errors import ConfigError
 
 CURRICULA_DIR = Path(__file__).resolve().parent.parent / "curricula"
 CARRY_PARTS = ("actor", "critic", "optimizer")
-RIG_STAGE_DEFAULTS = ("env.num_envs=1", "env.reset_plant=never", "env.uncontrolled_fraction=0.0")
-SPACE_KEYS = ("env.actuation", "obs.history", "obs.include_neighbour")   # keys that change the spaces
+RIG_STAGE_DEFAULTS = ("env.num_envs=1", "env.reset_plant=never", "env.uncontrolled_fraction=0.0",
+                      "env.randomise.redraw=never")
+SPACE_KEYS = ("env.actuation", "obs.history", "obs.include_neighbour", "obs.critic_params")   # change the spaces
+SELECT = ("nominal", "robust")
 METRICS = ("delta_upstream", "delta_downstream", "delta_min", "score", "rms_upstream", "rms_downstream", "reward")
 
 
@@ -75,6 +77,7 @@ class Stage:
     carry: list = field(default_factory=lambda: list(CARRY_PARTS))
     population: int = 1       # candidates trained from the same start with different seeds; the best one goes on
     rig: str | None = None    # a rig (rigs/NAME.yaml or a path) to train this stage on instead of the surrogate
+    select: str = "nominal"   # how a population is judged: nominal (the task's plant) or robust (mean over R)
 
 
 @dataclass
@@ -116,11 +119,19 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
     stages = []
     for i, st in enumerate(raw["stages"]):
         swhere = f"{where}, stage {i + 1}"
-        _no_unknown(st, {"name", "overrides", "advance", "carry", "population", "rig"}, swhere)
+        _no_unknown(st, {"name", "overrides", "advance", "carry", "population", "rig", "select"}, swhere)
         population = st.get("population", 1)
         if not isinstance(population, int) or isinstance(population, bool) or not 1 <= population <= 16:
             raise ConfigError(f"{swhere}: population = {population!r}; give the number of candidates to train and "
                               f"select from, an integer from 1 (no selection) to 16.")
+        select = st.get("select", "nominal")
+        if select not in SELECT:
+            raise ConfigError(f"{swhere}: select = {select!r}; choose from {', '.join(SELECT)} (nominal: the "
+                              f"validation score on the task's plant; robust: the mean score over the robustness "
+                              f"set R of marl_viv.evaluate.ROBUST_SET).")
+        if select != "nominal" and population == 1:
+            raise ConfigError(f"{swhere}: select = {select!r} judges the candidates of a population, but the stage "
+                              f"has population 1. Give population: 2 or more, or drop select.")
         rig = _stage_rig(st, population, swhere)
         adv = st.get("advance") or {}
         _no_unknown(adv, {"episodes", "metric", "threshold", "patience", "max_episodes"}, swhere + " advance")
@@ -135,7 +146,7 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
         if bad:
             raise ConfigError(f"{swhere}: carry {bad} is not allowed; choose from {', '.join(CARRY_PARTS)}.")
         stages.append(Stage(st.get("name") or f"stage{i + 1}", dict(st.get("overrides") or {}), rule, carry,
-                            population, rig))
+                            population, rig, select))
     names = [s.name for s in stages]
     if len(set(names)) != len(names):
         raise ConfigError(f"{where}: stage names must be unique, got {names}.")
@@ -209,7 +220,8 @@ def stage_configs(cur: Curriculum, algo: str, cli_overrides=(), seed: int | None
 def _check_rig_stage(cur: Curriculum, st: Stage, cfg: Cfg) -> None:
     """A rig stage is one physical plant that is never reset (its defaults); refuse a stage or CLI key that undoes
     that."""
-    for key, want in (("env.num_envs", 1), ("env.reset_plant", "never"), ("env.uncontrolled_fraction", 0.0)):
+    for key, want in (("env.num_envs", 1), ("env.reset_plant", "never"), ("env.uncontrolled_fraction", 0.0),
+                      ("env.randomise.redraw", "never")):
         got = _get(cfg, key)
         if got != want:
             raise ConfigError(f"Curriculum {cur.name!r}, stage {st.name!r} trains on the rig {st.rig!r}, but {key} = "

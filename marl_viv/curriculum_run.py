@@ -17,6 +17,7 @@ from pathlib import Path
 
 import torch
 
+from marl_viv.baseline import imitate_into
 from marl_viv.curriculum import Curriculum, RuleState
 from marl_viv.run_dir import checkpoints
 from marl_viv.runner import NoStop, Plan, Runner, checkpoint_suffix, hyperparameter_text, make_trainer
@@ -141,6 +142,8 @@ def _start(tr, cur, si, prev, ckpt, same_stage: bool) -> None:
             tr.restore_counters(loaded)          # resume inside the stage: the env continues exactly
         else:
             tr.take_counters(loaded)
+    else:                                        # a fresh first stage: from a classical law, if asked
+        imitate_into(tr, tr.cfg)
 
 
 CANDIDATE_SEED_STEP = 1000
@@ -152,7 +155,9 @@ def _population_stage(cur, si, cfg, run, prev, ckpt, stop, stage_ends):
     Returns:
         (the selected trainer, or None if a signal stopped the stage; env-steps of the candidates not selected).
     """
-    from marl_viv.evaluate import validate
+    from torch.utils.tensorboard import SummaryWriter
+
+    from marl_viv.evaluate import validate, validate_robust
 
     stage = cur.stages[si]
     found = []
@@ -171,17 +176,30 @@ def _population_stage(cur, si, cfg, run, prev, ckpt, stop, stage_ends):
             tr.close()
             return None, sum(f["steps"] for f in found) + tr.env_steps - steps0
         val = validate(ccfg, tr.core_policy(), ccfg.train.eval_steps)
+        scalars = {"Validation/score": val["score"]}
+        robust = ""
+        if stage.select == "robust":
+            rob = validate_robust(ccfg, tr.core_policy(), ccfg.train.eval_steps)
+            val.update(robust_worst=rob["worst"], robust_mean=rob["mean"],
+                       robust_worst_condition=rob["worst_condition"])
+            scalars.update({"Validation/robust_worst": rob["worst"], "Validation/robust_mean": rob["mean"]})
+            robust = f"; over R worst {rob['worst']:.1f} ({rob['worst_condition']}), mean {rob['mean']:.1f}"
+        with SummaryWriter(str(crun)) as w:           # beside the candidate's training curves
+            for tag, v in scalars.items():
+                w.add_scalar(tag, v, tr.count)
         print(f"stage {si + 1}/{len(cur.stages)} {stage.name} candidate {k + 1}/{stage.population} (seed "
               f"{ccfg.seed}): validation score {val['score']:.1f} (Delta_u {100 * val['delta_u']:.1f} %, Delta_d "
-              f"{100 * val['delta_d']:.1f} %, {len(val['scores'])} starts)", flush=True)
+              f"{100 * val['delta_d']:.1f} %, {len(val['scores'])} starts){robust}", flush=True)
         found.append({"trainer": tr, "plan": plan, "ends": ends, "val": val, "seed": ccfg.seed,
                       "steps": tr.env_steps - steps0})
-    best = max(found, key=lambda f: f["val"]["score"])
+    key = "robust_mean" if stage.select == "robust" else "score"
+    best = max(found, key=lambda f: f["val"][key])
     for f in found:
         f["trainer"].close()
     unselected = sum(f["steps"] for f in found if f is not best)
     end = dict(best["ends"][-1], selected_seed=best["seed"], unselected_env_steps=unselected,
-               candidates=[{"seed": f["seed"], **{k: f["val"][k] for k in ("score", "delta_u", "delta_d")}}
+               selected_by=stage.select,
+               candidates=[{"seed": f["seed"], **{k: v for k, v in f["val"].items() if k != "scores"}}
                            for f in found])
     stage_ends.append(end)
     tr = best["trainer"]

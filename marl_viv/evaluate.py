@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from marl_viv.cli import cpu_threads, run_cli
-from marl_viv.envs.core import SATURATION, TandemCore, spectral_diagnostics
+from marl_viv.envs.core import ARRANGEMENT_OFFSET, SATURATION, TandemCore, spectral_diagnostics
 from marl_viv.errors import ConfigError
 from marl_viv.runner import load_run
 
@@ -37,6 +37,7 @@ def deploy(cfg, act, steps: int, seed: int = 12345, plant=None) -> dict:
     """
     ecfg = copy.deepcopy(cfg)
     ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.reset_plant = 1, steps + 1, "never"
+    ecfg.env.randomise.redraw = "never"   # a deployment is on the task's own plant
     ecfg.env.device = "cpu"           # one env: the CPU plant (policies on a GPU get their observations moved)
     core = TandemCore(ecfg, plant=plant)
     core.reset(seed=seed)
@@ -133,23 +134,79 @@ def validate(cfg, act: Callable, steps: int, starts: int = 8, seed: int = VALIDA
         {"score": mean of 100 (w_u Delta_u + w_d Delta_d) over the starts (a start whose episode a safety limit
         ended scores -100), "delta_u", "delta_d": means, "scores": per start}.
     """
+    delta, score = _validate_batch(cfg, act, steps, torch.full((starts,), seed) + torch.arange(starts))
+    return {"score": float(score.mean()), "delta_u": float(delta[:, 0].mean()), "delta_d": float(delta[:, 1].mean()),
+            "scores": [round(float(v), 2) for v in score]}
+
+
+def _validate_batch(cfg, act: Callable, steps: int, seeds: torch.Tensor, per_env: dict | None = None) -> tuple:
+    """One batch of deployments, env k from the developed state of stream ``seeds[k]`` on the task's plant with
+    ``per_env`` parameters (``{plant field: (N,)}``). Returns (Delta (N, 2), score (N,), -100 where aborted)."""
+    from marl_viv.plant import SurrogatePlant
+
+    n = int(seeds.numel())
     ecfg = copy.deepcopy(cfg)
-    ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.reset_plant = starts, steps + 1, "never"
+    ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.reset_plant = n, steps + 1, "never"
     ecfg.env.device, ecfg.env.uncontrolled_fraction = "cpu", 0.0
-    core = TandemCore(ecfg)
-    core.reset(seed=seed)
-    ys, ended = [], torch.zeros(starts, dtype=torch.bool)
+    ecfg.env.randomise.redraw = "never"
+    offset = ecfg.plant.offset_over_d if ecfg.env.arrangement == "custom" else ARRANGEMENT_OFFSET[ecfg.env.arrangement]
+    plant = SurrogatePlant(ecfg.plant, num_envs=n, per_env={"offset_over_d": offset, **(per_env or {})})
+    plant.reset(seed=seeds.long(), mode="initial")     # per-env streams: the same starts for every condition
+    core = TandemCore(ecfg, plant=plant)
+    core.reset()
+    ys, ended = [], torch.zeros(n, dtype=torch.bool)
     for _ in range(steps):
         res = core.step(act(core))
         ended |= res.terminated.cpu()
         ys.append(core.ywin[:, -1].double().clone())
     tail = min(steps, int(round(TAIL_S / core.plant.control_dt)))
-    rms = torch.stack(ys)[-tail:].pow(2).mean(0).sqrt()                       # (starts, 2)
+    rms = torch.stack(ys)[-tail:].pow(2).mean(0).sqrt()                       # (N, 2)
     delta = 1 - rms / core.plant.baseline_rms().double()
     score = 100 * (cfg.reward.w_u * delta[:, 0] + cfg.reward.w_d * delta[:, 1])
-    score = torch.where(ended, torch.full_like(score, -100.0), score)
-    return {"score": float(score.mean()), "delta_u": float(delta[:, 0].mean()), "delta_d": float(delta[:, 1].mean()),
-            "scores": [round(float(v), 2) for v in score]}
+    return delta, torch.where(ended, torch.full_like(score, -100.0), score)
+
+
+def _robust_set() -> tuple:
+    """The robustness set R: (name, {plant field: factor of the task's own value}), 24 conditions."""
+    out = [("nominal", {})]
+    for f in (0.9, 0.95, 1.05, 1.1):
+        out += [(f"fn_up x{f:g}", {"fn_up_hz": f}), (f"fn_down x{f:g}", {"fn_down_hz": f}),
+                (f"fn_both x{f:g}", {"fn_up_hz": f, "fn_down_hz": f})]
+    out += [("flow_speed x0.9", {"u_reduced": 0.9}), ("flow_speed x1.1", {"u_reduced": 1.1}),
+            ("zeta_both x0.5", {"zeta_up": 0.5, "zeta_down": 0.5}),
+            ("zeta_both x2", {"zeta_up": 2.0, "zeta_down": 2.0}),
+            ("motor_lag x2", {"motor_tau_s": 2.0}), ("top_speed_up x0.8", {"motor_max_rpm_up": 0.8}),
+            ("magnus x0.8", {"magnus_k": 0.8}), ("magnus x1.2", {"magnus_k": 1.2}),
+            ("rotation_forcing x0.8", {"rotation_forcing_cr": 0.8}),
+            ("rotation_forcing x1.2", {"rotation_forcing_cr": 1.2}), ("sensor_noise x3", {"sensor_noise_std": 3.0})]
+    return tuple(out)
+
+
+ROBUST_SET = _robust_set()
+
+
+def validate_robust(cfg, act: Callable, steps: int, starts: int = 8, seed: int = VALIDATION_SEED,
+                    conditions=ROBUST_SET) -> dict:
+    """:func:`validate` on every condition of the robustness set R at once (one batch of len(R) x ``starts``
+    plants, condition c's plant values = the task's times its factors; every condition from the same starts).
+
+    Returns:
+        {"worst", "mean": the worst and mean condition score over R, "worst_condition": its name,
+        "rows": [{"condition", "score", "delta_u", "delta_d"}] in R's order}.
+    """
+    c = len(conditions)
+    seeds = (torch.full((starts,), seed) + torch.arange(starts)).repeat(c)
+    per_env = {}
+    for name in sorted({k for _, f in conditions for k in f}):
+        factor = torch.tensor([f.get(name, 1.0) for _, f in conditions], dtype=torch.float64)
+        per_env[name] = factor.repeat_interleave(starts) * float(getattr(cfg.plant, name))
+    delta, score = _validate_batch(cfg, act, steps, seeds, per_env)
+    delta, score = delta.view(c, starts, 2).mean(1), score.view(c, starts).mean(1)
+    rows = [{"condition": name, "score": round(float(score[i]), 2), "delta_u": round(float(delta[i, 0]), 4),
+             "delta_d": round(float(delta[i, 1]), 4)} for i, (name, _) in enumerate(conditions)]
+    worst = min(rows, key=lambda r: r["score"])
+    return {"worst": worst["score"], "mean": round(float(score.mean()), 2), "worst_condition": worst["condition"],
+            "rows": rows}
 
 
 def policy_for_core(cfg, trainer) -> Callable:

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from marl_viv import run_dir
+from marl_viv.baseline import imitate_into
 from marl_viv.cli import check_device, cpu_threads
 from marl_viv.config import ALGO_PRESETS, Cfg, RigCfg, load_config, to_yaml
 from marl_viv.errors import ConfigError
@@ -47,6 +48,14 @@ def resolve_rig(args, cfg: Cfg, run: Path | None) -> RigCfg | None:
     if cfg.env.reset_plant != "never":
         raise ConfigError(f"env.reset_plant = {cfg.env.reset_plant!r}, but a rig cannot be reset: use "
                           f"env.reset_plant=never with --rig.")
+    if cfg.env.randomise.redraw != "never":
+        raise ConfigError(f"env.randomise.redraw = {cfg.env.randomise.redraw!r}, but a rig's physics cannot be "
+                          f"drawn: use env.randomise.redraw=never with --rig (train across plants on the surrogate "
+                          f"first).")
+    if cfg.train.imitate_law is not None:
+        raise ConfigError(f"train.imitate_law = {cfg.train.imitate_law!r} with --rig: the imitation rolls the law out "
+                          f"on the surrogate, not on the channel. Imitate in a surrogate stage of a curriculum and "
+                          f"fine-tune in a rig stage after it (rig: NAME), or set train.imitate_law=null.")
     if cfg.env.uncontrolled_fraction > 0:
         raise ConfigError(f"env.uncontrolled_fraction = {cfg.env.uncontrolled_fraction}, but a rig cannot be reset "
                           f"to its uncontrolled state between episodes: use env.uncontrolled_fraction=0 with --rig.")
@@ -268,7 +277,7 @@ def plain_job(args, argv) -> int:
         return rig_job(args, argv, cfg, run, resume, rig)
     stop = StopFlag()
     try:
-        summary = train_plain(cfg, run, resume, stop)
+        summary = train_plain(cfg, run, resume, stop, fresh=imitate_into)
     finally:
         stop.restore()
     summary.update({"algo": cfg.train.algo, "config": str(args.config)})

@@ -275,8 +275,9 @@ def load_run(run: Path) -> tuple:
     return cfg, tr
 
 
-def train_plain(cfg, run: Path, resume: bool, stop) -> dict:
-    """``python -m marl_viv.train`` on the surrogate: one run of ``train.iterations`` (or ``train.episodes``)."""
+def train_plain(cfg, run: Path, resume: bool, stop, fresh=None) -> dict:
+    """``python -m marl_viv.train`` on the surrogate: one run of ``train.iterations`` (or ``train.episodes``);
+    ``fresh(trainer, cfg)`` runs first on a run that does not resume (the imitation of train.imitate_law)."""
     from marl_viv.run_dir import latest_checkpoint
 
     tr = make_trainer(cfg, run)
@@ -284,6 +285,8 @@ def train_plain(cfg, run: Path, resume: bool, stop) -> dict:
         tr.restore_counters(tr.load(latest_checkpoint(run, tr.suffix)))
     else:
         tr.add_text("hyperparameters", hyperparameter_text(cfg))
+        if fresh is not None:
+            fresh(tr, cfg)
     t0 = time.time()
     total = cfg.train.episodes if tr.unit == "episode" else cfg.train.iterations
     runner = Runner(tr, run, stop, save_interval=cfg.train.save_interval)

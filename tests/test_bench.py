@@ -100,7 +100,13 @@ def test_bench_underactuated_json_schema(tmp_path):
                 "env_steps"} <= set(r)
         assert r["score"] == pytest.approx(100 * (0.2 * r["delta_u"] + 0.8 * r["delta_d"]), abs=0.01)
         assert r["ratio"] == pytest.approx(r["score"] / r["baseline_score"], abs=1e-3)
-        assert r["passed"] == (r["ratio"] >= 0.95 and r["delta_d"] >= 0.85)
+        assert r["passed_nominal"] == (r["ratio"] >= 0.95 and r["delta_d"] >= 0.85)
+        assert r["passed"] == (r["passed_nominal"] and r["robust_worst"] >= 84 and r["robust_mean"] >= 90)
+        assert r["robust_worst"] <= r["robust_mean"] and r["baseline_robust_worst"] <= r["baseline_robust_mean"]
+        rob = json.loads((tmp_path / "b" / f"{r['case']}-s0" / "robust.json").read_text())
+        assert len(rob["robust_rows"]) == 24 and rob["robust_mean"] == r["robust_mean"]
+    assert out["passed_nominal"] == {c: sum(r["passed_nominal"] for r in out["results"] if r["case"] == c)
+                                     for c in ("main", "inline")}
     from marl_viv import curriculum
 
     for r, name in zip(out["results"], ("staggered_2stage", "inline_asym")):   # every stage's episodes, 8 steps, 2 envs
@@ -195,8 +201,13 @@ def test_bench_robustness_deploys_a_runs_policy_on_departed_plants(tmp_path):
                           "train.hidden=[16,16]", "plant.fn_up_hz=1.30"], capture_output=True, text=True,
                          timeout=300, env=dict(os.environ, OMP_NUM_THREADS="1"))
     assert res.returncode == 0, res.stderr[-3000:]
+    law = tmp_path / "law.json"            # a two-motor sine law, as python -m marl_viv.baseline --json prints it
+    labels = [f"{k}_{m}" for m in range(2) for k in ("bias", "amp", "freq_hz", "phase_deg", "amp2", "freq2_hz",
+                                                     "phase2_deg")]
+    law.write_text(json.dumps({"best": {"family": "open_loop", "wave": "sine", "law": "a two-motor sine",
+                                        "params": dict(zip(labels, [0, 0.8, 0.6, 0, 0, 1, 0] * 2))}}))
     cmd = [sys.executable, "-m", "marl_viv.bench", "robustness", str(run), "--json", "--out", str(tmp_path / "b"),
-           "--values", "plant.fn_up_hz=1.30,1.17"]
+           "--law", str(law), "--values", "plant.fn_up_hz=1.30,1.17"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(os.environ, OMP_NUM_THREADS="1"))
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout)
@@ -207,6 +218,14 @@ def test_bench_robustness_deploys_a_runs_policy_on_departed_plants(tmp_path):
     assert low["score_change"] == pytest.approx(low["score"] - out["nominal"]["score"], abs=0.02)
     assert out["worst"]["score"] == min(same["score"], low["score"])
     assert json.loads((tmp_path / "b" / "bench.json").read_text())["departures"] == out["departures"]
+    rows = out["robust_rows"]           # the robustness set R, the policy beside the law
+    assert [r["condition"] for r in rows][:2] == ["nominal", "fn_up x0.9"] and len(rows) == 24
+    assert out["robust_worst"] == min(r["score"] for r in rows) and out["baseline_law"] == "a two-motor sine"
+    assert out["baseline_robust_mean"] == pytest.approx(sum(r["baseline_score"] for r in rows) / 24, abs=0.01)
+    staggered = [*cmd[:cmd.index("--law") + 1], "curricula/laws/staggered_2stage.json", "--out", str(tmp_path / "bl")]
+    res = subprocess.run(staggered, capture_output=True, text=True, timeout=120, cwd=Path(__file__).parents[1])
+    assert res.returncode == 2 and "law for 1 motor(s), but this task actuates 2" in res.stderr
+    assert "Traceback" not in res.stderr and not (tmp_path / "bl").exists()
     plant = load_config(overrides=["plant.fn_up_hz=1.30"]).plant
     rows = departures(plant, [])
     assert {k for k, _ in rows} == set(DEPARTURES) and ("fn_up_hz", 1.17) in rows and ("motor_deadband", 0.1) in rows

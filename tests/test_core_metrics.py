@@ -146,5 +146,7 @@ def test_reset_policy_uncontrolled_restarts_developed_state():
 def test_reset_policy_randomised_draws_parameters():
     core = _episode_start("randomised")
     fn = core.plant.params("fn_up_hz")
-    assert float((fn - 1.35).abs().max()) > 0 and float((fn / 1.35 - 1).abs().max()) <= 0.03 + 1e-6
+    lo, hi = core.cfg.env.randomise.fn_up_hz
+    assert float((fn - 1.35).abs().max()) > 0 and 1.35 * lo - 1e-6 <= float(fn.min()) <= float(fn.max()) <= \
+        1.35 * hi + 1e-6
     assert float(core.plant.rpm.abs().max()) == 0.0

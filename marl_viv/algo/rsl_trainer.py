@@ -30,6 +30,7 @@ from torch import nn
 from marl_viv.algo.noise import rho_of
 from marl_viv.algo.rsl_ppo import runner_cfg
 from marl_viv.envs.rsl_rl_env import TandemRslRlEnv
+from marl_viv.errors import ConfigError
 
 
 def orthogonal_init(model: nn.Module, out_gain: float) -> None:
@@ -132,6 +133,7 @@ class RslTrainer:
         self.progress = 0.0          # fraction of the run (or curriculum stage) done, set by the loop: schedules
         self.stage_index = None      # the curriculum stage, logged as Curriculum/stage
         self.interrupted = lambda: False   # a rollout always runs to its end here
+        self.warmup_left = 0         # iterations of train.critic_warmup still to run (set by imitate)
         self._obs = None
 
     @property
@@ -144,7 +146,7 @@ class RslTrainer:
         """Everything a checkpoint holds: learners, counters, env state, RNG and noise states."""
         st = {"algs": [alg.save() for alg in self.algs], "iter": self.iteration, "episodes": self.episodes,
               "env_steps": self.env_steps, "env": self.env.core.state_dict(), "torch_rng": torch.get_rng_state(),
-              "noise": [_noise_state(alg) for alg in self.algs]}
+              "noise": [_noise_state(alg) for alg in self.algs], "warmup_left": self.warmup_left}
         device = torch.device(self.cfg.train.device)
         if device.type == "cuda":           # a learner on a GPU draws its action noise from that GPU's generator
             st["cuda_rng"] = torch.cuda.get_rng_state(device)
@@ -189,6 +191,7 @@ class RslTrainer:
     def restore_counters(self, loaded: dict) -> None:
         """Continue a checkpointed run exactly: counters, and the environment (plant, histories, episodes)."""
         self.take_counters(loaded)
+        self.warmup_left = int(loaded.get("warmup_left", 0))
         if "env" in loaded:
             self.env.core.load_state_dict(loaded["env"])
             self._obs = None
@@ -238,7 +241,13 @@ class RslTrainer:
             keys = dict.fromkeys(k for d in logs for k in d)      # some tags come only with some episodes
             self.last_log = {k: sum(d[k] for d in logs if k in d) / sum(k in d for d in logs) for k in keys}
         t1 = time.time()
+        frozen = self.warmup_left > 0     # train.critic_warmup: no gradient for the actor (Adam skips it)
+        for alg in self.algs:
+            alg.actor.requires_grad_(not frozen)
         losses = [alg.update() for alg in self.algs]
+        for alg in self.algs:
+            alg.actor.requires_grad_(True)
+        self.warmup_left = max(0, self.warmup_left - 1)
         learn = time.time() - t1
         self.env_steps += self.num_steps * env.num_envs
         self.iteration += 1
@@ -290,6 +299,34 @@ class RslTrainer:
         """A TensorBoard text in the run directory (nothing without one)."""
         if self.run is not None:
             self._writer().add_text(tag, text)
+
+    def imitate(self, obs: torch.Tensor, actions: torch.Tensor, steps: int, lr: float = 1e-3,
+                batch: int = 1024) -> float:
+        """Behaviour cloning: fit the actor's deterministic command to ``actions`` (M, num_actions) on ``obs``
+        (M, 4T, the ``policy`` group) by ``steps`` Adam steps on mean-squared error (ppo's one learner; its own
+        optimizer and generator, so PPO's optimizer and the run's random stream are untouched; the observation
+        normaliser, if any, first takes the data's statistics). Returns the mean loss of the last 100 steps."""
+        from tensordict import TensorDict
+
+        if len(self.algs) != 1 or self.specs[0]["actor"] != ["policy"]:
+            raise ConfigError("Behaviour cloning warm-starts the single joint actor of train.algo=ppo only.")
+        actor = self.algs[0].actor
+        dev = torch.device(self.cfg.train.device)
+        x, y = obs.to(dev), actions.to(dev)
+        actor.update_normalization(TensorDict({"policy": x}, batch_size=[x.shape[0]]))
+        opt = torch.optim.Adam(actor.parameters(), lr=lr)
+        g = torch.Generator().manual_seed(int(self.cfg.seed) + 4242)
+        tail = []
+        for i in range(steps):
+            idx = torch.randint(0, x.shape[0], (batch,), generator=g).to(dev)
+            loss = (actor(TensorDict({"policy": x[idx]}, batch_size=[batch])) - y[idx]).pow(2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if i >= steps - 100:
+                tail.append(float(loss.detach()))
+        self.warmup_left = self.cfg.train.critic_warmup
+        return sum(tail) / len(tail)
 
     def policy(self) -> Callable:
         """Deterministic policy: TensorDict observations -> actions (num_envs, num_actions), clipped."""

@@ -25,9 +25,15 @@ measured samples (``reward.window``), the command-rate term over the actuated mo
 Episodes: ``env.episode_steps`` steps (256 = 25.6 s), ended by truncation; ``terminated`` only for a safety abort
 (|Y/D| > ``env.safety_limit``), which costs the rest of the episode at the limit (``reward.abort_penalty``):
 otherwise, with negative rewards, driving a cylinder past the limit would be a way to end an episode cheaply. At
-episode end the plant follows ``env.reset_plant``: ``never`` (runs on, as the
-rig), ``uncontrolled`` (developed uncontrolled state) or ``randomised`` (a pre-warmed randomised parameter set); with
-``never``, ``env.uncontrolled_fraction`` of the batch restarts from the developed uncontrolled state each episode.
+episode end the plant follows ``env.reset_plant``: ``never`` (runs on, as the rig), ``uncontrolled`` (developed
+uncontrolled state) or ``randomised`` (the developed state of a parameter set drawn from ``env.randomise``'s
+ranges); with ``never``, ``env.uncontrolled_fraction`` of the batch restarts from the developed uncontrolled state
+each episode.
+
+Training across plants (``env.randomise.redraw=episode``): at every episode start each env draws a parameter set
+(natural frequencies, damping ratios, flow speed, motor lag and top speeds, Magnus slope, rotation forcing, sensor
+noise; factor ranges in ``env.randomise``) from a pool of ``env.randomised_pool`` sets drawn once from the seed;
+the draw uses the env's own stream and a per-env draw counter, so it is reproducible and differs across envs.
 
 Metrics, per finished episode and cylinder: RMS(Y/D), Delta = 1 - RMS / RMS_baseline (the uncontrolled RMS of the
 same parameters, from the plant's reset bank), mean and dominant frequency of each motor's rpm (FFT), phase lag of
@@ -41,8 +47,8 @@ from dataclasses import dataclass
 
 import torch
 
-from marl_viv.config import Cfg
-from marl_viv.errors import ActionError
+from marl_viv.config import RANDOMISED_FIELDS, Cfg
+from marl_viv.errors import ActionError, ConfigError
 from marl_viv.plant import SurrogatePlant
 from marl_viv.plant import rng
 
@@ -51,15 +57,6 @@ AGENT_NAMES = ("cylinder_0", "cylinder_1")
 Y_BOUND = 10.0              # observation-space bound of Y/D [D]; the safety abort acts well before
 SATURATION = 0.99           # |a| at or above this counts as a saturated command
 _STREAM_POOL = 11
-# Domain-randomisation ranges (docs/model.md): (field, kind, low, high); kind "rel" scales the
-# nominal value, "abs" adds to it.
-RANDOMISATION = (
-    ("fn_up_hz", "rel", 0.97, 1.03), ("fn_down_hz", "rel", 0.97, 1.03), ("zeta_up", "rel", 0.5, 2.0),
-    ("zeta_down", "rel", 0.5, 2.0), ("motor_tau_s", "abs_set", 0.05, 0.10), ("motor_max_rpm_up", "rel", 0.9, 1.1),
-    ("motor_max_rpm_down", "rel", 0.9, 1.1), ("motor_deadband", "abs_set", 0.0, 0.1), ("u_reduced", "abs", -0.3, 0.3),
-    ("lift_cl0", "rel", 0.9, 1.1), ("magnus_k", "rel", 0.7, 1.3), ("rotation_forcing_cr", "rel", 0.5, 1.5),
-    ("convection_cv", "rel", 0.85, 1.15), ("cancellation_beta", "rel", 0.5, 1.5), ("sensor_noise_std", "rel", 0.5, 3.0),
-)
 
 
 @dataclass
@@ -121,6 +118,14 @@ class TandemCore:
         self.uncontrolled_envs = torch.arange(n, device=self.device) < n_unc
         self.ep_restarted = torch.ones(n, dtype=torch.bool, device=self.device)   # episode began from a reset
         self.last_action = torch.zeros(n, 2, dtype=self.dtype, device=self.device)
+        self.draws = torch.zeros(n, dtype=torch.int64, device=self.device)   # parameter draws per env so far
+        self.redraw = env.randomise.redraw == "episode"
+        if (self.redraw or env.reset_plant == "randomised") and not hasattr(self.plant, "set_params"):
+            raise ConfigError(f"env.randomise.redraw={env.randomise.redraw!r} with env.reset_plant="
+                              f"{env.reset_plant!r} draws plant parameters, but this plant "
+                              f"({type(self.plant).__name__}, e.g. a rig) has physics that cannot be set. Allowed "
+                              f"on a rig: env.randomise.redraw=never and env.reset_plant=never. Likely fix: add "
+                              f"those overrides to the rig run or stage.")
 
     # ---------------------------------------------------------------------------------------------- dimensions
     @property
@@ -145,9 +150,29 @@ class TandemCore:
             own.append(self.hist[:, 1 - agent])
         return torch.cat(own, dim=1)
 
+    @property
+    def state_dim(self) -> int:
+        """Global state size: 4T, plus one per randomised plant parameter with ``obs.critic_params``."""
+        return self.obs_dim + (len(RANDOMISED_FIELDS) if self.cfg.obs.critic_params else 0)
+
     def state(self) -> torch.Tensor:
-        """Global state for a centralised critic (the joint observation). Shape (num_envs, 4T)."""
-        return self.observation()
+        """Global state for a centralised critic: the joint observation, and with ``obs.critic_params`` the
+        :meth:`plant_factors`. Shape (num_envs, state_dim)."""
+        if not self.cfg.obs.critic_params:
+            return self.observation()
+        return torch.cat((self.observation(), self.plant_factors()), dim=1)
+
+    def plant_factors(self) -> torch.Tensor:
+        """log(value / the task's value) of each randomised plant parameter (RANDOMISED_FIELDS order): 0 at
+        nominal, and 0 for a plant whose parameters cannot be read (a rig). Shape (num_envs, 11)."""
+        out = torch.zeros(self.num_envs, len(RANDOMISED_FIELDS), dtype=self.dtype, device=self.device)
+        if not hasattr(self.plant, "params"):
+            return out
+        for j, name in enumerate(RANDOMISED_FIELDS):
+            nominal = float(getattr(self.cfg.plant, name))
+            if nominal > 0:
+                out[:, j] = torch.log(self.plant.params(name).to(self.dtype) / nominal)
+        return out
 
     # ---------------------------------------------------------------------------------------------- reset
     def reset(self, seed: int | None = None) -> torch.Tensor:
@@ -167,7 +192,8 @@ class TandemCore:
         ids = torch.arange(self.num_envs, device=self.device)
         if seed is not None:
             self.plant.reset(seed=seed, mode="initial")   # reseed every env stream (env k: seed + k)
-        if self.cfg.env.reset_plant == "randomised":
+            self.draws.zero_()
+        if self.redraw or self.cfg.env.reset_plant == "randomised":
             self._randomise(ids)
         self.plant.reset(ids)
         self._refresh_baseline(ids)
@@ -186,9 +212,12 @@ class TandemCore:
             return
         policy = self.cfg.env.reset_plant
         fresh = (done if policy != "never" else done & self.uncontrolled_envs).nonzero().flatten()
+        if self.redraw:               # every ending env draws; those that run on keep their state into the new set
+            self._randomise(ids)
+            self._refresh_baseline(ids)
+        elif policy == "randomised" and fresh.numel():
+            self._randomise(fresh)
         if fresh.numel():
-            if policy == "randomised":
-                self._randomise(fresh)
             out = self.plant.reset(fresh)
             self._refresh_baseline(fresh)
             self.hist[fresh, 0:2] = out.y_over_d[fresh].to(self.dtype)[:, :, None]      # constant history
@@ -236,19 +265,14 @@ class TandemCore:
         self.baseline[ids] = self.plant.baseline_rms(ids).to(self.dtype)
 
     def _randomise(self, ids: torch.Tensor) -> None:
-        """Draw a pre-warmed randomised parameter set per env (seeded by the env stream)."""
+        """Give each env of ``ids`` a parameter set from the pool (:func:`parameter_pool`), picked by its own stream
+        at its draw counter (so reproducible from the seed, different across envs, exact across a resume)."""
         if self._pool is None:
-            m = self.cfg.env.randomised_pool
-            g = torch.Generator().manual_seed(self.cfg.seed + 7919)
-            base = self.cfg.plant
-            pool = {}
-            for name, kind, lo, hi in RANDOMISATION:
-                u = torch.rand(m, generator=g, dtype=torch.float64) * (hi - lo) + lo
-                nominal = float(getattr(base, name))
-                pool[name] = u * nominal if kind == "rel" else (u + nominal if kind == "abs" else u)
-            self._pool = pool
-        u = rng.uniform(self.plant.seeds[ids], self.plant.reset_count[ids], _STREAM_POOL)
-        pick = torch.clamp((u * self.cfg.env.randomised_pool).long(), max=self.cfg.env.randomised_pool - 1).cpu()
+            self._pool = parameter_pool(self.cfg)
+        m = self.cfg.env.randomised_pool
+        u = rng.uniform(self.plant.seeds[ids], self.draws[ids], _STREAM_POOL)
+        self.draws[ids] += 1
+        pick = torch.clamp((u * m).long(), max=m - 1).cpu()
         self.plant.set_params(ids, **{k: v[pick] for k, v in self._pool.items()})
 
     # ---------------------------------------------------------------------------------------------- step
@@ -326,7 +350,7 @@ class TandemCore:
 
     # ---------------------------------------------------------------------------------------------- checkpoints
     _STATE = ("hist", "ywin", "ep_len", "ep_y", "ep_rpm", "ep_sat", "ep_reward", "baseline", "last_action",
-              "ep_restarted")
+              "ep_restarted", "draws")
 
     def state_dict(self) -> dict:
         """The core's and its plant's state: a resumed run continues exactly where it stopped."""
@@ -339,7 +363,7 @@ class TandemCore:
         """Restore a state_dict (plant, histories, episode counters) exactly."""
         self.plant.load_state_dict(d["plant"])
         for k in self._STATE:
-            if k in d:                     # checkpoints from before ep_restarted keep the fresh core's value
+            if k in d:                     # checkpoints from before ep_restarted / draws keep the fresh core's value
                 setattr(self, k, d[k].clone().to(self.device))
         self._started = bool(d["started"])
 
@@ -359,6 +383,19 @@ class TandemCore:
             "phase_deg": phase, "saturated": self.ep_sat[ids] / length[:, None],
             "restarted": self.ep_restarted[ids],
         }
+
+
+def parameter_pool(cfg: Cfg) -> dict[str, torch.Tensor]:
+    """``env.randomised_pool`` parameter sets, uniform in ``env.randomise``'s factor ranges times the task's plant
+    values, drawn from ``seed + 7919`` alone: ``{plant field: Shape (pool,) float64}``."""
+    m = cfg.env.randomised_pool
+    g = torch.Generator().manual_seed(cfg.seed + 7919)
+    pool = {}
+    for name in RANDOMISED_FIELDS:
+        lo, hi = (float(v) for v in getattr(cfg.env.randomise, name))
+        u = torch.rand(m, generator=g, dtype=torch.float64) * (hi - lo) + lo
+        pool[name] = u * float(getattr(cfg.plant, name))
+    return pool
 
 
 def spectral_diagnostics(rpm: torch.Tensor, valid: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -400,4 +437,4 @@ def wrap_deg(angle: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     return torch.where(out >= 360.0, out - 360.0, out)
 
 
-__all__ = ["TandemCore", "CoreStep", "spectral_diagnostics", "AGENT_NAMES"]
+__all__ = ["TandemCore", "CoreStep", "spectral_diagnostics", "parameter_pool", "AGENT_NAMES"]

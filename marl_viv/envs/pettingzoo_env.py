@@ -96,6 +96,11 @@ class TandemVIVParallelEnv(ParallelEnv):
         self._local = local_space(self.core)
         self._action = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.state_space = joint_space(self.core)
+        if self.core.state_dim > self.core.obs_dim:     # obs.critic_params: log factors of the plant parameters
+            extra = self.core.state_dim - self.core.obs_dim
+            self.state_space = spaces.Box(np.concatenate([self.state_space.low, np.full(extra, -np.inf)]),
+                                          np.concatenate([self.state_space.high, np.full(extra, np.inf)]),
+                                          dtype=np.float32)
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Box:
