@@ -5,6 +5,8 @@ For each case and seed it runs the shipped command as a user would (a subprocess
 - ``main``: ``--curriculum staggered_2stage --seed S`` (the Quick start job: staggered, underactuated);
 - ``inline``: ``--curriculum inline_asym --seed S`` (the shipped one-stage recipe for the inline asymmetric config
   ``underactuated_inline_asym``: inline, underactuated, weights 0.2 / 0.8);
+- ``main_robust``, ``inline_robust`` (opt-in): ``--curriculum staggered_robust`` / ``inline_robust``, the same
+  recipes trained across plants with an asymmetric critic;
 
 then reads the run's deterministic deployment (``eval.json``) and its last training episodes (``summary.json``:
 ``train_delta_*`` over the episodes that ran on from the previous one, the steady state a deployment's last 40 s
@@ -34,6 +36,9 @@ from marl_viv.errors import ConfigError
 CASES = {
     "main": {"args": ["--curriculum", "staggered_2stage"], "task": "staggered_2stage"},
     "inline": {"args": ["--curriculum", "inline_asym"], "task": "inline_asym"},
+    # trained across plants with a critic that sees the plant (docs/robust.md); scored against the same laws
+    "main_robust": {"args": ["--curriculum", "staggered_robust"], "task": "staggered_2stage"},
+    "inline_robust": {"args": ["--curriculum", "inline_robust"], "task": "inline_asym"},
 }
 DELTA_D_MIN = 0.85
 ROBUST_WORST_MIN = 84.0     # over the robustness set R: 0.9 x the best law's nominal 93.6
