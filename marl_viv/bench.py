@@ -37,7 +37,7 @@ from marl_viv.cli import cpu_threads, run_cli
 from marl_viv.errors import ConfigError
 
 
-# ppo settings for time to target, from sweeps on 2026-12-13 (benchmarks/results/ppo_sweep: envs 64-512, rollouts
+# ppo settings for time to target, from sweeps (benchmarks/results/ppo_sweep: envs 64-512, rollouts
 # 8-32 steps, lr 2e-3 to 1e-2, init std 0.5-2, gamma 0.9-0.99, hidden 32/64, tanh/elu/relu, epochs 2-5,
 # mini-batches 1-4, clip, the adaptive lr; chosen on seeds 0-9, checked on seeds 10-19): 128 envs x 32 steps,
 # 5 epochs of one full-batch step, init std 1.5, gamma 0.95 reached Delta >= 0.9 in 4-15 iterations (median 7)

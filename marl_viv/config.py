@@ -650,6 +650,19 @@ def check_imitation(cfg: Cfg) -> None:
                           f"classical law warm-starts the one actor of ppo (the underactuated task). Use --algo ppo, "
                           f"or set train.imitate_law=null.")
     path = law_path(spec)
+    if path is not None and path.exists():
+        import json
+
+        try:
+            data = json.loads(path.read_text())
+            law = data.get("best", data)
+            ok = isinstance(law, dict) and {"family", "params"} <= set(law)
+        except (OSError, ValueError, AttributeError):
+            ok = False
+        if not ok:
+            raise ConfigError(f"train.imitate_law = {spec!r}: {path} is not a law of marl_viv.baseline (it needs "
+                              f"'family', 'wave' and 'params', under 'best' or at the top). Give the output of "
+                              f"'python -m marl_viv.baseline --config TASK --json' saved to a .json file.")
     if path is not None and not path.exists():
         avail = sorted(p.stem for p in LAWS_DIR.glob("*.json"))
         raise ConfigError(f"train.imitate_law = {spec!r} is neither a JSON file nor a law of curricula/laws/ "

@@ -254,7 +254,9 @@ def test_imitation_is_refused_where_it_cannot_apply(tmp_path):
     bad.write_text('{"best": {"family": "open_loop"')
     from marl_viv import baseline
 
-    cfg = load_config(files=["underactuated_staggered"], overrides=[f"train.imitate_law={bad}"])
+    with pytest.raises(ConfigError, match="is not a law of marl_viv.baseline"):     # refused before any run
+        load_config(files=["underactuated_staggered"], overrides=[f"train.imitate_law={bad}"])
+    cfg = load_config(files=["underactuated_staggered"])
     with pytest.raises(ConfigError, match="cannot be read as JSON"):
         baseline.resolve_law(cfg, str(bad))
     with pytest.raises(ConfigError, match="law for 1 motor.*this task actuates 2"):

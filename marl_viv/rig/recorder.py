@@ -59,7 +59,7 @@ class EpisodeRecorder:
             if not self._held_before:
                 # what the learner built since connecting (its imports and models) leaves the collector too: the
                 # first collection would scan all of it, holding the GIL while the hold's thread waits to command
-                # (a 25 to 69 ms generation-0 collection on the first hold, measured on 2026-12-17)
+                # (a 25 to 69 ms generation-0 collection on the first hold)
                 self._held_before = True
                 gc.freeze()
             gc.enable()           # young generations only: everything older was frozen at connect
