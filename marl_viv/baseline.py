@@ -300,6 +300,8 @@ def imitate_into(trainer, cfg: Cfg, log=print) -> dict | None:
     """
     from marl_viv.evaluate import validate
 
+    if cfg.train.imitate_dataset is not None:
+        return _imitate_dataset(trainer, cfg, log)
     if cfg.train.imitate_law is None:
         return None
     t0 = time.time()
@@ -313,6 +315,21 @@ def imitate_into(trainer, cfg: Cfg, log=print) -> dict | None:
            "actor_score": round(got, 2), "wall_s": round(time.time() - t0, 1)}
     log(f"imitation of {out['law']}: {out['samples']:,} samples, {cfg.train.imitate_steps} steps, loss "
         f"{loss:.4f}; validation score: law {ref:.1f}, actor {got:.1f} ({out['wall_s']:.0f} s)")
+    trainer.add_text("imitation", json.dumps(out))
+    return out
+
+
+def _imitate_dataset(trainer, cfg: Cfg, log=print) -> dict:
+    """``train.imitate_dataset``: behaviour-clone a Minari dataset's actions into ``trainer``'s actor."""
+    from marl_viv.dataset import imitation_pairs
+
+    t0 = time.time()
+    obs, actions, dataset_id = imitation_pairs(cfg, cfg.train.imitate_dataset)
+    loss = trainer.imitate(obs, actions, cfg.train.imitate_steps)
+    out = {"dataset": dataset_id, "samples": int(obs.shape[0]), "loss": round(loss, 5),
+           "wall_s": round(time.time() - t0, 1)}
+    log(f"imitation of the dataset {dataset_id}: {out['samples']:,} samples, {cfg.train.imitate_steps} steps, loss "
+        f"{loss:.4f} ({out['wall_s']:.0f} s)")
     trainer.add_text("imitation", json.dumps(out))
     return out
 

@@ -17,7 +17,10 @@ same rig stage, a curriculum run of ``python -m marl_viv.train`` (one env that i
   identified surrogate, warm-started from it (``train --stage LAST --init NOMINAL --plant FIT``; surrogate time,
   no rig time). On ``twin_respring`` the main job's curriculum learns nothing from scratch on the identified
   plant (every candidate of both seeds tried validated at 14), while its last stage warm-started from the nominal
-  policy validates at 91.0 to 94.3 (docs/sim-to-real.md).
+  policy validates at 91.0 to 94.3 (docs/sim-to-real.md);
+- ``offline`` (only when named): no model at all. The nominal policy's zero-shot deployment on the rig (100 s of
+  logged rig steps) becomes a Minari dataset (``python -m marl_viv.dataset``), and the rig stage starts from a fresh
+  policy behaviour-cloned on it (``train.imitate_dataset``), as a lab reuses an earlier session's logs.
 
 A warm-started rig stage caps its exploration at a standard deviation of 0.1 (``train.init_std`` and
 ``train.std_cap_end``): the pre-trained policies learned 0.2 to 0.3, which on a rig costs some 10 points of Delta in
@@ -45,7 +48,7 @@ import sys
 import time
 from pathlib import Path
 
-VARIANTS = ("scratch", "nominal", "randomised", "identified", "tuned")
+VARIANTS = ("scratch", "nominal", "randomised", "identified", "tuned", "offline")
 DEFAULT_VARIANTS = ("scratch", "nominal", "randomised", "identified")
 FINE_TUNE_STD = 0.1     # a pre-trained policy is refined on the rig, not explored again (train.std_cap_end)
 PRETRAIN = {"reward.w_u": 0.5, "reward.w_d": 0.5}
@@ -214,14 +217,17 @@ def deploy(out: Path, run: Path, rig: str, scale: float, name: str) -> dict:
 
 
 def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale: float, target: float,
-           episodes: int, task: str = "fully_actuated") -> dict:
-    """The rig stage of one variant, then the deterministic deployment of its policy on the rig."""
+           episodes: int, task: str = "fully_actuated", imitate: str | None = None) -> dict:
+    """The rig stage of one variant (warm-started from the checkpoint ``init``, or from a policy cloned on the
+    dataset ``imitate``), then the deterministic deployment of its policy on the rig."""
     run = out / f"{rig}-s{seed}-{variant}"
     if _done(run) is None:
         shutil.rmtree(run, ignore_errors=True)
         shutil.rmtree(out / f"deploy-{run.name}", ignore_errors=True)
-        cur = _curriculum(out / f"rig-{rig}-{variant}.yaml", rig, "never", target, episodes, init is not None, task)
+        warm = init is not None or imitate is not None
+        cur = _curriculum(out / f"rig-{rig}-{variant}.yaml", rig, "never", target, episodes, warm, task)
         extra = ["--init", init] if init else []
+        extra += [f"train.imitate_dataset={imitate}"] if imitate else []
         _cmd(["marl_viv.train", "--curriculum", str(cur), "--seed", str(seed), "--run-dir", str(run),
               f"rig.time_scale={scale}", *extra], out / f"{rig}-s{seed}-{variant}.log")
     s, ev = _done(run), deploy(out, run, rig, scale, f"deploy-{run.name}")
@@ -236,11 +242,32 @@ def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale
             "aborts": rig_sum.get("aborts", {}), "rig_wall_s": s["wall_s"]}
 
 
+def offline_dataset(out: Path, rig: str, seed: int, scale: float, task: str, population: int) -> dict:
+    """The ``offline`` variant's dataset (made once): the nominal pre-training's zero-shot deployment on ``rig``
+    (its logged rig steps) as a Minari dataset folder under ``out/datasets``; its path and step count."""
+    nominal = pretrain(out, "nominal", seed, None, "nominal", task, population)
+    dep = f"zeroshot-{rig}-s{seed}-nominal{_pop(population)}"
+    deploy(out, Path(nominal["run"]), rig, scale, dep)
+    dataset_id = f"marl_viv/{rig}-s{seed}-nominal{_pop(population).replace('-', '_')}-v0"
+    path = out / "datasets" / dataset_id
+    if not (path / "data" / "metadata.json").exists():
+        shutil.rmtree(path, ignore_errors=True)
+        _cmd(["marl_viv.dataset", str(out / dep), "--out", str(out / "datasets"), "--id", dataset_id],
+             out / f"dataset-{rig}-s{seed}.log")
+    meta = json.loads((path / "data" / "metadata.json").read_text())
+    return {"path": str(path), "steps": meta.get("total_steps")}
+
+
 def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None, scale: float, target: float,
                  episodes: int, task: str, population: int) -> dict:
     """One row of the bench: ``variant``'s pre-training (none from scratch) and zero-shot deployment on ``rig``,
     then its rig stage and deployment."""
     pre, zero, label = None, {}, variant
+    if variant == "offline":
+        ds = offline_dataset(out, rig, seed, scale, task, population)
+        return {"rig": rig, "seed": seed, "variant": variant, "dataset_steps": ds["steps"],
+                **on_rig(out, rig, seed, f"offline{_pop(population)}", None, scale, target, episodes, task,
+                         imitate=ds["path"]), "pretrain_env_steps": 0}
     if variant != "scratch":
         label = f"{variant}{_pop(population)}"
         tag = f"identified-{rig}" if variant == "identified" else variant

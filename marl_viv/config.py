@@ -346,6 +346,10 @@ class TrainCfg:
     on rollouts of the law (on randomised plants when env.randomise.redraw=episode), so PPO starts from the law.
     A name of curricula/laws/ (e.g. staggered_2stage), a path to the JSON of python -m marl_viv.baseline --json,
     or 'search' (marl_viv.baseline's quick search on this config first); null: no imitation."""
+    imitate_dataset: Optional[str] = None
+    """ppo: before the first update, fit the actor's deterministic command to the actions of a Minari dataset (python
+    -m marl_viv.dataset: the logged rig steps of a good policy, say) by behaviour cloning; a dataset id under
+    $MINARI_DATASETS_PATH or a dataset folder. Works on --rig (no surrogate rollouts). null: none."""
     imitate_steps: int = knob(4000, 1, 10**6)
     """Adam steps (mini-batches of 1024 observations) of the behaviour cloning of train.imitate_law."""
     critic_warmup: int = knob(0, 0, 10**6)
@@ -353,6 +357,10 @@ class TrainCfg:
     imitated law (an untrained critic's advantages would otherwise undo the imitation within tens of updates)."""
     save_interval: int = knob(10, 1, 10**7)
     """Checkpoint every this many iterations (episodes for sb3_ppo)."""
+    keep_checkpoints: int = knob(3, 0, 10**6)
+    """Retention: keep the newest this many checkpoints of a run (0: all of them), plus every stage's last one and
+    the candidate a population stage selects; older ones are removed once the newer one is on disk. A rig run keeps
+    its own crash-safe set (the newest 3 and every 25th update)."""
     eval_steps: int = knob(1000, 10, 10**6)
     """Deterministic deployment length of evaluate (the paper: 1000 steps = 100 s)."""
 
@@ -642,7 +650,13 @@ def law_path(spec: str) -> Path | None:
 
 def check_imitation(cfg: Cfg) -> None:
     """``train.imitate_law`` names a law that exists, and the algorithm is one that can imitate it (ppo)."""
-    spec = cfg.train.imitate_law
+    spec, data = cfg.train.imitate_law, cfg.train.imitate_dataset
+    if spec is not None and data is not None:
+        raise ConfigError(f"train.imitate_law = {spec!r} and train.imitate_dataset = {data!r}: the actor imitates one "
+                          f"teacher. Set one of them to null.")
+    if data is not None and cfg.train.algo != "ppo":
+        raise ConfigError(f"train.imitate_dataset = {data!r} with train.algo = {cfg.train.algo!r}: behaviour cloning "
+                          f"warm-starts the one joint actor of ppo. Use --algo ppo, or set train.imitate_dataset=null.")
     if spec is None:
         return
     if cfg.train.algo != "ppo":

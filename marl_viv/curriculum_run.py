@@ -19,7 +19,7 @@ import torch
 
 from marl_viv.baseline import imitate_into
 from marl_viv.curriculum import Curriculum, RuleState
-from marl_viv.run_dir import checkpoints
+from marl_viv.run_dir import checkpoints, store_checkpoint
 from marl_viv.runner import NoStop, Plan, Runner, checkpoint_suffix, hyperparameter_text, make_trainer
 
 ALL_PARTS = ("actor", "critic", "optimizer")
@@ -206,7 +206,7 @@ def _population_stage(cur, si, cfg, run, prev, ckpt, stop, stage_ends):
     tr.run = run           # the next stages, and its checkpoint below, live in the run directory itself
     info = best["plan"].info()
     info["curriculum"]["stage_ends"] = list(stage_ends)
-    tr.save(run / "checkpoints" / f"ckpt-{tr.count}{tr.suffix}", extra=info)
+    store_checkpoint(tr, run, info, cfg.train.keep_checkpoints, protect=True)      # a stage end, validated best
     return tr, unselected
 
 

@@ -27,9 +27,10 @@ TAIL_S = 40.0
 COMMAND_BINS = 10   # bins of the deployment command histogram over [-1, 1]
 
 
-def deploy(cfg, act, steps: int, seed: int = 12345, plant=None) -> dict:
+def deploy(cfg, act, steps: int, seed: int = 12345, plant=None, record: list | None = None) -> dict:
     """Run ``act`` (core -> actions (num_envs, num_actions)) for ``steps`` steps on a fresh core (over ``plant``,
-    e.g. a rig, if given; else a fresh surrogate).
+    e.g. a rig, if given; else a fresh surrogate). ``record``: a list that gets one step-log line per step (the
+    rig's line format: the measurement the action was computed on, the motor speed, the command, the reward).
 
     Returns:
         metrics (floats, per cylinder lists) and the traces ``t`` (steps,), ``y`` (steps, 2), ``rpm`` (steps, 2),
@@ -42,9 +43,16 @@ def deploy(cfg, act, steps: int, seed: int = 12345, plant=None) -> dict:
     core = TandemCore(ecfg, plant=plant)
     core.reset(seed=seed)
     ys, rpms, acts = [], [], []
-    for _ in range(steps):
+    for k in range(steps):
+        if record is not None:
+            rpm0 = core.plant.rpm[0] if hasattr(core.plant, "rpm") else None
+            line = {"step": k, "k": k, "t_wake": k * core.plant.control_dt, "held": False,
+                    "y_over_d": core.hist[0, 0:2, -1].double().tolist(),
+                    "rpm": rpm0.double().tolist() if rpm0 is not None else None}
         a = act(core)
         res = core.step(a)
+        if record is not None:
+            record.append({**line, "action": core.last_action[0].double().tolist(), "reward": float(res.reward[0])})
         ys.append(core.ywin[0, -1].double().clone())
         # the surrogate's noise-free motor speed; a rig's measured one (what the core logged for this step)
         rpm = core.plant.rpm[0] if hasattr(core.plant, "rpm") else core.ep_rpm[0, int(core.ep_len[0]) - 1]
@@ -227,10 +235,30 @@ def evaluate_run(run: Path, steps: int | None = None, seed: int = 12345, plots: 
     return out
 
 
+def write_record(out_dir: Path, lines: list[dict]) -> None:
+    """A surrogate deployment's step log, ``OUT/episodes/00000.jsonl``, in the rig's format (the reward of each
+    line carried by the next one, the last by the episode's end line), for python -m marl_viv.dataset."""
+    from marl_viv.run_dir import atomic_write_text
+
+    ep = out_dir / "episodes"
+    ep.mkdir(parents=True, exist_ok=True)
+    recs = [{"episode_start": 0, "kind": "deploy"}]
+    for k, line in enumerate(lines):
+        rec = {key: v for key, v in line.items() if key != "reward" and v is not None}
+        rec.update(episode=0, kind="deploy")
+        if k:
+            rec["prev"] = {"reward": lines[k - 1]["reward"]}
+        recs.append(rec)
+    recs.append({"episode_end": 0, "end_step": len(lines), "last_reward": lines[-1]["reward"] if lines else None})
+    atomic_write_text(ep / "00000.jsonl", "".join(json.dumps(r) + "\n" for r in recs))
+
+
 def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig: str | None = None,
-                    rig_overrides=(), out_dir: Path | None = None, plots: bool = True) -> dict:
+                    rig_overrides=(), out_dir: Path | None = None, plots: bool = True, record: bool = False) -> dict:
     """Deploy an exported policy file (python -m marl_viv.export) from it and its sidecar alone, on the surrogate
-    or on a rig; write ``eval.json`` (and the PNGs) into ``out_dir`` (default: beside the file)."""
+    or on a rig; write ``eval.json`` (and the PNGs) into ``out_dir`` (default: beside the file). A rig deployment
+    logs its steps there (``episodes/``), a surrogate one with ``record``; both then also write ``config.yaml`` and
+    ``record.json`` (what python -m marl_viv.dataset reads)."""
     import numpy as np
 
     from marl_viv.export import config_of, load_policy
@@ -239,6 +267,9 @@ def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig
     meta, run_policy = load_policy(path)
     cfg = config_of(meta)
     out_dir = Path(out_dir) if out_dir else Path(path).with_name(Path(path).name + ".eval")
+    if (record or rig is not None) and (out_dir / "episodes").exists():
+        raise ConfigError(f"--out {str(out_dir)!r} already holds a step log (episodes/): a recorded deployment needs "
+                          f"a folder of its own. Pass another --out.")
     out_dir.mkdir(parents=True, exist_ok=True)
 
     def act(core):
@@ -253,11 +284,21 @@ def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig
         rig_cfg = load_rig_config(rig, rig_overrides)
         plant = RigPlant(rig_cfg, run=out_dir, plant_cfg=effective_plant_cfg(cfg, rig_cfg), seed=cfg.seed,
                          episode_steps=(steps or cfg.train.eval_steps) + 1)
+    lines = [] if record and rig is None else None
     try:
-        res = deploy(cfg, act, steps or cfg.train.eval_steps, seed, plant=plant)
+        res = deploy(cfg, act, steps or cfg.train.eval_steps, seed, plant=plant, record=lines)
     finally:
         if plant is not None:
             plant.close()
+    if lines is not None:
+        write_record(out_dir, lines)
+    if record or rig is not None:
+        from marl_viv.config import to_yaml
+
+        atomic_write_text(out_dir / "config.yaml", to_yaml(cfg))
+        if rig is not None:
+            atomic_write_text(out_dir / "rig.yaml", to_yaml(rig_cfg))
+        atomic_write_text(out_dir / "record.json", json.dumps({"rig": rig, "policy": str(path), "seed": seed}))
     if plots:
         figures(res, out_dir)
     result = {k: v for k, v in res.items() if not k.startswith("_")}
@@ -280,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=None, help="deployment length (default: train.eval_steps)")
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--record", action="store_true", help="with --policy on the surrogate: log every step into "
+                    "OUT/episodes, as a rig deployment does (python -m marl_viv.dataset OUT makes a dataset of it)")
     ap.add_argument("overrides", nargs="*", help="rig.KEY=VALUE overrides of the rig file (with --rig)")
     args = ap.parse_intermixed_args(argv)
     if args.run is not None and "=" in args.run:          # argparse gave the first KEY=VALUE to the optional run
@@ -288,6 +331,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.rig is not None and args.policy is None:
         raise ConfigError("--rig needs --policy FILE: export the run first (python -m marl_viv.export RUN), then "
                           "deploy the file on the rig.")
+    if args.record and args.policy is None:
+        raise ConfigError("--record needs --policy FILE: export the run first (python -m marl_viv.export RUN), then "
+                          "record a deployment of the file (its step log goes to --out).")
     if (args.run is None) == (args.policy is None):
         raise ConfigError("Give either a run directory (python -m marl_viv.evaluate RUN) or --policy FILE (an "
                           "exported policy), not both and not neither.")
@@ -297,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
                           f"with --rig (for example rig.time_scale=5).")
     if args.policy is not None:
         out = evaluate_policy(Path(args.policy), args.steps, args.seed, args.rig,
-                              [o[len("rig."):] for o in args.overrides], args.out, not args.no_plots)
+                              [o[len("rig."):] for o in args.overrides], args.out, not args.no_plots, args.record)
     else:
         out = evaluate_run(Path(args.run), args.steps, args.seed, not args.no_plots)
     print(json.dumps(out))

@@ -171,16 +171,33 @@ def load_policy(path: str | Path) -> tuple:
         what = "no such file" if not path.is_file() else "no sidecar " + str(meta_path)
         raise ConfigError(f"--policy {str(path)!r}: {what}. "
                           f"Pass a file written by python -m marl_viv.export (it writes FILE and FILE.json).")
-    meta = json.loads(meta_path.read_text())
-    if meta.get("format") == "onnx":
-        try:
-            import onnxruntime as ort
-        except ImportError:
-            raise ConfigError("An ONNX policy needs onnxruntime: pip install onnxruntime (or export with --format "
-                              "torchscript).") from None
-        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-        return meta, lambda obs: sess.run(["actions"], {"obs": np.asarray(obs, dtype=np.float32)})[0]
-    module = torch.jit.load(str(path), map_location="cpu")
+    fix = "Export the run again (python -m marl_viv.export RUN), which writes both files anew."
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ConfigError(f"--policy {str(path)!r}: its sidecar {str(meta_path)!r} is not readable JSON ({err}); "
+                          f"it is damaged or not marl_viv's. {fix}") from None
+    fmt = meta.get("format") if isinstance(meta, dict) else None
+    if fmt not in FORMATS or not isinstance(meta.get("config"), str):
+        raise ConfigError(f"--policy {str(path)!r}: its sidecar has format {fmt!r} and "
+                          f"{'a' if isinstance(meta, dict) and 'config' in meta else 'no'} config; a marl_viv sidecar "
+                          f"names a format of {sorted(FORMATS)} and holds the run's config. {fix}")
+    try:
+        if fmt == "onnx":
+            try:
+                import onnxruntime as ort
+            except ImportError:
+                raise ConfigError("An ONNX policy needs onnxruntime: pip install onnxruntime (or export with --format "
+                                  "torchscript).") from None
+            sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+            return meta, lambda obs: sess.run(["actions"], {"obs": np.asarray(obs, dtype=np.float32)})[0]
+        module = torch.jit.load(str(path), map_location="cpu")
+    except ConfigError:
+        raise
+    except Exception as err:       # onnxruntime and torch.jit raise their own types for a damaged file
+        first = str(err).strip().splitlines()[0][:200] if str(err).strip() else type(err).__name__
+        raise ConfigError(f"--policy {str(path)!r} is not a valid {fmt} policy file ({first}): it is damaged, "
+                          f"truncated or another file under that name. {fix}") from None
 
     def act(obs):
         with torch.no_grad():

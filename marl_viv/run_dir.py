@@ -105,6 +105,40 @@ def latest_checkpoint(run: Path, suffix: str = ".pt") -> Path:
     return ckpts[-1]
 
 
+RETAINED = "retained.json"        # checkpoints/: the names retention never removes (stage ends, validated bests)
+
+
+def store_checkpoint(trainer, run: Path, extra: dict, keep: int, protect: bool = False) -> Path:
+    """Write ``RUN/checkpoints/ckpt-<count><suffix>`` (atomically, through the trainer's ``save``), then apply the
+    retention rule: the newest ``keep`` checkpoints (0: all), every protected one (``protect``: a stage's end or a
+    validated best) and every rig checkpoint of ``manifest.json`` (the rig session keeps its own crash-safe set).
+    Older ones are removed only after the new one is on disk, so a crash leaves a run that resumes."""
+    ckdir = Path(run) / "checkpoints"
+    ckdir.mkdir(parents=True, exist_ok=True)
+    path = ckdir / f"ckpt-{trainer.count}{trainer.suffix}"
+    trainer.save(path, extra=extra)
+    marked = retained(run)
+    if protect and path.name not in marked:
+        marked.add(path.name)
+        atomic_write_text(ckdir / RETAINED, json.dumps(sorted(marked)))
+    if keep > 0:
+        rig = ckdir / "manifest.json"
+        marked |= {e["file"] for e in json.loads(rig.read_text())} if rig.exists() else set()
+        drop = [p for p in checkpoints(run, trainer.suffix)[:-keep] if p.name not in marked]
+        for p in drop:
+            p.unlink(missing_ok=True)
+            p.with_suffix(".json").unlink(missing_ok=True)      # an SB3 checkpoint's sidecar
+        if drop:
+            _fsync_dir(ckdir)
+    return path
+
+
+def retained(run: Path) -> set[str]:
+    """Checkpoint names that retention keeps whatever their age (``checkpoints/retained.json``)."""
+    p = Path(run) / "checkpoints" / RETAINED
+    return set(json.loads(p.read_text())) if p.exists() else set()
+
+
 def write_summary(run: Path, summary: dict) -> None:
     """summary.json, atomically."""
     atomic_write_text(Path(run) / "summary.json", json.dumps(summary, indent=2, default=float))

@@ -22,6 +22,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Callable, Protocol
 
+from marl_viv import run_dir
 from marl_viv.progress import StageProgress
 
 
@@ -209,10 +210,11 @@ class Runner:
         """A signal asked to stop."""
         return self.stop.signum is not None
 
-    def save(self, plan: Plan) -> None:
-        """Checkpoint ``RUN/checkpoints/ckpt-<count><suffix>`` with the plan's info."""
+    def save(self, plan: Plan, stage_end: bool = False) -> None:
+        """Checkpoint ``RUN/checkpoints/ckpt-<count><suffix>`` with the plan's info; ``train.keep_checkpoints``
+        retention, which never removes a plan's (a stage's) last checkpoint."""
         tr = self.trainer
-        tr.save(self.run / "checkpoints" / f"ckpt-{tr.count}{tr.suffix}", extra=plan.info())
+        run_dir.store_checkpoint(tr, self.run, plan.info(), tr.cfg.train.keep_checkpoints, protect=stage_end)
         self.saved_at = tr.count
 
     def _due(self, before: int, complete: bool) -> bool:
@@ -241,7 +243,7 @@ class Runner:
                 bar.close(tr.last_log, plan.summary(tr))
                 bar = None
             if self._due(before, complete):
-                self.save(plan)
+                self.save(plan, stage_end=complete)
             if complete:
                 break
         if bar is not None:
@@ -251,14 +253,13 @@ class Runner:
     def finish(self, plan: Plan) -> None:
         """The final checkpoint, if the last update has none yet."""
         if self.save_interval is not None and self.run is not None and self.saved_at != self.trainer.count:
-            self.save(plan)
+            self.save(plan, stage_end=True)
 
 
 def load_run(run: Path) -> tuple:
     """(cfg, trainer with the newest checkpoint loaded) of a run directory."""
     import copy
 
-    from marl_viv import run_dir
     from marl_viv.config import load_config
     from marl_viv.errors import ConfigError
 

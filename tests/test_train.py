@@ -145,6 +145,34 @@ def test_same_seed_same_run_and_resume_continues_exactly(tmp_path, extra):
     assert not all(torch.equal(x, y) for x, y in zip(_params(a), runs[0]))  # a's generator was disturbed
 
 
+def test_checkpoint_retention_keeps_the_newest_and_every_stage_end_and_resumes_exactly(tmp_path):
+    """train.keep_checkpoints=2: the newest two, every plan's (stage's) last one, the rig manifest's; resuming from
+    the newest continues bit-exactly; 0 keeps all."""
+    from marl_viv.algo.rsl_trainer import RslTrainer
+    from marl_viv.runner import Plan, Runner
+
+    run = tmp_path / "keep"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "manifest.json").write_text(json.dumps([{"file": "ckpt-0.pt"}]))
+    (run / "checkpoints" / "ckpt-0.pt").write_bytes(b"rig")          # a rig stage's: its own rule keeps it
+    tr = RslTrainer(_cfg("ppo", "train.keep_checkpoints=2"))
+    runner = Runner(tr, run, save_interval=1, progress="none")
+    assert runner.train(Plan(3))                                     # stage 1: 3 updates
+    runner.finish(Plan(3))
+    assert runner.train(Plan(7))                                     # stage 2: to 7
+    runner.finish(Plan(7))
+    names = sorted(p.name for p in (run / "checkpoints").glob("ckpt-*.pt"))
+    assert names == ["ckpt-0.pt", "ckpt-3.pt", "ckpt-6.pt", "ckpt-7.pt"]
+    assert json.loads((run / "checkpoints" / "retained.json").read_text()) == ["ckpt-3.pt", "ckpt-7.pt"]
+    b = RslTrainer(_cfg("ppo", "train.keep_checkpoints=2"))
+    b.restore_counters(b.load(run / "checkpoints" / "ckpt-6.pt"))
+    b.iterate()
+    assert b.iteration == 7 and all(torch.equal(x, y) for x, y in zip(_params(b), _params(tr)))
+    every = tmp_path / "all"
+    Runner(RslTrainer(_cfg("ppo", "train.keep_checkpoints=0")), every, save_interval=1, progress="none").train(Plan(4))
+    assert len(list((every / "checkpoints").glob("ckpt-*.pt"))) == 4
+
+
 def test_mappo_actor_of_cylinder_0_ignores_cylinder_1():
     from marl_viv.algo.rsl_trainer import RslTrainer
 

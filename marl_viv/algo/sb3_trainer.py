@@ -2,7 +2,7 @@
 
 The paper's preset: separate 256x256 tanh actor and critic, orthogonal init (SB3's default), n_steps 256, batch 128,
 10 epochs, gamma 0.99, lambda 0.95, clip 0.2, entropy 0.01, Adam 2e-4. Our VIV metrics go to SB3's logger (and so
-to TensorBoard) from the ``episode_metrics`` info of the batched SB3 view.
+to TensorBoard) from the ``viv`` info of the batched SB3 view.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def _callback_class():
         def _on_step(self) -> bool:
             tr = self.trainer
             for info in self.locals["infos"]:
-                m = info.get("episode_metrics")
+                m = info.get("viv")
                 if m is None:
                     continue
                 tr.episodes += 1
@@ -163,11 +163,13 @@ class SB3Trainer:
 
         from marl_viv.run_dir import atomic_write_text
 
+        if extra is not None:      # the sidecar first: a zip on disk always has its sidecar (resume reads both)
+            atomic_write_text(Path(path).with_suffix(".json"), json.dumps({"episodes": self.episodes, **extra}))
         tmp = str(path) + ".tmp.zip"
         self.model.save(tmp)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
         os.replace(tmp, path)
-        if extra is not None:
-            atomic_write_text(Path(path).with_suffix(".json"), json.dumps({"episodes": self.episodes, **extra}))
 
     def load(self, path, parts=("actor", "critic", "optimizer")) -> dict:
         """Copy the ``parts`` of a checkpoint into this trainer's model, which keeps this config's hyperparameters

@@ -43,6 +43,8 @@ episode began from a reset of the plant (``restarted``) or ran on from the previ
 
 from __future__ import annotations
 
+import time
+
 from dataclasses import dataclass
 
 import torch
@@ -383,6 +385,27 @@ class TandemCore:
             "phase_deg": phase, "saturated": self.ep_sat[ids] / length[:, None],
             "restarted": self.ep_restarted[ids],
         }
+
+
+def episode_infos(episode: dict, t0: float) -> dict[int, dict]:
+    """The info entries of the envs that finished this step, by env id, in the ecosystem's form.
+
+    Args:
+        episode: :meth:`TandemCore.episode_metrics` of the step (empty if none finished).
+        t0: the view's start, ``time.time()`` [s].
+
+    Returns:
+        ``{env_id: {"episode": {"r": return, "l": length [steps], "t": wall time since t0 [s]}, "viv": {metric:
+        numpy value}}}``: ``episode`` exactly as SB3's Monitor and Gymnasium's RecordEpisodeStatistics write it,
+        ``viv`` this task's diagnostics (keys of :meth:`TandemCore.episode_metrics` less ``env_ids``).
+    """
+    if not episode:
+        return {}
+    ep = {k: v.cpu().numpy() for k, v in episode.items()}
+    t = round(time.time() - t0, 6)
+    return {int(i): {"episode": {"r": float(ep["reward"][j]), "l": int(ep["length"][j]), "t": t},
+                     "viv": {k: v[j] for k, v in ep.items() if k != "env_ids"}}
+            for j, i in enumerate(ep["env_ids"].tolist())}
 
 
 def parameter_pool(cfg: Cfg) -> dict[str, torch.Tensor]:

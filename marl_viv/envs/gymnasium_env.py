@@ -17,7 +17,9 @@ agent that commands every actuated motor. A thin adapter over :class:`marl_viv.e
 The developed uncontrolled vibration, then T uncontrolled steps that fill the history.
 
 ## Episode End
-Truncation after ``episode_steps`` (256); termination only for a safety abort (|Y/D| > ``safety_limit``).
+Truncation after ``episode_steps`` (256); termination only for a safety abort (|Y/D| > ``safety_limit``). At an
+episode's end ``info["viv"]`` holds the task's metrics (RMS, Delta, rpm, ...); ``info["episode"]`` (r, l, t) is left
+to the usual wrapper, ``gymnasium.wrappers.RecordEpisodeStatistics`` or SB3's ``Monitor``.
 
 ## Arguments
 ``gymnasium.make("marl_viv/TandemVIV-v0", **overrides)`` with the keywords of ``marl_viv.envs.parallel_env``.
@@ -33,7 +35,7 @@ import numpy as np
 import torch
 
 from marl_viv.envs.build import build_config
-from marl_viv.envs.core import TandemCore
+from marl_viv.envs.core import TandemCore, episode_infos
 from marl_viv.envs.pettingzoo_env import joint_space
 from marl_viv.errors import ActionError
 
@@ -68,6 +70,8 @@ class TandemVIVEnv(gym.Env):
         res = self.core.step(torch.as_tensor(a)[None])
         info = {}
         if res.episode:
-            info["episode_metrics"] = {k: v[0].cpu().numpy() for k, v in res.episode.items() if k != "env_ids"}
+            # no info["episode"]: in Gymnasium a wrapper writes it (RecordEpisodeStatistics, SB3's Monitor), and
+            # RecordEpisodeStatistics refuses an env that already has the key
+            info["viv"] = episode_infos(res.episode, 0.0)[0]["viv"]
             self.core.reset_envs(res.terminated | res.truncated)
         return self._obs(), float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]), info

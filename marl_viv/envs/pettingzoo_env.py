@@ -36,7 +36,9 @@ by T uncontrolled steps that fill the history. The rig is never started from res
 
 ## Episode End
 Truncation after ``episode_steps`` (256 = 25.6 s). Termination only for a safety abort (|Y/D| > ``safety_limit``).
-With ``reset_plant="never"`` (default) the plant runs on across episodes, as the rig does.
+With ``reset_plant="never"`` (default) the plant runs on across episodes, as the rig does. At an episode's end each
+agent's info holds ``episode`` = ``{"r": return, "l": length, "t": wall seconds since the env was made}`` (the form
+SB3's Monitor writes, so SuperSuit's route into SB3 logs it) and ``viv``, the task's metrics (RMS, Delta, rpm, ...).
 
 ## Arguments
 ``parallel_env(**overrides)``: keywords are env config fields (``actuation``, ``arrangement``,
@@ -51,6 +53,7 @@ With ``reset_plant="never"`` (default) the plant runs on across episodes, as the
 from __future__ import annotations
 
 import functools
+import time
 
 import numpy as np
 import torch
@@ -58,7 +61,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from marl_viv.envs.build import build_config
-from marl_viv.envs.core import Y_BOUND, TandemCore
+from marl_viv.envs.core import Y_BOUND, TandemCore, episode_infos
 from marl_viv.errors import ActionError
 
 
@@ -93,6 +96,7 @@ class TandemVIVParallelEnv(ParallelEnv):
         self.possible_agents = list(self.core.agents)
         self.agents: list[str] = []
         self.render_mode = None
+        self._t0 = time.time()
         self._local = local_space(self.core)
         self._action = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.state_space = joint_space(self.core)
@@ -148,8 +152,8 @@ class TandemVIVParallelEnv(ParallelEnv):
         term, trunc = bool(res.terminated[0]), bool(res.truncated[0])
         infos = {a: {} for a in self.agents}
         if res.episode:
-            ep = {k: v[0].cpu().numpy() for k, v in res.episode.items() if k != "env_ids"}
-            infos = {a: {"episode": ep} for a in self.agents}
+            info = episode_infos(res.episode, self._t0)[0]
+            infos = {a: {"episode": dict(info["episode"]), "viv": info["viv"]} for a in self.agents}
             self.core.reset_envs(res.terminated | res.truncated)
         rewards = {a: r for a in self.agents}
         terminations = {a: term for a in self.agents}

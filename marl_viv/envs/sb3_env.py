@@ -1,11 +1,13 @@
 """Stable-Baselines3 view: a ``VecEnv`` over the batched :class:`TandemCore` (not a loop over single envs).
 
 Finished episodes are auto-reset inside ``step_wait`` with ``terminal_observation`` and ``TimeLimit.truncated``
-in their info dicts, so SB3 bootstraps time limits, and ``episode`` ({"r", "l"}, as SB3's Monitor writes it) plus
-``episode_metrics`` for logging.
+in their info dicts, so SB3 bootstraps time limits, ``episode`` ({"r", "l", "t"}, as SB3's Monitor writes it) and
+``viv`` (the task's diagnostics, see :func:`marl_viv.envs.core.episode_infos`).
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import torch
@@ -13,7 +15,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from marl_viv.config import Cfg
-from marl_viv.envs.core import TandemCore
+from marl_viv.envs.core import TandemCore, episode_infos
 from marl_viv.envs.pettingzoo_env import joint_space
 
 
@@ -27,6 +29,7 @@ class TandemSB3VecEnv(VecEnv):
         super().__init__(self.core.num_envs, joint_space(self.core), action_space)
         self._actions = None
         self._seed = self.core.cfg.seed
+        self._t0 = time.time()
 
     def reset(self) -> np.ndarray:
         """SB3 VecEnv API: the observations of a fresh start."""
@@ -46,12 +49,9 @@ class TandemSB3VecEnv(VecEnv):
         # SB3's API is a list of info dicts; only finished envs (a handful at episode ends) get entries.
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         if res.episode:
-            ep = {k: v.cpu().numpy() for k, v in res.episode.items()}
             truncated = res.truncated.cpu().numpy()
-            for j, i in enumerate(ep["env_ids"].tolist()):
-                infos[i] = {"terminal_observation": obs[i].copy(), "TimeLimit.truncated": bool(truncated[i]),
-                            "episode": {"r": float(ep["reward"][j]), "l": int(ep["length"][j])},
-                            "episode_metrics": {k: v[j] for k, v in ep.items() if k != "env_ids"}}
+            for i, info in episode_infos(res.episode, self._t0).items():
+                infos[i] = {"terminal_observation": obs[i].copy(), "TimeLimit.truncated": bool(truncated[i]), **info}
             self.core.reset_envs(done)
             obs = self.core.observation().cpu().numpy().astype(np.float32)
         return obs, res.reward.cpu().numpy().astype(np.float32), done.cpu().numpy(), infos

@@ -177,6 +177,10 @@ def _train(tr, cfg, run, plant, ck, stop) -> None:
         tr.episodes = int(ck["episodes"])        # the manifest's count (a rig checkpoint is named by update)
     else:
         tr.add_text("hyperparameters", hyperparameter_text(cfg))
+        if cfg.train.imitate_dataset is not None:      # offline warm start from logged steps: no surrogate needed
+            from marl_viv.baseline import imitate_into
+
+            imitate_into(tr, cfg)
     tr.after_update = lambda t: _checkpoint(t, run, plant, t.suffix)
     total = cfg.train.episodes if tr.unit == "episode" else cfg.train.iterations
     Runner(tr, run, stop, save_interval=None, progress="echo").train(Plan(total))
