@@ -311,7 +311,8 @@ def _transfer_parser(sub) -> None:
                          "classical law)")
     xp.add_argument("--variants", default="scratch,nominal,randomised,identified",
                     help="comma-separated ways into the rig: scratch, nominal, randomised, identified (the default) "
-                         "and tuned (the nominal pre-training's last stage again on the identified surrogate)")
+                         "and tuned (the nominal pre-training's last stage again on the identified surrogate), "
+                         "offline (a fresh policy cloned on the nominal policy's logged rig deployment)")
     xp.add_argument("--episodes", type=int, default=10, help="rig episodes allowed after pre-training")
     xp.add_argument("--scratch-episodes", type=int, default=30, help="rig episodes allowed from scratch")
     xp.add_argument("--population", type=int, default=None,

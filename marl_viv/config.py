@@ -30,8 +30,17 @@ from typing import Any, Optional, Sequence
 
 from marl_viv.errors import ConfigError
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-LAWS_DIR = CONFIG_DIR.parent / "curricula" / "laws"     # classical laws a policy can imitate (train.imitate_law)
+def shipped_dir(name: str) -> Path:
+    """A folder of shipped files (``configs``, ``curricula``, ``rigs``): an installed wheel's package data
+    (``marl_viv/_data/NAME``, pyproject.toml maps the folders there), else the clone's top-level folder (an editable
+    install, or the source tree on ``PYTHONPATH``)."""
+    here = Path(__file__).resolve().parent
+    data = here / "_data" / name
+    return data if data.is_dir() else here.parent / name
+
+
+CONFIG_DIR = shipped_dir("configs")
+LAWS_DIR = shipped_dir("curricula") / "laws"     # classical laws a policy can imitate (train.imitate_law)
 
 
 def knob(default: Any, lo: float | None = None, hi: float | None = None, choices: Sequence[Any] | None = None,
@@ -725,7 +734,7 @@ def to_yaml(cfg: Any) -> str:
     return OmegaConf.to_yaml(OmegaConf.structured(cfg))
 
 
-RIG_DIR = CONFIG_DIR.parent / "rigs"
+RIG_DIR = shipped_dir("rigs")
 
 
 def load_rig_config(name: str | Path, overrides: Sequence[str] = ()) -> RigCfg:

@@ -37,10 +37,10 @@ import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from marl_viv.config import ALGO_PRESETS, Cfg, load_config
+from marl_viv.config import ALGO_PRESETS, Cfg, load_config, shipped_dir
 from marl_viv.errors import ConfigError
 
-CURRICULA_DIR = Path(__file__).resolve().parent.parent / "curricula"
+CURRICULA_DIR = shipped_dir("curricula")
 CARRY_PARTS = ("actor", "critic", "optimizer")
 RIG_STAGE_DEFAULTS = ("env.num_envs=1", "env.reset_plant=never", "env.uncontrolled_fraction=0.0",
                       "env.randomise.redraw=never")
