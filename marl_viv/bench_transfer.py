@@ -248,7 +248,8 @@ def offline_dataset(out: Path, rig: str, seed: int, scale: float, task: str, pop
     nominal = pretrain(out, "nominal", seed, None, "nominal", task, population)
     dep = f"zeroshot-{rig}-s{seed}-nominal{_pop(population)}"
     deploy(out, Path(nominal["run"]), rig, scale, dep)
-    dataset_id = f"marl_viv/{rig}-s{seed}-nominal{_pop(population).replace('-', '_')}-v0"
+    name = "".join(c if c.isalnum() else "_" for c in f"{rig}-s{seed}-nominal{_pop(population)}")
+    dataset_id = f"marl_viv/{name}-v0"
     path = out / "datasets" / dataset_id
     if not (path / "data" / "metadata.json").exists():
         shutil.rmtree(path, ignore_errors=True)

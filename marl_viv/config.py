@@ -737,8 +737,66 @@ def to_yaml(cfg: Any) -> str:
 RIG_DIR = shipped_dir("rigs")
 
 
+# Random twins (``--rig random:SEED``): factor ranges [low, high] of the nominal plant value, drawn log-uniformly
+# (a rig nobody shaped for the model: damping several times off, a slower motor, a weaker wake coupling)
+TWIN_PRIORS = {"fn_up_hz": (0.85, 1.15), "fn_down_hz": (0.85, 1.15), "zeta_up": (1 / 3, 3.0),
+               "zeta_down": (1 / 3, 3.0), "motor_tau_s": (0.5, 2.5), "motor_max_rpm_up": (0.7, 1.1),
+               "motor_max_rpm_down": (0.7, 1.1), "magnus_k": (0.5, 1.5), "rotation_forcing_cr": (0.5, 1.5),
+               "sensor_noise_std": (1.0, 4.0), "u_reduced": (0.95, 1.05)}
+RANDOM_TWIN = "random:"
+
+
+def random_twin(seed: int) -> dict:
+    """The plant overrides of random twin ``seed``: each field of TWIN_PRIORS drawn log-uniformly in its factor
+    range times the nominal value, 4 significant digits; the same seed gives the same twin on any machine."""
+    import numpy as np
+
+    g, nominal = np.random.default_rng([seed, 7877]), PlantCfg()
+    out = {}
+    for name, (lo, hi) in TWIN_PRIORS.items():
+        f = float(np.exp(g.uniform(np.log(lo), np.log(hi))))
+        out[name] = float(f"{getattr(nominal, name) * f:.4g}")
+    return out
+
+
+def random_twin_seed(name: str | Path) -> int | None:
+    """The seed of a ``random:SEED`` rig name (None for any other name); ConfigError for a malformed one."""
+    text = str(name)
+    if not text.startswith(RANDOM_TWIN):
+        return None
+    tail = text[len(RANDOM_TWIN):]
+    if not tail.isdigit():
+        raise ConfigError(f"Rig {text!r}: a random twin is named random:SEED with SEED a whole number >= 0 (e.g. "
+                          f"random:3); it is the device emulator with plant parameters drawn from TWIN_PRIORS.")
+    return int(tail)
+
+
+def twin_yaml(seed: int) -> str:
+    """The rig file of random twin ``seed``: rigs/emulator.yaml with the drawn ``plant:`` section."""
+    nominal = PlantCfg()
+    lines = [f"# Random twin {seed} (python -m marl_viv.rig twin --seed {seed}; --rig random:{seed} is the same rig):",
+             "# the device emulator running a plant drawn from marl_viv.config.TWIN_PRIORS.",
+             *[ln for ln in (RIG_DIR / "emulator.yaml").read_text().splitlines() if not ln.startswith("#")],
+             "plant:"]
+    for k, v in random_twin(seed).items():
+        ref = getattr(nominal, k)
+        lines.append(f"  {k + ':':22s}{v!r:10s}  # nominal {ref:g} (x{v / ref:.2f})")
+    return "\n".join(lines) + "\n"
+
+
 def load_rig_config(name: str | Path, overrides: Sequence[str] = ()) -> RigCfg:
-    """A validated :class:`RigCfg` from ``rigs/<name>.yaml`` (or a YAML path) and ``key=value`` overrides."""
+    """A validated :class:`RigCfg` from ``rigs/<name>.yaml`` (or a YAML path, or ``random:SEED``: a random twin)
+    and ``key=value`` overrides."""
+    seed = random_twin_seed(name)
+    if seed is not None:
+        rig = load_config(files=["emulator"], overrides=overrides, schema_cls=RigCfg, config_dir=RIG_DIR)
+        if rig.plant:
+            raise ConfigError(f"Rig {str(name)!r} with plant overrides {sorted(rig.plant)}: a random twin's plant is "
+                              f"its seed's draw. Write it to a file (python -m marl_viv.rig twin --seed {seed} --out "
+                              f"FILE), edit that and pass --rig FILE.")
+        rig.plant = random_twin(seed)
+        twin_plant(PlantCfg(), rig)
+        return rig
     rig = load_config(files=[name], overrides=overrides, schema_cls=RigCfg, config_dir=RIG_DIR)
     if rig.plant:
         if rig.port != "emulator":

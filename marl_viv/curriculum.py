@@ -166,10 +166,11 @@ def _stage_rig(st: dict, population: int, where: str) -> str | None:
         raise ConfigError(f"{where}: population = {population} on the rig {rig!r}; candidates are selected on the "
                           f"surrogate only (each would cost its own channel time). Put the population in a "
                           f"surrogate stage before the rig stage.")
-    from marl_viv.config import RIG_DIR, resolve_config_path
+    from marl_viv.config import RIG_DIR, random_twin_seed, resolve_config_path
 
     try:
-        resolve_config_path(rig, RIG_DIR)
+        if random_twin_seed(rig) is None:
+            resolve_config_path(rig, RIG_DIR)
     except ConfigError as err:
         raise ConfigError(f"{where}: rig {rig!r}: {err}") from None
     return rig

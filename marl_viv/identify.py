@@ -108,9 +108,30 @@ def read_probe(run: Path) -> ProbeLog:
     if not path.exists():
         raise ConfigError(f"{str(run)!r} has no probe.json: pass a directory written by python -m marl_viv.rig probe "
                           f"--run-dir RUN.")
-    meta = json.loads(path.read_text())
+    fix = "Run the probe again into a new --run-dir (python -m marl_viv.rig probe)."
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ConfigError(f"{str(path)!r} is not readable JSON ({err}): the probe's record is damaged or was cut "
+                          f"short. {fix}") from None
+    seg_keys = {"kind", "first_step", "steps"}
+    bad = ("it is not a JSON object" if not isinstance(meta, dict) else
+           "it has no 'control_dt_s' number" if not isinstance(meta.get("control_dt_s"), (int, float)) else
+           "its 'segments' is not a non-empty list" if not isinstance(meta.get("segments"), list)
+           or not meta["segments"] else
+           next((f"segment {i} lacks {sorted(seg_keys - set(sg))}" for i, sg in enumerate(meta["segments"])
+                 if not isinstance(sg, dict) or not seg_keys <= set(sg)), None))
+    if bad:
+        raise ConfigError(f"{str(path)!r} is not a probe record: {bad} (python -m marl_viv.rig probe writes "
+                          f"control_dt_s and segments with kind, first_step and steps). {fix}")
     lines = {r["step"]: r for p in sorted((Path(run) / "episodes").glob("*.jsonl")) for r in read_jsonl(p)
              if "step" in r}
+    for r in lines.values():
+        shaped = all(isinstance(r.get(k), list) and len(r[k]) == 2 for k in ("y_over_d", "rpm"))
+        if not shaped:
+            raise ConfigError(f"{str(run)!r}: the step log's line of step {r['step']} has y_over_d "
+                              f"{r.get('y_over_d')!r} and rpm {r.get('rpm')!r}; a step line holds two of each. The "
+                              f"step log is damaged. {fix}")
     acts, ys, rpms, segs, times = [], [], [], [], []
     for seg in meta["segments"]:
         start = len(acts)

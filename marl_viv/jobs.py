@@ -64,9 +64,9 @@ def resolve_rig(args, cfg: Cfg, run: Path | None) -> RigCfg | None:
 
 def load_rig(name, rig_o: list[str], where: str) -> RigCfg:
     """A rig file (a name in rigs/ or a path) with ``rig.KEY=VALUE`` overrides (given without the prefix)."""
-    from marl_viv.config import RIG_DIR, load_rig_config, resolve_config_path
+    from marl_viv.config import RIG_DIR, load_rig_config, random_twin_seed, resolve_config_path
 
-    if not Path(str(name)).exists():
+    if not Path(str(name)).exists() and random_twin_seed(name) is None:
         try:
             resolve_config_path(str(name), RIG_DIR)
         except ConfigError as err:

@@ -62,7 +62,7 @@ def atomic_write_text(path: Path, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def atomic_save(obj, path: Path) -> None:
@@ -75,10 +75,11 @@ def atomic_save(obj, path: Path) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
+    """fsync a directory: the names written into it survive a crash."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -129,7 +130,7 @@ def store_checkpoint(trainer, run: Path, extra: dict, keep: int, protect: bool =
             p.unlink(missing_ok=True)
             p.with_suffix(".json").unlink(missing_ok=True)      # an SB3 checkpoint's sidecar
         if drop:
-            _fsync_dir(ckdir)
+            fsync_dir(ckdir)
     return path
 
 

@@ -57,6 +57,9 @@ class Trainer(Protocol):
     def restore_counters(self, loaded: dict) -> None:
         """Continue a checkpointed run: counters (and the env, where the checkpoint holds it)."""
 
+    def take_counters(self, loaded: dict) -> None:
+        """The counters of a loaded checkpoint, without the env's state (a warm start from a file)."""
+
     def warm_start(self, source: "Trainer", parts: tuple) -> None:
         """Take the parts of another trainer of the same algorithm, and its counters (a curriculum stage)."""
 

@@ -152,6 +152,26 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
         res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), bad], capture_output=True,
                              text=True, timeout=120)
         assert res.returncode == 2 and msg in res.stderr and "Traceback" not in res.stderr
+    import shutil
+
+    probe_json = (run / "probe.json").read_text()
+    broken = tmp_path / "broken"
+    for damage, msg in ((lambda d: (d / "probe.json").write_text(probe_json[:len(probe_json) // 2]),
+                         "not readable JSON"),
+                        (lambda d: (d / "probe.json").write_text(json.dumps({"control_dt_s": 0.1})),
+                         "'segments' is not a non-empty list"),
+                        (lambda d: (d / "probe.json").write_text(probe_json.replace('"first_step"', '"first"', 1)),
+                         "lacks ['first_step']"),
+                        (lambda d: (d / "episodes" / "00002.jsonl").write_text(
+                            (d / "episodes" / "00002.jsonl").read_text().replace('"rpm": [', '"rpm": [1, ', 1)),
+                         "holds two of each")):
+        shutil.rmtree(broken, ignore_errors=True)
+        shutil.copytree(run, broken)
+        damage(broken)
+        res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(broken), "--generations", "1",
+                              "--popsize", "4"], capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2 and msg in res.stderr and "Traceback" not in res.stderr, (msg, res.stderr[-800:])
+        assert not (broken / "identified.yaml").exists()
     args = parse(["--plant", str(out), "plant.zeta_up=0.003"])          # a later override wins
     cfg = load_config(files=["underactuated_staggered"], overrides=args.overrides)
     assert cfg.plant.fn_up_hz == pytest.approx(report["values"]["fn_up_hz"], rel=1e-5) and cfg.plant.zeta_up == 0.003

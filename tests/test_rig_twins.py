@@ -59,3 +59,34 @@ def test_the_emulator_runs_the_twin_and_the_rig_reports_the_twin_baseline(tmp_pa
         assert p.baseline_rms()[0].tolist() != pytest.approx(nominal_rms[0].tolist(), rel=1e-3)
     finally:
         p.close()
+
+
+def test_random_twins_are_reproducible_inside_their_priors_and_differ_by_seed(tmp_path):
+    """--rig random:SEED and the file python -m marl_viv.rig twin --seed SEED writes are one rig, drawn from
+    TWIN_PRIORS; seeds give different rigs; malformed names and overrides of a drawn plant are refused."""
+    import math
+
+    from marl_viv.config import TWIN_PRIORS, random_twin
+    from marl_viv.jobs import load_rig
+
+    nominal = PlantCfg()
+    draws = [random_twin(s) for s in range(20)]
+    assert random_twin(7) == draws[7] and len({json.dumps(d, sort_keys=True) for d in draws}) == 20
+    for name, (lo, hi) in TWIN_PRIORS.items():
+        factors = [d[name] / getattr(nominal, name) for d in draws]
+        assert all(lo * 0.999 <= f <= hi * 1.001 for f in factors), (name, factors)
+        logs = [math.log(f) for f in factors]             # log-uniform: both halves of the range are drawn
+        mid = (math.log(lo) + math.log(hi)) / 2
+        assert min(logs) < mid < max(logs), name
+    out = tmp_path / "r3.yaml"
+    res = subprocess.run([sys.executable, "-m", "marl_viv.rig", "twin", "--seed", "3", "--out", str(out)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    from_file, drawn = load_rig_config(out), load_rig_config("random:3")
+    assert from_file == drawn and drawn.port == "emulator" and drawn.plant == draws[3]
+    assert twin_plant(PlantCfg(), drawn).zeta_down == draws[3]["zeta_down"]
+    assert load_rig("random:3", ["time_scale=5"], "--rig").time_scale == 5.0
+    with pytest.raises(ConfigError, match="random:SEED with SEED a whole number"):
+        load_rig_config("random:x")
+    with pytest.raises(ConfigError, match="a random twin's plant is its seed's draw"):
+        load_rig_config("random:3", ["plant={fn_up_hz: 1.3}"])

@@ -4,7 +4,8 @@ Why by hand: inductor's fused graph of dynamics.substeps_chunk keeps its interme
 and computes the shedding term |a|^p as exp(p log|a|). This kernel processes 16 envs per vector with the 15 state
 rows, the RK4 stages and the parameters in registers over all substeps, reads the delayed rows straight from the
 ring buffer and writes the new ones back, and uses two squares for |a|^4 in the lanes whose shedding exponent is 4
-(the spec's value; other lanes keep pow). Measured on this 2-core CPU at 4096 envs: see README "Speed".
+(the spec's value; other lanes keep pow). Its speed against the compiled graphs: docs/performance.md
+(``python -m marl_viv.bench plant``).
 
 The equations are those of :mod:`marl_viv.plant.dynamics` (Strang-split RK4, spec), line for line; the
 tests compare the two. One call advances one control step: ``step(x, buf, head, k, cmd, p, substeps, dt)``

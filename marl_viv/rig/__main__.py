@@ -3,6 +3,7 @@
     python -m marl_viv.rig bench --rig emulator --seconds 60 --json
     python -m marl_viv.rig bench --rig myrig --seconds 60 --run-dir runs/rig-bench    # before the first training run
     python -m marl_viv.rig probe --rig twin_stiff --run-dir runs/probe-twin_stiff rig.time_scale=5
+    python -m marl_viv.rig twin --seed 3 --out rigs/random3.yaml       # a random twin's rig file (= --rig random:3)
 
 ``bench`` connects (handshake, ARM), runs the 10 Hz loop with the safe action (PWM 0) for ``--seconds`` of physical
 time, then probes the pure round trip with PING/PONG, DISARMs and prints the timing table of docs/rig.md /
@@ -108,7 +109,26 @@ def main(argv=None) -> int:
                    "0 leaves it out; default 60")
     p.add_argument("--json", action="store_true", help="print probe.json")
     p.add_argument("overrides", nargs="*", help="rig KEY=VALUE overrides (e.g. time_scale=5)")
+    t = sub.add_parser("twin", help="write the rig file of a random twin (the emulator with a plant drawn from "
+                                    "marl_viv.config.TWIN_PRIORS by a seed; --rig random:SEED is the same rig)")
+    t.add_argument("--seed", type=int, required=True, help="the twin's seed (>= 0)")
+    t.add_argument("--out", default=None, help="the rig YAML to write (default: print it)")
     args = ap.parse_args(argv)
+    if args.cmd == "twin":
+        from marl_viv.config import load_rig_config, twin_yaml
+        from marl_viv.errors import ConfigError
+        from marl_viv.run_dir import atomic_write_text
+
+        if args.seed < 0:
+            raise ConfigError(f"--seed {args.seed}: a random twin's seed is a whole number >= 0.")
+        text = twin_yaml(args.seed)
+        if args.out is None:
+            print(text, end="")
+        else:
+            atomic_write_text(Path(args.out), text)
+            load_rig_config(args.out)                 # the file loads as the rig it names
+            print(f"wrote {args.out}: random twin {args.seed}")
+        return 0
     rig_o = [o.removeprefix("rig.") for o in args.overrides]
     if args.cmd == "probe":
         from marl_viv.rig.probe import probe

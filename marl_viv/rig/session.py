@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from marl_viv.errors import ConfigError
-from marl_viv.run_dir import _fsync_dir
+from marl_viv.run_dir import fsync_dir
 from marl_viv.rig.steplog import read_jsonl, repair
 
 KEEP_LAST, KEEP_EVERY = 3, 25
@@ -76,7 +76,7 @@ def _atomic_json(path: Path, obj) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def write_checkpoint(save, run: Path, update: int, episodes: int, log_episode: int, suffix: str) -> Path:
@@ -99,7 +99,7 @@ def write_checkpoint(save, run: Path, update: int, episodes: int, log_episode: i
     if side.exists():
         os.replace(side, final.with_suffix(".json"))
     os.replace(tmp, final)
-    _fsync_dir(ckdir)
+    fsync_dir(ckdir)
     entries = [e for e in read_manifest(run) if e["file"] != final.name]
     entries.append({"file": final.name, "sha256": sha256(final), "update": update, "episodes": episodes,
                     "log_episode": log_episode, "t_wall": time.time()})
