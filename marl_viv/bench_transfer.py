@@ -227,7 +227,8 @@ def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale
         warm = init is not None or imitate is not None
         cur = _curriculum(out / f"rig-{rig}-{variant}.yaml", rig, "never", target, episodes, warm, task)
         extra = ["--init", init] if init else []
-        extra += [f"train.imitate_dataset={imitate}"] if imitate else []
+        # the cloning runs in the rig's first hold: 1000 Adam steps (a few seconds) fit 100 s of logged steps
+        extra += [f"train.imitate_dataset={imitate}", "train.imitate_steps=1000"] if imitate else []
         _cmd(["marl_viv.train", "--curriculum", str(cur), "--seed", str(seed), "--run-dir", str(run),
               f"rig.time_scale={scale}", *extra], out / f"{rig}-s{seed}-{variant}.log")
     s, ev = _done(run), deploy(out, run, rig, scale, f"deploy-{run.name}")

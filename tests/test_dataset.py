@@ -182,3 +182,40 @@ def test_behaviour_cloning_from_a_dataset_and_a_damaged_one(deployment, tmp_path
         imitation_pairs(cfg, "marl_viv/bc-v0")
     with pytest.raises(ConfigError, match="neither a dataset folder nor a dataset id"):
         imitation_pairs(cfg, "marl_viv/none-v0")
+
+
+def test_a_probe_and_a_rig_deployment_become_datasets(deployment, tmp_path, monkeypatch):
+    """A probe (no agent: every commanded tick, rewards by the core's rule from the logged measurements) and a
+    deployment of an exported policy on the emulator rig."""
+    from marl_viv.dataset import read_log, read_source, write_dataset
+
+    probe = tmp_path / "probe"
+    res = _cli("marl_viv.rig", "probe", "--rig", "twin_flow", "--run-dir", str(probe), "--segment-s", "1",
+               "--decay-s", "0", "time_scale=5", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    info = write_dataset(probe, tmp_path / "ds", "marl_viv/probe-v0")
+    ds = _load(tmp_path / "ds", "marl_viv/probe-v0", monkeypatch)
+    segments = json.loads((probe / "probe.json").read_text())["segments"]
+    commanded = sum(1 for p in (probe / "episodes").glob("*.jsonl") for r in read_jsonl(p) if "action" in r)
+    assert info["source"] == "probe" and ds.total_steps == commanded and ds.total_episodes <= len(segments)
+    src = read_source(probe)
+    assert src.plant.u_reduced == 7.3 and src.rig == "twin_flow"            # the twin's flow speed
+    stream, _ = read_log(probe)
+    ep = next(ds.iterate_episodes())
+    # the reward rule by hand on the first transition: the RMS window of the 5 measurements up to the next tick
+    first = next(i for i, r in enumerate(stream) if int(r["step"]) == int(ep.infos["step"][0]))
+    win = np.array([r["y_over_d"] for r in stream[max(0, first - 3):first + 2]])
+    rms = np.sqrt((win ** 2).mean(0))
+    w = src.cfg.reward
+    a0, prev0 = np.array(stream[first]["action"]), np.array(stream[first - 1].get("action", [0.0, 0.0]))
+    want = -(w.w_u * rms[0] + w.w_d * rms[1]) - w.w_rate * ((a0 - prev0) ** 2).sum()
+    assert len(win) == 5 and ep.rewards[0] == pytest.approx(want, rel=1e-9)
+    run, _ = deployment
+    dep = tmp_path / "rigdep"
+    res = _cli("marl_viv.evaluate", "--policy", str(run / "policy.onnx"), "--rig", "emulator", "--steps", "30",
+               "--out", str(dep), "--no-plots", "rig.time_scale=5", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    info = write_dataset(dep, tmp_path / "ds", "marl_viv/rigdep-v0")
+    ds = _load(tmp_path / "ds", "marl_viv/rigdep-v0", monkeypatch)
+    assert info["source"] == "rig_deployment" and ds.total_steps == 30 and ds.total_episodes == 1
+    assert ds.storage.metadata["marl_viv"]["rig"] == "emulator"
