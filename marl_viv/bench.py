@@ -232,7 +232,7 @@ def main_transfer(args) -> int:
     out = _out_dir(args, "transfer")
     res = bt.run(rigs, seeds, out, args.time_scale, args.target, args.episodes, args.scratch_episodes,
                  log=(lambda *a: None) if args.json else print, task=args.task, variants=variants,
-                 population=args.population)
+                 population=args.population, accept_poor_fit=args.accept_poor_fit)
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
@@ -318,6 +318,8 @@ def _transfer_parser(sub) -> None:
     xp.add_argument("--population", type=int, default=None,
                     help="candidates of the pre-training's last stage, the best on its surrogate's validator going "
                          "on (surrogate time, no rig time; default 3 underactuated, 1 fully_actuated)")
+    xp.add_argument("--accept-poor-fit", action="store_true",
+                    help="pre-train identified/tuned on a fit that identify marked poor (refused otherwise)")
     xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")
     xp.add_argument("--json", action="store_true")
 

@@ -50,6 +50,7 @@ from pathlib import Path
 
 VARIANTS = ("scratch", "nominal", "randomised", "identified", "tuned", "offline")
 DEFAULT_VARIANTS = ("scratch", "nominal", "randomised", "identified")
+ACCEPT: list = []       # ["--accept-poor-fit"] when run() was told to pre-train on fits marked poor
 FINE_TUNE_STD = 0.1     # a pre-trained policy is refined on the rig, not explored again (train.std_cap_end)
 PRETRAIN = {"reward.w_u": 0.5, "reward.w_d": 0.5}
 # --task: the rig stage's base config, its overrides (the pre-training's reward and exploration), the advance
@@ -144,7 +145,7 @@ def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: s
     if _done(run) is None:
         shutil.rmtree(run, ignore_errors=True)
         cur, extra = _pretrain_curriculum(out, task, variant, population)
-        extra += ["--plant", str(plant_file)] if plant_file is not None else []
+        extra += ["--plant", str(plant_file), *ACCEPT] if plant_file is not None else []
         _cmd(["marl_viv.train", "--curriculum", cur, "--seed", str(seed), "--run-dir", str(run), "--no-eval",
               *extra], out / f"{name}.log")
     return _pretrained(run)
@@ -178,7 +179,7 @@ def tune(out: Path, seed: int, plant_file: Path, rig: str, task: str = "fully_ac
         shutil.rmtree(run, ignore_errors=True)
         cur, extra = _pretrain_curriculum(out, task, "tuned", population)
         _cmd(["marl_viv.train", "--curriculum", cur, "--stage", _last_stage(cur), "--init", nominal["checkpoint"],
-              "--plant", str(plant_file), "--seed", str(seed), "--run-dir", str(run), "--no-eval", *extra],
+              "--plant", str(plant_file), *ACCEPT, "--seed", str(seed), "--run-dir", str(run), "--no-eval", *extra],
              out / f"{name}.log")
     tuned = _pretrained(run)
     carried = _done(Path(nominal["run"]))["stage_ends"][-1]["env_steps"]   # the counter the warm start took over
@@ -283,14 +284,25 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
 
 def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float | None = None,
         episodes: int = 10, scratch_episodes: int = 30, log=print, task: str = "fully_actuated",
-        variants=DEFAULT_VARIANTS, population: int | None = None) -> dict:
+        variants=DEFAULT_VARIANTS, population: int | None = None, accept_poor_fit: bool = False) -> dict:
     """Every rig, seed and variant (see the module docstring) of ``task``; returns the bench's JSON.
-    ``population``: the pre-training's last-stage candidates (default: the task's)."""
+    ``population``: the pre-training's last-stage candidates (default: the task's); ``accept_poor_fit``: pre-train
+    on a fit that identify marked poor (else a ConfigError before any pre-training on it)."""
     target = TASKS[task]["target"] if target is None else target
     population = TASKS[task]["population"] if population is None else population
     out.mkdir(parents=True, exist_ok=True)
     fitted = {"identified", "tuned"} & set(variants)
     fits = {rig: identify_rig(out, rig, scale) for rig in rigs} if fitted else {}
+    poor = {rig: rep.get("reasons") for rig, (_, rep) in fits.items() if rep.get("verdict") == "poor fit"}
+    if poor and not accept_poor_fit:
+        from marl_viv.errors import ConfigError
+
+        raise ConfigError(f"bench transfer: the fit of {', '.join(sorted(poor))} is poor ("
+                          + "; ".join(f"{r}: {'; '.join(why or [])}" for r, why in poor.items())
+                          + f"), and the {'/'.join(sorted(fitted))} variant would pre-train on it. The probes and "
+                            f"fits are kept in {str(out)!r}; pass --accept-poor-fit to pre-train on them anyway, or "
+                            f"leave those variants out.")
+    ACCEPT[:] = ["--accept-poor-fit"] if accept_poor_fit else []
     rows = []
     for seed in seeds:             # seed by seed: an interrupted bench has every rig of its first seeds
         for rig in rigs:

@@ -545,6 +545,44 @@ def determination(f: Fit, best: np.ndarray) -> dict:
     return out
 
 
+GOOD_LOSS = 5.0       # a good fit's loss (mean squared z-score): the shipped twins' end at 0.4 to 0.6, a rig outside
+                      # the ranges at 4e3
+AT_BOUND = 0.01       # a fitted parameter this close to a range end (a fraction of its search span) is at a bound
+
+
+def search_position(base: PlantCfg, name: str, value: float) -> float:
+    """Where ``value`` lies in ``name``'s search range around ``base`` (RANGES): 0 at the low end, 1 at the high end
+    (log scale for factor ranges)."""
+    r, v0 = RANGES[name], getattr(base, name)
+    if r[0] == "abs":
+        return (value - r[1]) / (r[2] - r[1])
+    return (np.log(value) - np.log(v0 * r[0])) / (np.log(r[1]) - np.log(r[0]))
+
+
+def verdict(res: dict, log: ProbeLog, base: PlantCfg, held: set = frozenset()) -> dict:
+    """"good fit" or "poor fit", with its reasons: a loss above GOOD_LOSS (the statistics that the model reproduces
+    worst, by group), a fitted parameter at a bound of its search range (the rig lies outside the prior), a segment
+    of the probe that aborted. ``held``: parameters the user held (never at a bound)."""
+    reasons = []
+    worst = sorted(((g, v) for g, v in res["residuals"].items() if g != "all"), key=lambda gv: -gv[1])[:3]
+    if res["loss"] > GOOD_LOSS:
+        reasons.append(f"loss {res['loss']:.3g} > {GOOD_LOSS:g} (a good fit ends below 1): the model does not "
+                       f"reproduce " + ", ".join(f"{g} (RMS z-score {v:.3g})" for g, v in worst))
+    for k, v in res["fitted"].items():
+        if k in held or RANGES[k][0] == "abs":
+            continue               # an absolute range (the deadband) starts at its physical minimum, 0
+        x = search_position(base, k, v)
+        if x <= AT_BOUND or x >= 1 - AT_BOUND:
+            r = RANGES[k]
+            reasons.append(f"{k} = {v:.4g} at the {'low' if x <= AT_BOUND else 'high'} end of its search range "
+                           f"(x{r[0]:.3g} to x{r[1]:.3g} of {getattr(base, k):g}): the rig lies outside the prior")
+    aborted = [f"{seg['kind']} {i}" for i, seg in enumerate(log.segments) if seg.get("aborts")]
+    if aborted:
+        reasons.append(f"segments that aborted: {', '.join(aborted[:5])}{' ...' if len(aborted) > 5 else ''}")
+    return {"verdict": "poor fit" if reasons else "good fit", "reasons": reasons,
+            "worst_statistics": [{"group": g, "rms_z": round(v, 4)} for g, v in worst]}
+
+
 def _base_plant(overrides: list[str]) -> PlantCfg:
     """The nominal plant with the user's ``plant.KEY=VALUE`` overrides, checked by the typed config."""
     from marl_viv.config import load_config
@@ -578,9 +616,14 @@ def main(argv: list[str] | None = None) -> int:
     log = read_probe(Path(args.run))
     res = fit(log, base, generations=args.generations, popsize=args.popsize, seed=args.seed)
     out = Path(args.out) if args.out else Path(args.run) / "identified.yaml"
-    out.write_text(yaml.safe_dump({"plant": {k: round(v, 6) for k, v in res["values"].items()}}, sort_keys=False))
+    held = {o.split("=", 1)[0][len("plant."):] for o in args.overrides}
+    judged = verdict(res, log, base, held)
+    out.write_text(yaml.safe_dump({"plant": {k: round(v, 6) for k, v in res["values"].items()},
+                                   "fit": {"verdict": judged["verdict"], "reasons": judged["reasons"],
+                                           "loss": round(res["loss"], 6), "probe": str(args.run)}},
+                                  sort_keys=False))
     truth = {k: log.plant[k] for k in PARAMS} if log.plant else None
-    report = {**res, "true": truth, "probe": str(args.run), "held": list(args.overrides),
+    report = {**res, **judged, "true": truth, "probe": str(args.run), "held": list(args.overrides),
               "error": {k: res["values"][k] - truth[k] for k in PARAMS} if truth else None}
     if truth:     # an emulator's probe: the fitted plant's responses against the true plant's
         f = Fit(log, base, args.seed)
@@ -603,6 +646,8 @@ def main(argv: list[str] | None = None) -> int:
               f"itself over other stretches of flow: {100 * e['floor_mean']:.1f} % mean, {100 * e['floor_max']:.1f} "
               f"% largest")
     print(f"loss {res['loss']:.3g}; wrote {out} and {out.name}.json")
+    print(judged["verdict"] + ("" if not judged["reasons"] else ": " + "; ".join(judged["reasons"])
+                               + ". Training on it needs --accept-poor-fit."))
     return 0
 
 

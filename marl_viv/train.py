@@ -60,6 +60,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--plant", default=None, metavar="FILE",
                     help="a plant-override file ({plant: {KEY: VALUE}}, e.g. from python -m marl_viv.identify): its "
                          "keys apply as plant.KEY=VALUE overrides to the run or to every stage of a curriculum")
+    ap.add_argument("--accept-poor-fit", action="store_true",
+                    help="with --plant: train on a plant file that python -m marl_viv.identify marked a poor fit")
     ap.add_argument("--device", default=None, help="torch device of learner and plant: cpu, cuda or cuda:N "
                                                     "(the same as train.device=... env.device=...; default cpu)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar or lines, no build messages: only the run "
@@ -68,14 +70,15 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     args = ap.parse_intermixed_args(argv)   # KEY=VALUE overrides may come before or after the flags
     set_quiet(args.quiet)
     if args.plant is not None:           # before the user's own overrides, which win
-        args.overrides = plant_overrides(args.plant) + list(args.overrides)
+        args.overrides = plant_overrides(args.plant, args.accept_poor_fit) + list(args.overrides)
     if args.device is not None:
         args.overrides += [f"train.device={args.device}", f"env.device={args.device}"]
     return args
 
 
-def plant_overrides(path: str) -> list[str]:
-    """The ``plant.KEY=VALUE`` overrides of a plant-override file (``{plant: {KEY: VALUE}}``)."""
+def plant_overrides(path: str, accept_poor_fit: bool = False) -> list[str]:
+    """The ``plant.KEY=VALUE`` overrides of a plant-override file (``{plant: {KEY: VALUE}}``, and the ``fit:``
+    verdict that python -m marl_viv.identify adds: a poor fit is refused unless ``accept_poor_fit``)."""
     import yaml
 
     from marl_viv.errors import ConfigError
@@ -86,9 +89,18 @@ def plant_overrides(path: str) -> list[str]:
     except (OSError, yaml.YAMLError) as err:
         raise ConfigError(f"--plant {path!r}: cannot read it as YAML ({err}). Give a file written by python -m "
                           f"marl_viv.identify, or one of the form 'plant: {{fn_up_hz: 1.4}}'.") from None
-    if not isinstance(data, dict) or set(data) != {"plant"} or not isinstance(data["plant"], dict):
+    if not isinstance(data, dict) or "plant" not in data or not set(data) <= {"plant", "fit"} \
+            or not isinstance(data["plant"], dict):
         raise ConfigError(f"--plant {path!r} holds {sorted(data) if isinstance(data, dict) else type(data).__name__}; "
-                          f"a plant-override file has one section, 'plant: {{KEY: VALUE, ...}}'.")
+                          f"a plant-override file has one section, 'plant: {{KEY: VALUE, ...}}' (and the 'fit:' "
+                          f"verdict python -m marl_viv.identify writes).")
+    fit = data.get("fit") or {}
+    if isinstance(fit, dict) and fit.get("verdict") == "poor fit" and not accept_poor_fit:
+        why = "; ".join(str(r) for r in fit.get("reasons") or []) or "no reason recorded"
+        raise ConfigError(f"--plant {path!r}: python -m marl_viv.identify marked this fit poor ({why}). A surrogate "
+                          f"fitted that badly trains a policy for another plant than the rig's. Probe the rig again "
+                          f"(python -m marl_viv.rig probe) and refit, or pass --accept-poor-fit to train on it "
+                          f"anyway.")
     return [f"plant.{k}={v}" for k, v in data["plant"].items()]
 
 

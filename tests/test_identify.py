@@ -199,3 +199,37 @@ def test_the_response_error_compares_expected_amplitudes_over_independent_stretc
     assert e["above_tolerance"] == sum(r > 0.1 for r in rel) >= 1 and e["max"] > 0.1
     assert e["floor_max"] < 0.05 < e["max"], e          # the true plant against itself over other stretches
     assert {r["segment"] for r in e["per_segment"]} >= {"uncontrolled", "step up 0.5", "sine down 0.25 @ 1.35 Hz"}
+
+
+def test_the_verdict_names_a_bound_a_misfit_and_an_aborted_segment_and_train_refuses_a_poor_fit(tmp_path):
+    """identify's verdict: good for a fit inside its ranges at a low loss; poor, with the reason, for a loss above
+    GOOD_LOSS, a parameter at a bound of its range, an aborted segment. train --plant refuses a poor fit with the
+    clear error and takes it with --accept-poor-fit."""
+    from marl_viv.identify import GOOD_LOSS, ProbeLog, verdict
+    from marl_viv.train import parse
+
+    base = PlantCfg()
+    log = ProbeLog(torch.zeros(1, 2), torch.zeros(1, 2), torch.zeros(1, 2), [{"kind": "step", "aborts": []}], 0.1,
+                   None)
+    fitted = {k: getattr(base, k) for k in PARAMS}
+    fitted["motor_deadband"] = 0.0                      # an absolute range starting at 0: never "at a bound"
+    good = {"loss": 0.5, "fitted": fitted, "residuals": {"all": 0.7, "uncontrolled": 0.9, "step": 0.4}}
+    assert verdict(good, log, base) == {"verdict": "good fit", "reasons": [],
+                                        "worst_statistics": [{"group": "uncontrolled", "rms_z": 0.9},
+                                                             {"group": "step", "rms_z": 0.4}]}
+    bad = {**good, "loss": 10 * GOOD_LOSS, "fitted": {**fitted, "zeta_up": 2 * base.zeta_up}}
+    got = verdict(bad, log, base)
+    assert got["verdict"] == "poor fit" and len(got["reasons"]) == 2
+    assert "does not reproduce uncontrolled (RMS z-score 0.9)" in got["reasons"][0]
+    assert got["reasons"][1].startswith("zeta_up = 0.002 at the high end of its search range")
+    assert verdict(bad, log, base, held={"zeta_up"})["reasons"] == got["reasons"][:1]
+    aborted = ProbeLog(log.actions, log.y, log.rpm, [{"kind": "sine", "aborts": [3]}], 0.1, None)
+    assert verdict(good, aborted, base)["reasons"] == ["segments that aborted: sine 0"]
+    plant_file = tmp_path / "fit.yaml"
+    plant_file.write_text("plant: {zeta_up: 0.002}\nfit: {verdict: poor fit, reasons: ['zeta_up at a bound']}\n")
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--plant", str(plant_file), "--run-dir",
+                          str(tmp_path / "r")], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "marked this fit poor (zeta_up at a bound)" in res.stderr
+    assert "--accept-poor-fit" in res.stderr and "Traceback" not in res.stderr and not (tmp_path / "r").exists()
+    args = parse(["--plant", str(plant_file), "--accept-poor-fit"])
+    assert "plant.zeta_up=0.002" in args.overrides
