@@ -141,8 +141,9 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
                           "--segment-s", "2", "time_scale=10"], capture_output=True, text=True, timeout=240)
     assert res.returncode == 0, res.stderr[-2000:]
     out = tmp_path / "fit.yaml"
-    res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), "--out", str(out), "--generations",
-                          "2", "--popsize", "6", "plant.u_reduced=7.0"], capture_output=True, text=True, timeout=240)
+    res = res_fit = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), "--out", str(out),
+                                    "--generations", "2", "--popsize", "6", "plant.u_reduced=7.0"],
+                                   capture_output=True, text=True, timeout=240)
     assert res.returncode == 0, res.stderr[-2000:]
     report = json.loads((tmp_path / "fit.yaml.json").read_text())
     assert report["true"]["fn_up_hz"] == 1.40 and set(report["values"]) == set(PARAMS)
@@ -172,7 +173,9 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
                               "--popsize", "4"], capture_output=True, text=True, timeout=120)
         assert res.returncode == 2 and msg in res.stderr and "Traceback" not in res.stderr, (msg, res.stderr[-800:])
         assert not (broken / "identified.yaml").exists()
-    args = parse(["--plant", str(out), "plant.zeta_up=0.003"])          # a later override wins
+    assert report["verdict"] in ("good fit", "poor fit") and report["verdict"] in res_fit.stdout
+    accept = ["--accept-poor-fit"] if report["verdict"] == "poor fit" else []      # 2 generations: likely poor
+    args = parse(["--plant", str(out), *accept, "plant.zeta_up=0.003"])          # a later override wins
     cfg = load_config(files=["underactuated_staggered"], overrides=args.overrides)
     assert cfg.plant.fn_up_hz == pytest.approx(report["values"]["fn_up_hz"], rel=1e-5) and cfg.plant.zeta_up == 0.003
     bad = tmp_path / "bad.yaml"
