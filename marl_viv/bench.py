@@ -17,6 +17,9 @@ nominal, a randomised and the identified surrogate (:mod:`marl_viv.bench_transfe
 ``robustness``: a run's policy deployed on surrogates that depart from its plant one parameter at a time, against
 the run's own plant (:mod:`marl_viv.bench_robustness`).
 
+``identify``: probe and fit N random twins (``--rig random:SEED``), each parameter's error and identify's verdict
+(:mod:`marl_viv.bench_identify`).
+
 ``plant``: env-steps per second of the batched surrogate (one env-step = 0.1 s of physical time) for several batch
 sizes, against a baseline that steps single-env plants one after another in Python, and the ratio. The first
 call of each batch size is timed separately (``first_call_s``), and the start-up of the ahead-of-time compiled
@@ -213,6 +216,25 @@ def transfer_rigs(text: str) -> list[str]:
     return rigs
 
 
+def main_identify(args) -> int:
+    """``bench identify``: see marl_viv.bench_identify."""
+    from marl_viv import bench_identify as bi
+
+    if not 1 <= args.twins <= 1000:
+        raise ConfigError(f"--twins {args.twins}: give 1 to 1000 random twins (seeds 0 to N-1).")
+    for key, v, lo, hi in (("--time-scale", args.time_scale, 1.0, 20.0), ("--segment-s", args.segment_s, 1.0, 60.0),
+                           ("--generations", args.generations, 1, 10000), ("--popsize", args.popsize, 4, 1000)):
+        if not lo <= v <= hi:
+            raise ConfigError(f"{key} {v}: give a value from {lo} to {hi}.")
+    if args.decay_s != 0 and args.decay_s < 20:
+        raise ConfigError(f"--decay-s {args.decay_s:g}: 0 (no still-water decay) or at least 20 s.")
+    cpu_threads()
+    out = _out_dir(args, "identify")
+    res = bi.run(list(range(args.twins)), out, args.time_scale, args.segment_s, args.decay_s, args.generations,
+                 args.popsize, log=(lambda *a: None) if args.json else print)
+    return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
+
+
 def main_transfer(args) -> int:
     """``bench transfer``: see marl_viv.bench_transfer."""
     from marl_viv import bench_transfer as bt
@@ -253,7 +275,7 @@ def main_robustness(args) -> int:
 
 def parser() -> argparse.ArgumentParser:
     """The command line of ``python -m marl_viv.bench`` (subcommands plant, train, underactuated, transfer,
-    robustness)."""
+    robustness, identify)."""
     ap = argparse.ArgumentParser(prog="python -m marl_viv.bench", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
     pp = sub.add_parser("plant", help="batched surrogate vs serial single-env plants")
@@ -291,6 +313,7 @@ def parser() -> argparse.ArgumentParser:
     up.add_argument("--json", action="store_true")
     _transfer_parser(sub)
     _robustness_parser(sub)
+    _identify_parser(sub)
     return ap
 
 
@@ -324,6 +347,20 @@ def _transfer_parser(sub) -> None:
     xp.add_argument("--json", action="store_true")
 
 
+def _identify_parser(sub) -> None:
+    """The ``identify`` subcommand's arguments."""
+    ip = sub.add_parser("identify", help="probe and fit N random twins (--rig random:SEED): each parameter's "
+                                         "error, the responses and identify's verdict")
+    ip.add_argument("--twins", type=int, default=20, help="random twins, seeds 0 to N-1 (default 20)")
+    ip.add_argument("--time-scale", type=float, default=5.0, help="the emulator's time scale (default 5)")
+    ip.add_argument("--segment-s", type=float, default=10.0, help="the probe's segment length (default 10 s)")
+    ip.add_argument("--decay-s", type=float, default=60.0, help="the probe's still-water decay (default 60 s)")
+    ip.add_argument("--generations", type=int, default=120, help="identify's CMA-ES generations (default 120)")
+    ip.add_argument("--popsize", type=int, default=32, help="identify's candidates per generation (default 32)")
+    ip.add_argument("--out", default=None, help="folder of the probes and fits (default runs/bench-identify-<time>)")
+    ip.add_argument("--json", action="store_true")
+
+
 def _robustness_parser(sub) -> None:
     """The ``robustness`` subcommand's arguments."""
     rp = sub.add_parser("robustness", help="a run's policy on surrogates that depart from its plant, one parameter "
@@ -348,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
         return main_transfer(args)
     if args.what == "robustness":
         return main_robustness(args)
+    if args.what == "identify":
+        return main_identify(args)
     cpu_threads(args.device, args.threads, key="--device")
     return main_train(args) if args.what == "train" else main_plant(args)
 

@@ -90,3 +90,27 @@ def test_random_twins_are_reproducible_inside_their_priors_and_differ_by_seed(tm
         load_rig_config("random:x")
     with pytest.raises(ConfigError, match="a random twin's plant is its seed's draw"):
         load_rig_config("random:3", ["plant={fn_up_hz: 1.3}"])
+
+
+@pytest.mark.timeout(600)
+def test_bench_identify_probes_and_fits_a_random_twin_and_reports_errors_and_the_verdict(tmp_path):
+    """One random twin, a short probe and a 1-generation fit: the row has every fitted parameter's error against
+    the twin's truth, the responses and the verdict; the summary counts it; a bad argument is a clear error."""
+    from marl_viv.config import random_twin
+
+    out = tmp_path / "bi"
+    res = subprocess.run([sys.executable, "-m", "marl_viv.bench", "identify", "--twins", "1", "--segment-s", "1",
+                          "--decay-s", "0", "--generations", "1", "--popsize", "4", "--out", str(out), "--json"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    (row,) = got["results"]
+    fit = json.loads((out / "identified-random0.yaml.json").read_text())
+    truth = random_twin(0)
+    assert fit["true"]["zeta_down"] == truth["zeta_down"] and fit["held"] == [f"plant.u_reduced={truth['u_reduced']}"]
+    assert row["errors"]["zeta_down"] == pytest.approx(fit["values"]["zeta_down"] / truth["zeta_down"] - 1, abs=1e-4)
+    assert row["verdict"] in ("good fit", "poor fit") and got["summary"]["twins"] == 1
+    assert got["summary"]["poor"] == int(row["verdict"] == "poor fit")
+    res = subprocess.run([sys.executable, "-m", "marl_viv.bench", "identify", "--twins", "0"], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 2 and "--twins 0" in res.stderr and "Traceback" not in res.stderr

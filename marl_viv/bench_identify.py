@@ -1,0 +1,82 @@
+"""``python -m marl_viv.bench identify --twins N``: identification on rigs nobody shaped for the model.
+
+Each of N random twins (``--rig random:SEED``, seeds 0 to N-1: the emulator with a plant drawn from the wide priors
+of ``marl_viv.config.TWIN_PRIORS``) is probed (``python -m marl_viv.rig probe``) and fitted (``python -m
+marl_viv.identify``, the twin's flow speed held as a channel's flow meter gives it). Per twin the bench reports each
+fitted parameter's error against the twin's true value, the open-loop responses of the fit against the true plant's
+(the mean relative difference of the expected amplitudes) and identify's verdict. The summary counts the twins whose
+natural frequencies are within 2 %, whose damping ratios and motor lag are within 25 %, whose responses are within
+10 % on the mean, and the fits identify called good that miss one of these (there should be none: a fit outside
+them is to be marked poor). A twin whose fit is on disk in ``--out`` is reused.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from marl_viv.bench_transfer import _cmd
+
+FN, DAMPING_LAG = ("fn_up_hz", "fn_down_hz"), ("zeta_up", "zeta_down", "motor_tau_s")
+FN_TOL, DAMPING_LAG_TOL, RESPONSE_TOL = 0.02, 0.25, 0.10
+
+
+def identify_twin(out: Path, seed: int, scale: float, segment_s: float, decay_s: float, generations: int,
+                  popsize: int) -> dict:
+    """Probe and fit random twin ``seed`` (reused when its fit is on disk); the fit's report (FILE.json)."""
+    from marl_viv.config import load_rig_config
+
+    rig = f"random:{seed}"
+    probe, fitted = out / f"probe-random{seed}", out / f"identified-random{seed}.yaml"
+    report = fitted.with_name(fitted.name + ".json")
+    if not report.exists():
+        shutil.rmtree(probe, ignore_errors=True)
+        _cmd(["marl_viv.rig", "probe", "--rig", rig, "--run-dir", str(probe), "--segment-s", str(segment_s),
+              "--decay-s", str(decay_s), f"time_scale={scale}"], out / f"probe-random{seed}.log")
+        u = load_rig_config(rig).plant["u_reduced"]       # the channel's measured flow speed, held
+        _cmd(["marl_viv.identify", str(probe), "--out", str(fitted), "--generations", str(generations),
+              "--popsize", str(popsize), f"plant.u_reduced={u}"], out / f"identify-random{seed}.log")
+    return json.loads(report.read_text())
+
+
+def row(seed: int, rep: dict) -> dict:
+    """One twin's line: errors, response error, verdict, and which of the bench's criteria it meets."""
+    true = rep["true"]
+    errors = {k: v / true[k] - 1 for k, v in rep["values"].items() if true.get(k)}
+    resp = rep["response_error"]["mean"]
+    ok = {"fn": all(abs(errors[k]) <= FN_TOL for k in FN),
+          "damping_lag": all(abs(errors[k]) <= DAMPING_LAG_TOL for k in DAMPING_LAG),
+          "response": resp <= RESPONSE_TOL}
+    return {"twin": seed, "verdict": rep["verdict"], "reasons": rep["reasons"], "loss": rep["loss"],
+            "errors": {k: round(v, 4) for k, v in errors.items()}, "response_error_mean": round(resp, 4),
+            "criteria": ok, "kept_nominal": rep.get("kept_nominal", [])}
+
+
+def run(seeds: list[int], out: Path, scale: float = 5.0, segment_s: float = 10.0, decay_s: float = 60.0,
+        generations: int = 120, popsize: int = 32, log=print) -> dict:
+    """Every twin of ``seeds``; the bench's JSON (rows and summary)."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for seed in seeds:
+        r = row(seed, identify_twin(out, seed, scale, segment_s, decay_s, generations, popsize))
+        rows.append(r)
+        (out / "partial.json").write_text(json.dumps(rows, indent=1))
+        worst = max(r["errors"], key=lambda k: abs(r["errors"][k]))
+        log(f"random:{seed}: {r['verdict']}, loss {r['loss']:.3g}; f_n {100 * r['errors']['fn_up_hz']:+.1f} / "
+            f"{100 * r['errors']['fn_down_hz']:+.1f} %, zeta {100 * r['errors']['zeta_up']:+.1f} / "
+            f"{100 * r['errors']['zeta_down']:+.1f} %, motor lag {100 * r['errors']['motor_tau_s']:+.1f} %, worst "
+            f"{worst} {100 * r['errors'][worst]:+.1f} %; responses {100 * r['response_error_mean']:.1f} % mean")
+    n = len(rows)
+    summary = {"twins": n,
+               "fn_within_2pct": sum(r["criteria"]["fn"] for r in rows),
+               "damping_lag_within_25pct": sum(r["criteria"]["damping_lag"] for r in rows),
+               "response_within_10pct": sum(r["criteria"]["response"] for r in rows),
+               "poor": sum(r["verdict"] == "poor fit" for r in rows),
+               "good_but_outside": [r["twin"] for r in rows
+                                    if r["verdict"] == "good fit" and not all(r["criteria"].values())]}
+    return {"results": rows, "summary": summary, "time_scale": scale, "segment_s": segment_s, "decay_s": decay_s,
+            "generations": generations, "popsize": popsize}
+
+
+__all__ = ["run", "row"]
