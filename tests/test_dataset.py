@@ -202,14 +202,16 @@ def test_a_probe_and_a_rig_deployment_become_datasets(deployment, tmp_path, monk
     assert src.plant.u_reduced == 7.3 and src.rig == "twin_flow"            # the twin's flow speed
     stream, _ = read_log(probe)
     ep = next(ds.iterate_episodes())
-    # the reward rule by hand on the first transition: the RMS window of the 5 measurements up to the next tick
-    first = next(i for i, r in enumerate(stream) if int(r["step"]) == int(ep.infos["step"][0]))
+    # the reward rule by hand on the first segment's last transition: the RMS window of the 5 measurements up to
+    # the tick after it
+    k = len(ep.rewards) - 1
+    first = next(i for i, r in enumerate(stream) if int(r["step"]) == int(ep.infos["step"][k]))
     win = np.array([r["y_over_d"] for r in stream[max(0, first - 3):first + 2]])
     rms = np.sqrt((win ** 2).mean(0))
     w = src.cfg.reward
     a0, prev0 = np.array(stream[first]["action"]), np.array(stream[first - 1].get("action", [0.0, 0.0]))
     want = -(w.w_u * rms[0] + w.w_d * rms[1]) - w.w_rate * ((a0 - prev0) ** 2).sum()
-    assert len(win) == 5 and ep.rewards[0] == pytest.approx(want, rel=1e-9)
+    assert len(win) == 5 and ep.rewards[k] == pytest.approx(want, rel=1e-9)
     run, _ = deployment
     dep = tmp_path / "rigdep"
     res = _cli("marl_viv.evaluate", "--policy", str(run / "policy.onnx"), "--rig", "emulator", "--steps", "30",
