@@ -79,7 +79,7 @@ def read_source(run: Path) -> Source:
     _require(run / "episodes", "there is no step log to convert",
              "Only rig runs, probes and evaluate --record / --rig deployments log their steps; a surrogate training "
              "does not (record a deployment of it: python -m marl_viv.evaluate --policy FILE --record).")
-    from marl_viv.rig.train_rig import effective_plant_cfg
+    from marl_viv.envs.core import effective_plant_cfg
 
     if (run / "probe.json").exists():
         info = _json(run / "probe.json")

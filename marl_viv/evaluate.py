@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from marl_viv.cli import cpu_threads, run_cli
-from marl_viv.envs.core import ARRANGEMENT_OFFSET, SATURATION, TandemCore, spectral_diagnostics
+from marl_viv.envs.core import SATURATION, TandemCore, effective_plant_cfg, spectral_diagnostics
 from marl_viv.errors import ConfigError
 from marl_viv.runner import load_run
 
@@ -157,7 +157,7 @@ def _validate_batch(cfg, act: Callable, steps: int, seeds: torch.Tensor, per_env
     ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.reset_plant = n, steps + 1, "never"
     ecfg.env.device, ecfg.env.uncontrolled_fraction = "cpu", 0.0
     ecfg.env.randomise.redraw = "never"
-    offset = ecfg.plant.offset_over_d if ecfg.env.arrangement == "custom" else ARRANGEMENT_OFFSET[ecfg.env.arrangement]
+    offset = effective_plant_cfg(ecfg).offset_over_d           # the arrangement's, as the core sets it
     plant = SurrogatePlant(ecfg.plant, num_envs=n, per_env={"offset_over_d": offset, **(per_env or {})})
     plant.reset(seed=seeds.long(), mode="initial")     # per-env streams: the same starts for every condition
     core = TandemCore(ecfg, plant=plant)
@@ -279,7 +279,6 @@ def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig
     if rig is not None:
         from marl_viv.config import load_rig_config
         from marl_viv.rig.plant import RigPlant
-        from marl_viv.rig.train_rig import effective_plant_cfg
 
         rig_cfg = load_rig_config(rig, rig_overrides)
         plant = RigPlant(rig_cfg, run=out_dir, plant_cfg=effective_plant_cfg(cfg, rig_cfg), seed=cfg.seed,

@@ -90,7 +90,7 @@ def stage_rigs(cur, cfgs: list, args, run: Path | None) -> list:
     import dataclasses
 
     from marl_viv.config import load_rig_config
-    from marl_viv.rig.train_rig import effective_plant_cfg
+    from marl_viv.envs.core import effective_plant_cfg
 
     _, rig_o = split_rig_overrides(args.overrides)
     on_rig = [i for i, st in enumerate(cur.stages) if st.rig is not None]

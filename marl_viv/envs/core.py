@@ -55,6 +55,19 @@ from marl_viv.plant import SurrogatePlant
 from marl_viv.plant import rng
 
 ARRANGEMENT_OFFSET = {"inline": 0.0, "staggered": 1.0}
+
+
+def effective_plant_cfg(cfg: Cfg, rig=None) -> "PlantCfg":  # noqa: F821 (config's PlantCfg)
+    """The plant a task runs: ``cfg.plant`` with the offset of ``env.arrangement`` (as :class:`TandemCore` sets it),
+    and a twin's ``plant:`` overrides when ``rig`` (a RigCfg) has them (what the emulator of that rig runs)."""
+    import dataclasses
+
+    from marl_viv.config import twin_plant
+
+    env = cfg.env
+    offset = cfg.plant.offset_over_d if env.arrangement == "custom" else ARRANGEMENT_OFFSET[env.arrangement]
+    plant = dataclasses.replace(cfg.plant, offset_over_d=offset)
+    return plant if rig is None else twin_plant(plant, rig)
 AGENT_NAMES = ("cylinder_0", "cylinder_1")
 Y_BOUND = 10.0              # observation-space bound of Y/D [D]; the safety abort acts well before
 SATURATION = 0.99           # |a| at or above this counts as a saturated command

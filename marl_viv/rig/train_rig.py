@@ -12,28 +12,16 @@ could not be written (DiskError).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from pathlib import Path
 
 from marl_viv.config import PlantCfg
+from marl_viv.envs.core import effective_plant_cfg
 from marl_viv.errors import DiskError, RigLost
 from marl_viv.rig.plant import RigPlant
 from marl_viv.rig.session import RunLock, orphaned_steps, prepare_resume, write_checkpoint
 from marl_viv.runner import Plan, Runner, hyperparameter_text, make_trainer
-
-
-def effective_plant_cfg(cfg, rig=None) -> PlantCfg:
-    """The surrogate config the emulator must run: cfg.plant with the offset of env.arrangement (as the core), and
-    a twin's ``plant:`` overrides from the rig file when ``rig`` has them."""
-    from marl_viv.config import twin_plant
-    from marl_viv.envs.core import ARRANGEMENT_OFFSET
-
-    env = cfg.env
-    offset = cfg.plant.offset_over_d if env.arrangement == "custom" else ARRANGEMENT_OFFSET[env.arrangement]
-    plant = dataclasses.replace(cfg.plant, offset_over_d=offset)
-    return plant if rig is None else twin_plant(plant, rig)
 
 
 def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
