@@ -39,6 +39,7 @@ import marl_viv
 from marl_viv.cli import run_cli
 from marl_viv.config import Cfg, PlantCfg, load_config, load_rig_config, to_yaml
 from marl_viv.errors import ConfigError
+from marl_viv.run_dir import read_json
 
 ENV_ID = "marl_viv/TandemVIV-v0"
 ENTRY_POINT = "marl_viv.envs.gymnasium_env:TandemVIVEnv"
@@ -63,11 +64,7 @@ def _require(path: Path, what: str, fix: str) -> None:
 
 
 def _json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise ConfigError(f"{str(path)!r} is not readable JSON ({err}); it was written by marl_viv: restore it "
-                          f"from the run's copy or re-run the command that made it.") from None
+    return read_json(path, "The file", "Re-run the command that wrote it (a probe, a rig run or evaluate).")
 
 
 def read_source(run: Path) -> Source:

@@ -30,6 +30,7 @@ from torch import nn
 
 from marl_viv.cli import cpu_threads, run_cli
 from marl_viv.errors import ConfigError
+from marl_viv.run_dir import read_json
 
 if TYPE_CHECKING:
     from marl_viv.config import Cfg
@@ -172,11 +173,7 @@ def load_policy(path: str | Path) -> tuple:
         raise ConfigError(f"--policy {str(path)!r}: {what}. "
                           f"Pass a file written by python -m marl_viv.export (it writes FILE and FILE.json).")
     fix = "Export the run again (python -m marl_viv.export RUN), which writes both files anew."
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ConfigError(f"--policy {str(path)!r}: its sidecar {str(meta_path)!r} is not readable JSON ({err}); "
-                          f"it is damaged or not marl_viv's. {fix}") from None
+    meta = read_json(meta_path, f"--policy {str(path)!r}: its sidecar", fix)
     fmt = meta.get("format") if isinstance(meta, dict) else None
     if fmt not in FORMATS or not isinstance(meta.get("config"), str):
         raise ConfigError(f"--policy {str(path)!r}: its sidecar has format {fmt!r} and "

@@ -63,6 +63,7 @@ import torch
 from marl_viv.cli import run_cli
 from marl_viv.config import PlantCfg
 from marl_viv.errors import ConfigError
+from marl_viv.run_dir import read_json
 
 # the fitted parameters and their search ranges: (low, high) as factors of the nominal value (log-uniform), or as
 # absolute bounds (uniform) where the nominal value is 0
@@ -109,11 +110,7 @@ def read_probe(run: Path) -> ProbeLog:
         raise ConfigError(f"{str(run)!r} has no probe.json: pass a directory written by python -m marl_viv.rig probe "
                           f"--run-dir RUN.")
     fix = "Run the probe again into a new --run-dir (python -m marl_viv.rig probe)."
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ConfigError(f"{str(path)!r} is not readable JSON ({err}): the probe's record is damaged or was cut "
-                          f"short. {fix}") from None
+    meta = read_json(path, "The probe's record", fix)
     seg_keys = {"kind", "first_step", "steps"}
     bad = ("it is not a JSON object" if not isinstance(meta, dict) else
            "it has no 'control_dt_s' number" if not isinstance(meta.get("control_dt_s"), (int, float)) else

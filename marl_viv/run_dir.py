@@ -140,6 +140,16 @@ def retained(run: Path) -> set[str]:
     return set(json.loads(p.read_text())) if p.exists() else set()
 
 
+def read_json(path: Path, what: str, fix: str) -> object:
+    """The JSON content of ``path``; a ConfigError naming ``what`` it is and the ``fix`` when the file cannot be read
+    or parsed (a damaged or truncated file, never a traceback)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ConfigError(f"{what} {str(path)!r} is not readable JSON ({err}): it is damaged, cut short or not "
+                          f"marl_viv's. {fix}") from None
+
+
 def write_summary(run: Path, summary: dict) -> None:
     """summary.json, atomically."""
     atomic_write_text(Path(run) / "summary.json", json.dumps(summary, indent=2, default=float))
