@@ -71,7 +71,11 @@ def _rollout(env, seed, steps=300):
 
 
 def _equal(a, b):
+    """Exact equality of nested rollouts, except the wall-clock time ``t`` of an ``episode`` info (SB3's Monitor
+    form: seconds since the env was made, never reproducible)."""
     if isinstance(a, dict):
+        if set(a) == {"r", "l", "t"}:
+            return b.keys() == a.keys() and a["r"] == b["r"] and a["l"] == b["l"]
         return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
     if isinstance(a, (tuple, list)):
         return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
