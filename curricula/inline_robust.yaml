@@ -3,7 +3,7 @@ description: >
   envs, 4.1 million env-steps) trained across plants: every env draws new plant parameters at each episode start
   from env.randomise's default ranges (a pool of 512 sets), and an asymmetric critic that also sees those
   parameters (obs.critic_params) while the actor, and the exported policy, see only the paper's observation.
-  Measured over the robustness set R in docs/robust.md.
+  Measured over the robustness set R in docs/curricula.md.
 base: underactuated_inline_asym
 algo: ppo
 overrides:

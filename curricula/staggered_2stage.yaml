@@ -1,6 +1,6 @@
 description: >
   The paper's staggered curriculum (H/D = 1, U = 7, underactuated), as measured by the underactuated benchmark
-  (docs/underactuated.md): stage 1 rewards mostly the downstream cylinder (w_u = 0.1, w_d = 0.9; the paper's 0 / 1
+  (docs/curricula.md): stage 1 rewards mostly the downstream cylinder (w_u = 0.1, w_d = 0.9; the paper's 0 / 1
   left the upstream f_n resonance unpenalised, and some seeds trained inside it) for 200 episodes per env, stage 2
   both (w_u = 0.2, w_d = 0.8), warm-started from stage 1 at a third of the learning rate, 85 episodes of 60 s per
   env (3.3 million env-steps, as many as stage 1), long enough for the downstream cylinder to settle. Both stages:

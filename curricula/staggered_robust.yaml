@@ -4,7 +4,7 @@ description: >
   ranges (f_n and flow speed x0.88-1.12, damping x0.4-2.5, motor lag x0.8-2.5, top speeds x0.75-1.05, Magnus slope
   and rotation forcing x0.75-1.25, sensor noise x1-4; a pool of 512 sets), and an asymmetric critic that also sees
   those parameters (obs.critic_params) while the actor, and the exported policy, see only the paper's observation.
-  Same budget as the main job (6.5 million env-steps). Measured over the robustness set R in docs/robust.md.
+  Same budget as the main job (6.5 million env-steps). Measured over the robustness set R in docs/curricula.md.
 base: underactuated_staggered
 algo: ppo
 overrides:

@@ -1,29 +1,15 @@
 """``python -m marl_viv.baseline --config NAME``: what a classical engineer gets without learning.
 
-Searches two families of control laws on the batched surrogate, for any config or the last stage of a curriculum,
-and reports the best law of each with Delta_u, Delta_d and the reward-weighted score ``w_u Delta_u + w_d Delta_d``
-(the config's reward weights), plus the search's cost (simulated env-steps, wall time).
+Searches two families of laws on the batched surrogate, for any config or a curriculum's last stage, and reports
+the best of each with Delta_u, Delta_d, the score ``w_u Delta_u + w_d Delta_d`` and the search's cost:
 
-**Open-loop periodic laws** (``open_loop``), per actuated motor i::
+- ``open_loop``: per motor ``a_i(t) = clip(b_i + A_i w(2 pi f_i t - phi_i) + B_i w(2 pi g_i t - psi_i), -1, 1)``,
+  ``w`` sine or square, ``phi_1`` the downstream motor's lag; a grid, then CMA-ES (``cma``) from the best points;
+- ``feedback``: ``a_i(t) = clip(b_i + k_ui Y_u(t - d_ui)/D + k_di Y_d(t - d_di)/D, -1, 1)`` with delays inside the
+  observation history (a law a PPO actor can represent), tuned by CMA-ES.
 
-    a_i(t) = clip(b_i + A_i w(2 pi f_i t - phi_i) + B_i w(2 pi g_i t - psi_i), -1, 1)
-
-with ``w = sin`` or ``w = sign(sin)`` (square, bang-bang), sampled at the 10 Hz control instants. ``phi_0 = 0``; with
-two motors ``phi_1`` is the lag of the downstream motor behind the upstream one. A grid over (bias, amplitude,
-frequency[, lag]) with one harmonic comes first; CMA-ES (the ``cma`` package) then refines the full vector from the
-best grid points, each generation one batch of plants.
-
-**Delayed displacement feedback** (``feedback``), per actuated motor::
-
-    a_i(t) = clip(b_i + k_ui Y_u(t - d_ui)/D + k_di Y_d(t - d_di)/D, -1, 1)
-
-on the measured displacements, with integer delays ``d`` in control steps within the observation history
-(``obs.history``): a law a PPO actor with that observation can represent. Tuned by CMA-ES.
-
-**Protocol** (the deployment's, :func:`marl_viv.evaluate.deploy`): ``train.eval_steps`` (1000) steps from the
-developed uncontrolled state; Delta_i = 1 - RMS(Y_i/D, last 40 s) / RMS_uncontrolled. The search scores candidates
-in batches (env k of a batch starts from its own developed state); the best law of each family is then re-run by
-``deploy`` itself, from the same start as every trained policy's deployment, and that is the figure reported.
+Candidates are scored in batches; the best of each family is then run by :func:`marl_viv.evaluate.deploy` from
+the same start as every trained policy's deployment, and that is the figure reported.
 """
 
 from __future__ import annotations

@@ -1,29 +1,16 @@
-"""``python -m marl_viv.bench``: speed figures, each against a baseline measured in the same run.
+"""``python -m marl_viv.bench``: speed and learning figures, each against a baseline measured in the same run.
 
-``train``: wall time and env-steps until a deterministic deployment reaches Delta >= 0.9 on both cylinders, for
-batched rsl-rl ``ppo`` and for ``sb3_ppo`` (the paper's protocol, at most 200 episodes), and their ratio, for each
-of ``--seeds`` (both algorithms run on each seed, one after the other); ``speedup`` is the median of the per-seed
-ratios, because the paper's protocol varies several-fold from seed to seed. ``ppo`` runs with :data:`FAST_PPO` on
-top of its preset (settings tuned for time to target, printed in the output); pass ``--ppo-overrides`` with no
-value for the plain preset. Each is evaluated every ``--eval-every`` iterations / episodes (default: every one,
-so neither overshoots its time to target; evaluation time is not counted).
+- ``plant``: env-steps per second of the batched surrogate against single-env plants stepped one after another;
+- ``train``: wall time to a deployment with Delta >= 0.9 on both cylinders, batched ``ppo`` (with
+  :data:`FAST_PPO`) against the paper's ``sb3_ppo`` protocol, per seed, and their ratio;
+- ``underactuated``: the main job and the inline recipe per seed against the best classical law
+  (:mod:`marl_viv.bench_underactuated`);
+- ``transfer``: rig episodes to the target on emulated rigs (:mod:`marl_viv.bench_transfer`);
+- ``robustness``: a run's policy on departed plants and over the set R (:mod:`marl_viv.bench_robustness`);
+- ``identify``: probe and fit N random twins (:mod:`marl_viv.bench_identify`);
+- ``report``: regenerate the pages of benchmarks/results from their JSON (:mod:`marl_viv.bench_report`).
 
-``underactuated``: the main job and the inline asymmetric config per seed, deployed, against the best classical
-law (:mod:`marl_viv.bench_underactuated`).
-
-``transfer``: rig episodes to Delta >= 0.9 on emulated rigs (twins), from scratch and after pre-training on the
-nominal, a randomised and the identified surrogate (:mod:`marl_viv.bench_transfer`).
-
-``robustness``: a run's policy deployed on surrogates that depart from its plant one parameter at a time, against
-the run's own plant (:mod:`marl_viv.bench_robustness`).
-
-``identify``: probe and fit N random twins (``--rig random:SEED``), each parameter's error and identify's verdict
-(:mod:`marl_viv.bench_identify`).
-
-``plant``: env-steps per second of the batched surrogate (one env-step = 0.1 s of physical time) for several batch
-sizes, against a baseline that steps single-env plants one after another in Python, and the ratio. The first
-call of each batch size is timed separately (``first_call_s``), and the start-up of the ahead-of-time compiled
-graphs is reported as ``aot_packages`` (seconds to compile a package on a machine's first run, or to load it).
+Every result records its command and the machine it ran on.
 """
 
 from __future__ import annotations
@@ -36,6 +23,7 @@ from pathlib import Path
 
 import torch
 
+from marl_viv import bench_report
 from marl_viv.cli import cpu_threads, run_cli
 from marl_viv.errors import ConfigError
 
@@ -194,8 +182,9 @@ def _out_dir(args, name: str) -> Path:
 
 
 def _report(res: dict, out: Path, as_json: bool, text: str) -> int:
-    """Write OUT/bench.json; print the JSON (--json) or ``text``."""
+    """Write OUT/bench.json (with the command and the machine); print the JSON (--json) or ``text``."""
     res["out"] = str(out)
+    res["command"], res["machine"] = bench_report.command(ARGV), bench_report.machine()
     (out / "bench.json").write_text(json.dumps(res, indent=2))
     print(json.dumps(res) if as_json else text)
     return 0
@@ -314,6 +303,9 @@ def parser() -> argparse.ArgumentParser:
     _transfer_parser(sub)
     _robustness_parser(sub)
     _identify_parser(sub)
+    gp = sub.add_parser("report", help="regenerate benchmarks/results/TOPIC.md from the JSON in each topic folder")
+    gp.add_argument("--results", default="benchmarks/results", help="the results folder (default benchmarks/results)")
+    gp.add_argument("--check", action="store_true", help="change nothing; exit 1 when a page differs from its JSON")
     return ap
 
 
@@ -376,9 +368,16 @@ def _robustness_parser(sub) -> None:
     rp.add_argument("--json", action="store_true")
 
 
+ARGV: list[str] | None = None      # this process's bench arguments (None: sys.argv), recorded with each result
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark the command line names; returns the exit code."""
+    global ARGV
+    ARGV = argv
     args = parser().parse_args(argv)
+    if args.what == "report":
+        return bench_report.main(args.results, args.check)
     if args.what == "underactuated":
         return main_underactuated(args)
     if args.what == "transfer":
@@ -410,7 +409,8 @@ def main_train(args) -> int:
                               overrides=ppo_ov if a != "sb3_ppo" else ()) for seed in seeds for a in algos]
     out = {"results": results, "target": args.target, "seeds": seeds, "threads": torch.get_num_threads(),
            "device": args.device, "ppo_overrides": ppo_ov,
-           "eval_every": {"ppo": every[0], "sb3_ppo": every[1]}}
+           "eval_every": {"ppo": every[0], "sb3_ppo": every[1]},
+           "command": bench_report.command(ARGV), "machine": bench_report.machine()}
     out.update(summarise(results, seeds))
     if args.json:
         print(json.dumps(out))
@@ -441,7 +441,8 @@ def main_plant(args) -> int:
     kernels = [{"key": k, "seconds": round(s, 3)} for k, s in simd.EVENTS]
     out = {"results": res, "kernel": "eager" if args.eager else ("simd" if kernels else "package"),
            "simd_kernel_start": kernels, "aot_packages": packages, "threads": torch.get_num_threads(),
-           "device": args.device, "compiled": not args.eager, "torch": torch.__version__}
+           "device": args.device, "compiled": not args.eager, "torch": torch.__version__,
+           "command": bench_report.command(ARGV), "machine": bench_report.machine()}
     if args.json:
         print(json.dumps(out))
     else:

@@ -44,6 +44,8 @@ def row(seed: int, rep: dict) -> dict:
     """One twin's line: errors, response error, verdict, and which of the bench's criteria it meets."""
     true = rep["true"]
     errors = {k: v / true[k] - 1 for k, v in rep["values"].items() if true.get(k)}
+    if rep.get("sensor_noise_std") and rep.get("true_sensor_noise_std"):      # estimated from the decay
+        errors["sensor_noise_std"] = rep["sensor_noise_std"] / rep["true_sensor_noise_std"] - 1
     resp = rep["response_error"]["mean"]
     ok = {"fn": all(abs(errors[k]) <= FN_TOL for k in FN),
           "damping_lag": all(abs(errors[k]) <= DAMPING_LAG_TOL for k in DAMPING_LAG),

@@ -1,22 +1,12 @@
 """``python -m marl_viv.bench robustness RUN``: how far from its plant a trained policy still works.
 
-A policy trained on the surrogate meets a rig that differs from it. Before spending channel time, this bench moves
-one plant parameter at a time away from the run's own plant (its config's ``plant`` section) and deploys the run's
-deterministic policy on each such surrogate from 8 developed uncontrolled starts at once, 1000 steps (100 s), as
-the population validator of the trainers does (:func:`marl_viv.evaluate.validate`): Delta of each cylinder over the
-last 40 s against that plant's own uncontrolled RMS, and the score of the run's reward weights.
-
-The default departures (``DEPARTURES``) are those a re-assembled or different channel plausibly shows: natural
-frequencies +-5 and +-10 %, damping ratios halved and doubled, the flow speed +-5 and +-10 %, a motor lag of 2 and 3
-times, top speeds -10 and -20 %, a deadband of 0.05 and 0.1, Magnus slope and rotation forcing +-20 and +-40 %, and
-2 and 5 times the sensor noise. ``--values plant.KEY=V1,V2`` replaces them by absolute values (each checked by the
-typed config). Beside them it prints the worst and the mean score over the fixed robustness set R
-(:data:`marl_viv.evaluate.ROBUST_SET`, 24 conditions: the nominal plant; f_n up, down and both x0.9, 0.95, 1.05,
-1.1; flow speed x0.9, 1.1; both damping ratios x0.5, x2; motor lag x2; upstream top speed x0.8; Magnus slope and
-rotation forcing each x0.8, 1.2; sensor noise x3) for the policy and for the task's best classical law in the same
-run (``--law FILE``, or searched by :mod:`marl_viv.baseline`). Where a departure costs the policy little, a policy
-pre-trained on the nominal surrogate transfers to such a rig as it is, and identifying the rig first cannot shorten
-its rig stage.
+Moves one plant parameter at a time away from the run's own plant (``DEPARTURES``: natural frequencies +-5 and
++-10 %, damping ratios x0.5 and x2, flow speed +-5 and +-10 %, motor lag x2 and x3, top speeds -10 and -20 %,
+deadband 0.05 and 0.1, Magnus slope and rotation forcing +-20 and +-40 %, sensor noise x2 and x5; or
+``--values plant.KEY=V1,V2``) and deploys the run's deterministic policy on each from 8 developed starts, 100 s,
+scored by the run's reward weights (:func:`marl_viv.evaluate.validate`). Beside them it prints the worst and mean
+score over the robustness set R (:data:`marl_viv.evaluate.ROBUST_SET`) for the policy and for the task's best
+classical law (``--law FILE``, or searched by :mod:`marl_viv.baseline`) in the same run.
 """
 
 from __future__ import annotations

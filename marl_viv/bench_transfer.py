@@ -1,41 +1,17 @@
 """``python -m marl_viv.bench transfer --rig NAME``: what pre-training on a model saves in rig episodes.
 
-The fully actuated task (inline, both motors, equal weights; ``--task underactuated``: the main job's task,
-staggered, the upstream motor alone, weights 0.2 / 0.8, its rig stage ended by the score ``0.2 Delta_u + 0.8
-Delta_d`` and pre-trained by ``--curriculum staggered_2stage``), on rigs that are device emulators at a time scale (a
-twin, ``rigs/twin_*.yaml``). Per rig and seed, four ways into the rig (five with ``tuned``), each ending in the
-same rig stage, a curriculum run of ``python -m marl_viv.train`` (one env that is never reset, one PPO update per
-256-step episode, every update inside the rig's hold), which ends at the first training episode with Delta >=
-``--target`` on both cylinders (``delta_min``), or after ``--episodes``:
+On emulated rigs (twins, ``random:SEED``) and per seed, ways into the same rig stage (one env, one PPO update per
+256-step episode inside the rig's hold), which ends at the first training episode at ``--target`` or after
+``--episodes``: ``scratch`` (a fresh policy), ``nominal``, ``randomised`` and ``identified`` (pre-trained on the
+nominal, a randomised, or the surrogate identified from a probe of the rig with its flow speed held), ``tuned`` (the
+nominal pre-training's last stage again on the identified surrogate) and ``offline`` (a fresh policy cloned on a
+Minari dataset of the nominal policy's zero-shot rig deployment). ``--task underactuated`` is the main job's task,
+pre-trained by ``--curriculum staggered_2stage`` with its last stage as ``--population`` candidates.
 
-- ``scratch``: the rig stage alone, from a fresh policy (the paper's protocol; budget ``--scratch-episodes``);
-- ``nominal``: warm-started from a run on the nominal surrogate;
-- ``randomised``: from a run on a domain-randomised surrogate (``env.reset_plant=randomised``);
-- ``identified``: from a run on the surrogate identified from the rig (``python -m marl_viv.rig probe``, then
-  ``python -m marl_viv.identify`` with the rig's flow speed held, as a channel's flow meter gives it);
-- ``tuned`` (only when named in ``--variants``): the nominal pre-training, then its last stage once more on the
-  identified surrogate, warm-started from it (``train --stage LAST --init NOMINAL --plant FIT``; surrogate time,
-  no rig time). On ``twin_respring`` the main job's curriculum learns nothing from scratch on the identified
-  plant (every candidate of both seeds tried validated at 14), while its last stage warm-started from the nominal
-  policy validates at 91.0 to 94.3 (docs/sim-to-real.md);
-- ``offline`` (only when named): no model at all. The nominal policy's zero-shot deployment on the rig (100 s of
-  logged rig steps) becomes a Minari dataset (``python -m marl_viv.dataset``), and the rig stage starts from a fresh
-  policy behaviour-cloned on it (``train.imitate_dataset``), as a lab reuses an earlier session's logs.
-
-A warm-started rig stage caps its exploration at a standard deviation of 0.1 (``train.init_std`` and
-``train.std_cap_end``): the pre-trained policies learned 0.2 to 0.3, which on a rig costs some 10 points of Delta in
-every training episode. The underactuated one also fine-tunes at learning rate 3e-4, fixed (the main job's stage-2
-rate; at 1e-3 single noisy updates undid on-target policies). The rig stage from scratch keeps the preset's
-exploration (0.5). A pre-training is the ``fully_actuated`` curriculum's stage (Delta_d >= 0.9 for 5 iterations, at
-most 100 episodes per env), or underactuated the main job's curriculum with its last stage trained as
-``--population`` candidates (default 3) from the same stage-1 policy, the best by the trainers' validator on the
-pre-training's own surrogate going on: surrogate time, no rig time (with one candidate, three of nine pre-trainings
-on identified plants missed). The nominal and randomised ones serve every rig. Each pre-trained policy is first
-deployed on the rig as it is (zero-shot: deterministic, 100 s from the developed uncontrolled vibration, the last 40
-s measured, ``python -m marl_viv.evaluate --policy FILE --rig NAME``), and so is the policy after the rig stage. The
-training episodes of the rig stage carry PPO's exploration noise and start, the first one, from the uncontrolled
-vibration; the deployments carry neither. A run in ``--out`` that finished is reused, so an interrupted bench goes
-on where it stopped.
+A warm-started rig stage caps its exploration at std 0.1 (the underactuated one also fine-tunes at learning rate
+3e-4). Each pre-trained policy is deployed on the rig as it is (zero-shot) and again after its rig stage. An
+identified or tuned variant refuses a fit marked poor unless ``--accept-poor-fit``. A finished run in ``--out`` is
+reused, so an interrupted bench goes on where it stopped.
 """
 
 from __future__ import annotations

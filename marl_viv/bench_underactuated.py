@@ -1,24 +1,13 @@
 """``python -m marl_viv.bench underactuated``: does learning reach what the best classical law reaches?
 
 For each case and seed it runs the shipped command as a user would (a subprocess of ``python -m marl_viv.train``):
-
-- ``main``: ``--curriculum staggered_2stage --seed S`` (the Quick start job: staggered, underactuated);
-- ``inline``: ``--curriculum inline_asym --seed S`` (the shipped one-stage recipe for the inline asymmetric config
-  ``underactuated_inline_asym``: inline, underactuated, weights 0.2 / 0.8);
-- ``main_robust``, ``inline_robust`` (opt-in): ``--curriculum staggered_robust`` / ``inline_robust``, the same
-  recipes trained across plants with an asymmetric critic;
-
-then reads the run's deterministic deployment (``eval.json``) and its last training episodes (``summary.json``:
-``train_delta_*`` over the episodes that ran on from the previous one, the steady state a deployment's last 40 s
-measures, where some envs restart from the uncontrolled state; ``train_all_delta_*`` over all of them),
-and sets the deployment's score ``w_u Delta_u + w_d Delta_d`` (the final reward weights) beside the score of the
-best law that :mod:`marl_viv.baseline` finds for the same task (searched once per case, deployed by the same
-protocol). A seed passes when its score is at least ``--ratio`` (0.95) of the baseline's, Delta_d >= 0.85, and
-over the robustness set R (:func:`marl_viv.evaluate.validate_robust`) its worst score is >= 84 and its mean >= 90
-(``robust_worst``, ``robust_mean``, beside the best law's ``baseline_robust_worst`` / ``_mean``; the nominal-only
-count is ``passed_nominal``). A
-(case, seed) whose run in ``--out`` finished is reused (the same command repeats a run exactly), so an interrupted
-bench goes on where it stopped.
+``main`` is ``--curriculum staggered_2stage --seed S`` (the Quick start job), ``inline`` is ``--curriculum
+inline_asym --seed S``, and the opt-in ``main_robust`` / ``inline_robust`` train the same recipes across plants
+with an asymmetric critic. It reads the run's deterministic deployment (``eval.json``) and its last steady training
+episodes (``summary.json``), and sets the deployment's score ``w_u Delta_u + w_d Delta_d`` beside the best law that
+:mod:`marl_viv.baseline` finds for the task. A seed passes when its score is at least ``--ratio`` (0.95) of the
+law's, Delta_d >= 0.85, and over the robustness set R its worst score is >= 84 and its mean >= 90
+(``passed_nominal`` counts the nominal criteria alone). A finished run in ``--out`` is reused.
 """
 
 from __future__ import annotations
@@ -36,7 +25,7 @@ from marl_viv.errors import ConfigError
 CASES = {
     "main": {"args": ["--curriculum", "staggered_2stage"], "task": "staggered_2stage"},
     "inline": {"args": ["--curriculum", "inline_asym"], "task": "inline_asym"},
-    # trained across plants with a critic that sees the plant (docs/robust.md); scored against the same laws
+    # trained across plants with a critic that sees the plant (docs/curricula.md); scored against the same laws
     "main_robust": {"args": ["--curriculum", "staggered_robust"], "task": "staggered_2stage"},
     "inline_robust": {"args": ["--curriculum", "inline_robust"], "task": "inline_asym"},
 }

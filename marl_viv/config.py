@@ -1,18 +1,11 @@
 """Typed configuration: structured dataclasses, merged from YAML files and ``key=value`` overrides.
 
-This is the only module that uses omegaconf. Every field carries a docstring (the string literal that follows
-it), which :func:`field_docs` reads back for ``--help``; numeric fields carry an allowed range and string fields
-their choices in the field metadata, checked by :func:`validate`. Loading never lets an omegaconf traceback
-escape: unknown keys, wrong types and out-of-range values become one-paragraph :class:`ConfigError` messages
-with the closest valid key ("Did you mean ...").
-
-Layout of the root config (``Cfg``)::
-
-    plant.*    the surrogate plant (PlantCfg): physics constants of the model (docs/model.md)
-    env.*      the task (EnvCfg): actuation, arrangement, episode length, plant reset policy, safety limit
-    obs.*      observation history (ObsCfg)
-    reward.*   reward weights and RMS window (RewardCfg)
-    train.*    the trainer (TrainCfg)
+This is the only module that uses omegaconf. Every field carries a docstring (the string literal that follows it),
+which :func:`field_docs` reads back for ``--help``; numeric fields carry an allowed range and string fields their
+choices, checked by :func:`validate`. Unknown keys, wrong types and out-of-range values become one-paragraph
+:class:`ConfigError` messages with the closest valid key ("Did you mean ..."). The root config ``Cfg`` has
+``plant.*`` (PlantCfg, docs/model.md), ``env.*`` (EnvCfg), ``obs.*`` (ObsCfg), ``reward.*`` (RewardCfg),
+``train.*`` (TrainCfg); a rig file is a RigCfg (docs/rig.md).
 """
 
 from __future__ import annotations

@@ -1,34 +1,15 @@
-"""Curricula: named, ordered reward-weight (or any config) stages with advance rules and warm starts.
+"""Curricula: named, ordered stages of any config overrides, with advance rules and warm starts (docs/curricula.md).
 
-A curriculum is ``curricula/NAME.yaml``::
+A curriculum is ``curricula/NAME.yaml``: ``description``, ``base`` (a file of configs/), ``algo``, ``overrides``
+for every stage, and ``stages``, each with ``name``, ``overrides``, ``advance`` (``{episodes: N}`` per env, or
+``{metric, threshold, patience, max_episodes}``) and ``carry`` (any of ``actor``, ``critic``, ``optimizer``). A
+stage may also have ``population: K`` with ``select: nominal | robust`` (K candidates from the same warm start, the
+best by a validation deployment goes on) or ``rig: NAME`` (the stage trains on that rig, one env that is never
+reset, ``RIG_STAGE_DEFAULTS``). Each stage builds its environment afresh from its own config; a stage that would
+change the observation or action spaces (``SPACE_KEYS``) is refused before training starts.
 
-    description: the paper's staggered curriculum
-    base: underactuated_staggered      # a file in configs/
-    algo: ppo                          # default trainer (--algo overrides)
-    overrides: {env.num_envs: 64}      # applied to every stage (CLI key=value overrides come after these)
-    stages:
-      - name: downstream_only
-        overrides: {reward.w_u: 0.0, reward.w_d: 1.0}
-        advance: {episodes: 200}                       # or {metric: delta_downstream, threshold: 0.85,
-        carry: [actor, critic, optimizer]              #     patience: 3, max_episodes: 400}
-
-Advance rules count episodes *per env* (with one env, as in the paper's protocol, that is the episode count): a
-stage of ``episodes: 200`` on 64 batched envs trains 200 episodes in each. A metric rule advances once the named
-training metric (mean over the episodes finished in an iteration; ``delta_min``: the smaller of the two cylinders'
-Delta; ``score``: w_u Delta_u + w_d Delta_d with the stage's reward weights) stays at or above ``threshold``
-for ``patience`` consecutive iterations, or after ``max_episodes``. Warm starts carry any of ``actor``, ``critic``,
-``optimizer`` (default: all; in rsl-rl the observation normaliser lives inside the actor and the critic, so it
-travels with them).
-A stage with ``population: K`` trains K candidates from the same warm start, each with its own seed (the run's seed
-plus 1000 k) and its own directory (``RUN/candidates/stage-<i>-<k>``), deploys each from 8 developed uncontrolled
-starts that the final evaluation does not use, and goes on with the best by the stage's reward-weighted score
-(population-based selection; its env-steps count in the run's total). A stage with ``rig: NAME`` trains on that rig
-(rigs/NAME.yaml: the device emulator, a twin or a serial port) through the rig loop, warm-started from the stage
-before it, one env that is never reset (``RIG_STAGE_DEFAULTS``), a crash-safe checkpoint after every update
-(marl_viv.rig.train_rig). Each stage builds its environment afresh from
-its own config, so a stage may change rewards, geometry, plant
-parameters or the reset policy; a stage that would change the observation or action spaces is refused before
-training starts.
+    cur = load_curriculum("staggered_2stage")       # validated: unknown keys, metrics, carry parts refused
+    cfgs = [stage_config(cur, i) for i in range(len(cur.stages))]
 """
 
 from __future__ import annotations

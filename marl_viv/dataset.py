@@ -1,25 +1,16 @@
 """``python -m marl_viv.dataset RUN [--out DIR] [--id NAMESPACE/NAME-vN]``: a run's logged steps as a Minari dataset.
 
-RUN is any directory with a step log (``RUN/episodes/NNNNN.jsonl``): a rig training (``train --rig``), a probe
-(``python -m marl_viv.rig probe``), a deployment on a rig (``evaluate --policy F --rig R``) or on the surrogate
-(``evaluate --policy F --record``). Each logged episode of the agent (not the ``hold`` episodes of a rig's PPO
-updates, not the orphans of a resume) becomes one Minari episode:
+RUN is any directory with a step log (``RUN/episodes/NNNNN.jsonl``): a rig training, a probe, or a deployment
+(``evaluate --policy F --rig R``, or ``--record`` on the surrogate). Each logged episode of the agent (not a
+rig's ``hold`` episodes, not the orphans of a resume) becomes one Minari episode: observations rebuilt from the
+tick stream exactly as the core builds them (N + 1 per episode), the commands sent, the logged rewards (a probe's
+follow the core's reward rule), terminations for a safety abort and truncations otherwise, and per tick the raw
+``y_over_d``, ``rpm``, ``t_wake``, ``t_obs_rx``, ``step``, ``obs_valid`` and ``held`` as infos.
 
-- observations: the env's joint observation (``marl_viv/TandemVIV-v0``: the last ``obs.history`` samples of Y_u/D,
-  Y_d/D, a_u, a_d, oldest first), rebuilt from the log's contiguous tick stream exactly as the core builds it (each
-  sample pairs a tick's measurement with the command of the tick before); N + 1 per episode;
-- actions: the commands sent (the actuated motors'); rewards: the logged ones (the core's reward, carried by the next
-  line); the ticks of a reset's uncontrolled fill are no env steps and are left out. A probe has no agent and logs
-  no reward: all its commanded ticks are kept, with the core's reward rule applied to the logged measurements;
-- terminations: a safety abort (|Y/D| > ``env.safety_limit``); truncations: every other episode end;
-- infos (N + 1): the raw ``y_over_d`` and ``rpm`` of each tick, ``t_wake`` and ``t_obs_rx`` (host monotonic
-  seconds; NaN where the line has none), the global ``step``, ``obs_valid`` and ``held``.
-
-The dataset's metadata (``marl_viv`` key) names the source kind, the rig file, the plant overrides of a twin, the
-reward weights, the run's config and the marl_viv version; its environment spec is the matching surrogate env, so
-``minari.load_dataset(ID).recover_environment()`` gives ``marl_viv/TandemVIV-v0`` with the same task, observation,
-reward and plant. Datasets are written under ``DIR`` (default: Minari's root, ``$MINARI_DATASETS_PATH`` or
-``~/.minari/datasets``); load one from there with ``MINARI_DATASETS_PATH=DIR``. Needs ``pip install marl_viv[data]``.
+The metadata (``marl_viv`` key) name the source, the rig file, a twin's plant overrides, the reward weights, the
+run's config and the version; the env spec is the matching surrogate, so ``minari.load_dataset(ID)
+.recover_environment()`` gives ``marl_viv/TandemVIV-v0`` with the same task and plant. Datasets go under ``DIR``
+(default Minari's root); load one with ``MINARI_DATASETS_PATH=DIR``. Needs ``pip install marl_viv[data]``.
 """
 
 from __future__ import annotations

@@ -3,17 +3,12 @@
     python -m marl_viv.export runs/fully_actuated-ppo-...                      # RUN/policy.onnx + policy.onnx.json
     python -m marl_viv.export RUN --format torchscript --out policy.pt         # policy.pt + policy.pt.json
 
-The file holds the deterministic policy of the run's newest checkpoint as one graph on the **joint observation**
-(float32, Shape (N, 4T): the last T samples of Y_u/D, Y_d/D, a_u, a_d, four blocks, oldest first) with the
-observation normaliser and the clipping of actions to [-1, 1] inside; its output is the PWM command of every
-actuated motor, Shape (N, 1) or (N, 2). For ``mappo`` and ``ippo`` the one graph keeps decentralised execution:
-agent i's command is computed from its own local-observation columns only (listed in the sidecar). ONNX runs with
-onnxruntime alone, TorchScript with torch alone.
-
-The JSON sidecar (``FILE.json``) says what a rig PC needs: the observation layout and history length, the agents,
-the action scaling (PWM, rpm at full command), the input and output names and shapes, the resolved config (YAML) and
-its SHA-256, and the checkpoint it came from. ``python -m marl_viv.evaluate --policy FILE`` deploys from the file
-and its sidecar alone (surrogate), ``--rig NAME --policy FILE`` on a rig (or the device emulator).
+The file holds the deterministic policy of the run's newest checkpoint as one graph on the joint observation
+(float32, Shape (N, 4T)) with the observation normaliser and the action clipping inside; its output is the PWM
+command of every actuated motor, Shape (N, 1) or (N, 2). For ``mappo`` and ``ippo`` agent i's command depends on its
+own local-observation columns only. The JSON sidecar (``FILE.json``) holds the observation layout, agents, action
+scaling, input and output names, the resolved config and its SHA-256, and the checkpoint it came from.
+``python -m marl_viv.evaluate --policy FILE`` deploys from the file and its sidecar alone (``--rig NAME`` on a rig).
 """
 
 from __future__ import annotations

@@ -1,53 +1,17 @@
 """``python -m marl_viv.identify RUN``: fit the surrogate's uncertain parameters to a probe run's logs.
 
-The probe (``python -m marl_viv.rig probe``) logged Y/D and rpm of both cylinders through an uncontrolled segment
-and steps and sines on each motor. Here thousands of candidate parameter sets are simulated in one batch on the
-plant, each through the probe's exact command sequence from a developed uncontrolled start, and compared with the
-log on statistics that survive phase drift. For every segment these are:
+Thousands of candidate parameter sets run in one batch on the plant, each through the probe's exact command
+sequence from developed uncontrolled starts, and are compared with the log on statistics that survive phase drift:
+per segment each cylinder's Y/D RMS, each motor's rpm RMS and the dominant frequencies; the steps' offsets and the
+driven motor's rpm 0.1-0.3 s after the step (its lag); the spins' Magnus offsets; and from the still-water decay
+each cylinder's natural frequency (zero crossings) and damping ratio (the slope of log RMS). The model replays the
+log's latency and any abort's motors-off recovery. Each statistic is scaled by its own chaotic spread over 16
+developed starts (the loss: a mean squared z-score). CMA-ES (``cma``) fits over ``RANGES`` in two stages, f_n and
+zeta on the decay alone, then the motor, rotation forcing and Magnus slope; ``plant.KEY=VALUE`` holds what is known.
 
-- the RMS of Y/D of each cylinder over the segment's second half;
-- the RMS of each motor's rpm;
-- the dominant frequency of each cylinder's Y/D;
-- for the steps, the mean Y/D of each cylinder from 1 s into the step to its end (the offset that a constant
-  rotation gives), and the driven motor's rpm 0.1, 0.2 and 0.3 s after the step, which measures its lag;
-- for the constant rotations (``spin``, each way), the mean Y/D of each cylinder from 2 s into the segment to its
-  end: the Magnus lift's offset, which determines the Magnus slope ``magnus_k``;
-- for the still-water decay (the pump stopped; simulated with ``flow_on`` 0 from the segment's start), each
-  cylinder's natural frequency in water from the zero crossings from 10 s on, and its damping ratio as a free-decay
-  test reads it: the slope of log RMS over 5 windows, over 2 pi times that frequency, in per cent.
-
-Two properties of a real loop are modelled, because they bias a naive fit:
-
-- **Latency.** The command goes out some milliseconds after the tick's measurement, and that measurement is some
-  milliseconds old; the step log times both (``t_cmd_tx``, ``t_obs_rx``). The model's step response, sampled at
-  exact multiples of the control period, is moved to the log's effective sample times with the first-order motor
-  law of the candidate (``delay_s`` of each step segment). Left out, the latency reads as a slower motor.
-- **Chaos.** The downstream cylinder's amplitude beats with the upstream one over tens of seconds, so a segment's RMS
-  depends on where in that beat the probe began, which no parameter decides. Each statistic is therefore scaled by
-  its own spread over 16 developed starts that span a minute of the uncontrolled flow (at the nominal parameters),
-  and each candidate is the mean of ``STARTS`` such starts; a statistic that the start decides hardly counts.
-
-CMA-ES (the ``cma`` package) minimises the mean squared z-score of the difference over the ranges of ``RANGES``,
-in two stages where the probe ends in a still-water decay: the natural frequencies and damping ratios to the
-decay's statistics alone, then the rest with those held. The flow's driven downstream amplitudes are so steep in
-f_n that a one-stage fit traded the decay's precise frequency for a better match of their chaotic scatter.
-The output file is a plant override (``plant: {...}``) that ``python -m marl_viv.train --plant FILE`` applies to
-plain runs and curricula. A parameter the probe does not determine keeps its nominal (or held) value there.
-
-Next to it, FILE.json holds:
-
-- the residual of each statistic group;
-- how well each parameter is determined: the smallest relative change of the parameter, with the others held at
-  the fit, that doubles the loss;
-- the true values, when the probe ran on the emulator.
-
-The fitted parameters and their ranges are ``RANGES``: both natural frequencies and damping ratios, the motor lag,
-top speeds and deadband, how strongly the rate of rotation forces the wake (``rotation_forcing_cr``) and the Magnus
-slope (``magnus_k``). Without ``rotation_forcing_cr``, a rig whose rotation forcing differs (``twin_flow``: +20 %)
-had it absorbed into the damping: zeta_up came out 28 % high on two probes of it, and 5 and 15 % with it fitted.
-Before the probe held constant rotations (``spin``), ``magnus_k`` was not determined (a 40 % change did not double
-the loss) and came out -15 and +19 % on a rig with -20 %. A probe without spin segments leaves it at its nominal
-value. The flow speed (hold the channel's measured one) and the other fluid constants stay nominal.
+The output FILE is a plant override (``plant: {...}``, and the verdict as ``fit:``) for ``train --plant FILE``;
+FILE.json holds the residual of each statistic group, how well each parameter is determined, the verdict and its
+reasons (:func:`verdict`), and on the emulator the true values and the fitted plant's open-loop response error.
 """
 
 from __future__ import annotations
@@ -65,11 +29,13 @@ from marl_viv.config import PlantCfg
 from marl_viv.errors import ConfigError
 from marl_viv.run_dir import read_json
 
-# the fitted parameters and their search ranges: (low, high) as factors of the nominal value (log-uniform), or as
-# absolute bounds (uniform) where the nominal value is 0
-RANGES = {"fn_up_hz": (1 / 1.5, 1.5), "fn_down_hz": (1 / 1.5, 1.5), "zeta_up": (1 / 2, 2), "zeta_down": (1 / 2, 2),
-          "motor_tau_s": (1 / 2, 2), "motor_max_rpm_up": (1 / 1.5, 1.5), "motor_max_rpm_down": (1 / 1.5, 1.5),
-          "motor_deadband": ("abs", 0.0, 0.15), "rotation_forcing_cr": (1 / 1.5, 1.5), "magnus_k": (1 / 1.5, 1.5)}
+# the fitted parameters and their search ranges: (low, high) as factors of the search centre (log-uniform), or as
+# absolute bounds (uniform) where the nominal value is 0. The centre is the closed-form estimate from the probe where
+# it gives one (:func:`priors`), the nominal (or held) value otherwise; the ranges hold the wide priors of the random
+# twins (config.TWIN_PRIORS) with a margin: a channel is not chosen to fit the model
+RANGES = {"fn_up_hz": (1 / 1.5, 1.5), "fn_down_hz": (1 / 1.5, 1.5), "zeta_up": (1 / 5, 5), "zeta_down": (1 / 5, 5),
+          "motor_tau_s": (1 / 3, 3), "motor_max_rpm_up": (1 / 1.5, 1.5), "motor_max_rpm_down": (1 / 1.5, 1.5),
+          "motor_deadband": ("abs", 0.0, 0.15), "rotation_forcing_cr": (1 / 2.2, 2.2), "magnus_k": (1 / 2.2, 2.2)}
 PARAMS = tuple(RANGES)
 STEPS_PROFILE = (0.02, 0.05, 0.1, 0.2, 0.4)
 RPM_SCALE = 600.0
@@ -222,6 +188,80 @@ def decay_damping(y: torch.Tensor, dt: float, times: torch.Tensor | None = None)
     slope = (t * rms.log()).sum(1) / t.pow(2).sum()
     f = crossing_frequency(x, dt, None if times is None else times[:x.shape[1]])
     return torch.where(f > 0, -100.0 * slope / (2 * torch.pi * f.clamp_min(1e-9)), torch.zeros_like(f))
+
+
+NOISE_WINDOW_S = 5.0       # the decay's record is split into windows this long for the noise estimate
+
+
+def noise_estimate(log: ProbeLog, base: PlantCfg) -> float | None:
+    """The displacement sensor's noise sigma [D] from the still-water decay: in each 5 s window of its record, the
+    residual of a least-squares fit of a slowly varying oscillation at the decay's frequency (a cosine and sine
+    with a linear envelope, and an offset), less the quantisation's q^2 / 12, averaged over windows and both
+    cylinders. None without a decay. On the plant's own decays it comes within 2 % of the true sigma."""
+    dec = next((sg for sg in log.segments if sg["kind"] == "decay"), None)
+    if dec is None:
+        return None
+    y = _decay_record(log.y[None, dec["start"]:dec["stop"]], log.dt)[0]
+    f = crossing_frequency(y[None], log.dt)[0]
+    w = int(round(NOISE_WINDOW_S / log.dt))
+    t = torch.arange(w, dtype=torch.float64) * log.dt
+    var = []
+    for j in range(2):
+        if f[j] <= 0:
+            continue
+        om = 2 * np.pi * float(f[j])
+        basis = torch.stack([torch.ones_like(t), torch.cos(om * t), torch.sin(om * t), t * torch.cos(om * t),
+                             t * torch.sin(om * t)], 1)
+        for a in range(0, y.shape[0] - w + 1, w):
+            seg = y[a:a + w, j:j + 1]
+            r = seg - basis @ torch.linalg.lstsq(basis, seg).solution
+            var.append(float(r.pow(2).sum()) / (w - basis.shape[1]))
+    if not var:
+        return None
+    return float(np.sqrt(max(np.mean(var) - base.sensor_quant ** 2 / 12.0, 0.0)))
+
+
+def priors(log: ProbeLog) -> dict:
+    """Closed-form estimates from the probe, made before any optimisation: {name: (value, how)}. They set the
+    search centre of each parameter they estimate.
+
+    - natural frequencies and damping ratios from the still-water decay (zero crossings; the slope of log RMS,
+      which a free-decay test reads as the logarithmic decrement);
+    - the motor lag from the steps: the first two rpm samples after each step against the rpm it settles at, by
+      the first-order law rpm(t) = final (1 - exp(-(t - latency) / tau)), the median over steps;
+    - the top speeds from the spins: the mean |rpm| at full command.
+    """
+    out = {}
+    dec = next((sg for sg in log.segments if sg["kind"] == "decay"), None)
+    if dec is not None:
+        yy = log.y[None, dec["start"]:dec["stop"]]
+        ts = None if log.times is None else log.times[dec["start"]:dec["stop"]]
+        rec = None if ts is None else _decay_record(ts[None, :, None], log.dt)[0, :, 0]
+        f = crossing_frequency(_decay_record(yy, log.dt), log.dt, rec)[0]
+        z = decay_damping(yy, log.dt, ts)[0] / 100.0
+        for j, cyl in enumerate(("up", "down")):
+            if f[j] > 0:
+                out[f"fn_{cyl}_hz"] = (float(f[j]), "zero crossings of the still-water decay")
+            if z[j] > 0:
+                out[f"zeta_{cyl}"] = (float(z[j]), "logarithmic decrement of the still-water decay")
+    taus = []
+    for sg in log.segments:
+        if sg["kind"] != "step":
+            continue
+        n, rr = sg["stop"] - sg["start"], log.rpm[sg["start"]:sg["stop"], sg["motor"]]
+        final = float(rr[n // 2 - 5:n // 2 - 1].mean())
+        for j, late in enumerate(sg.get("delay_s", (0.0, 0.0))[:2]):
+            r, t = float(rr[j]) / final if abs(final) > 20 else 0.0, log.dt * (j + 1) - late
+            if 0.05 < r < 0.98 and t > 0:
+                taus.append(-t / np.log(1.0 - r))
+    if taus:
+        out["motor_tau_s"] = (float(np.median(taus)), "first-order rise of the rpm after the steps")
+    for motor, name in enumerate(("motor_max_rpm_up", "motor_max_rpm_down")):
+        tops = [float(log.rpm[sg["start"] + 10:sg["stop"], motor].abs().mean()) / abs(sg["amp"])
+                for sg in log.segments if sg["kind"] == "spin" and sg["motor"] == motor and sg["amp"]]
+        if tops:
+            out[name] = (float(np.mean(tops)), "mean rpm of the spins at full command")
+    return out
 
 
 def statistics(y: torch.Tensor, rpm: torch.Tensor, segments: list, dt: float,
@@ -400,23 +440,28 @@ def _decode_subset(f: Fit, idx: list[int], x) -> np.ndarray:
 
 
 def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, popsize: int = 32,
-        seed: int = 0) -> dict:
+        seed: int = 0, given: frozenset = frozenset()) -> dict:
     """Fit PARAMS to ``log`` with CMA-ES. Returns {"values", "loss", "determined", "residuals", "evaluations",
-    "fitted", "fitted_loss", "kept_nominal", "from_decay"}.
+    "fitted", "fitted_loss", "kept_nominal", "kept_why", "from_decay", "priors", "centre", "sensor_noise_std"}.
 
+    The search centre of each parameter is its closed-form estimate (:func:`priors`) unless the user gave it
+    (``given``: plant keys set on the command line); the sensor noise is estimated from the decay
+    (:func:`noise_estimate`) and held, so the simulated decays carry the rig's noise and the damping is not biased.
     Where the probe has a still-water decay, the natural frequencies and damping ratios (STRUCTURAL, listed in
     ``from_decay``) are fitted to its statistics alone first and held in the fit of the rest.
 
-    ``values`` are what the plant file gets: the fit, except that a parameter the probe does not determine (a 40 %
-    change does not double the loss) keeps its nominal (or held) value, listed in ``kept_nominal``; ``fitted`` and
-    ``fitted_loss`` are CMA-ES's own best. Where the loss is flat, CMA-ES leaves a parameter wherever its search
-    drifted: the motor deadband came out 0.07 to 0.11 on rigs that have 0 to 0.05, and one main-job pre-training on
-    such a plant (``twin_flow``, seed 0) deployed 74.0 on it against 91.1 with the deadband at 0. ``loss`` and
-    ``residuals`` are those of ``values``.
+    ``values`` are what the plant file gets: the fit, except that a parameter about which the data carry no
+    information (:func:`determination`) keeps its search centre, listed in ``kept_nominal`` with the reason in
+    ``kept_why``. ``fitted`` and ``fitted_loss`` are CMA-ES's own best; ``loss`` and ``residuals`` are those of
+    ``values``.
     """
     import cma
 
     base = base or PlantCfg()
+    est = {k: v for k, v in priors(log).items() if k not in given}
+    noise = None if "sensor_noise_std" in given else noise_estimate(log, base)
+    base = dataclasses.replace(base, **{k: v for k, (v, _) in est.items()},
+                               **({} if noise is None else {"sensor_noise_std": noise}))
     f = Fit(log, base, seed)
     decay = torch.tensor([g == "decay" for g in statistic_groups(log.segments)])
     structural = {}
@@ -451,12 +496,17 @@ def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, pop
         f.lo, f.hi = ranges            # unpinned: the determination moves every parameter
     det = determination(f, best)
     kept = [k for k in PARAMS if det[k] is None]
+    why = {k: f"moving it by 40 % raises the loss's chi-square sum by less than {INFO_CHI2:g}: the probe carries no "
+              f"information about it; kept at " + (f"its closed-form estimate ({est[k][1]})" if k in est else
+                                                    "its nominal or given value") for k in kept}
     values = np.array([getattr(base, k) if k in kept else v for k, v in zip(PARAMS, best.tolist())])
     evaluations = generations * popsize + (DECAY_GENERATIONS * DECAY_POPSIZE if structural else 0)
     return {"values": dict(zip(PARAMS, values.tolist())), "loss": float(f.losses(values[None])[0]),
             "determined": det, "residuals": f.residuals(values), "evaluations": evaluations,
             "fitted": dict(zip(PARAMS, best.tolist())), "fitted_loss": float(es.result.fbest), "kept_nominal": kept,
-            "from_decay": list(structural)}
+            "kept_why": why, "from_decay": list(structural),
+            "priors": {k: {"value": v, "from": how} for k, (v, how) in est.items()},
+            "centre": {k: getattr(base, k) for k in PARAMS}, "sensor_noise_std": noise}
 
 
 RESPONSE_WINDOWS, RESPONSE_STARTS = 8, 25     # the expected response: 8 stretches of developed flow, 25 starts each
@@ -522,9 +572,16 @@ def response_error(f: Fit, values: np.ndarray, true_plant: PlantCfg, tolerance: 
             "floor_max": float(floor.max()), "floor_mean": float(floor.mean()), "per_segment": per}
 
 
+INFO_CHI2 = 9.0       # a parameter is determined where moving it raises the loss's chi-square sum by this much
+
+
 def determination(f: Fit, best: np.ndarray) -> dict:
-    """Per parameter: the smallest relative change (of STEPS_PROFILE, either sign) that doubles the loss, with the
-    others held at the fit; None where even ±40 % does not (the probe does not determine it)."""
+    """Per parameter: the smallest relative change d (of STEPS_PROFILE) at which the data's information about it
+    shows, with the others held at the fit: the loss's curvature term, the mean of the increases at +d and -d
+    times the number of statistics (a chi-square sum, each statistic's difference in units of its own spread),
+    reaches INFO_CHI2. None where even 40 % does not: the probe carries no information about the parameter.
+    Judged by the increase and not by its ratio to the loss, so a misfit elsewhere (a large loss) does not hide a
+    well-determined parameter; the mean of both signs cancels the slope of a fit that has not quite converged."""
     rows, index = [], []
     for i in range(len(PARAMS)):
         for d in STEPS_PROFILE:
@@ -535,9 +592,14 @@ def determination(f: Fit, best: np.ndarray) -> dict:
                 index.append((i, d))
     loss0 = float(f.losses(best[None])[0])
     losses = f.losses(np.array(rows)).tolist()
+    n_stats = int(f.target.numel())
     out = {}
     for i, name in enumerate(PARAMS):
-        hit = [d for (j, d), loss in zip(index, losses) if j == i and loss >= 2 * loss0 + 1e-4]
+        hit = []
+        for d in STEPS_PROFILE:
+            pair = [loss for (j, dd), loss in zip(index, losses) if j == i and dd == d]
+            if n_stats * (sum(pair) / 2 - loss0) >= INFO_CHI2:
+                hit.append(d)
         out[name] = min(hit) if hit else None
     return out
 
@@ -561,6 +623,7 @@ def verdict(res: dict, log: ProbeLog, base: PlantCfg, held: set = frozenset()) -
     worst, by group), a fitted parameter at a bound of its search range (the rig lies outside the prior), a segment
     of the probe that aborted. ``held``: parameters the user held (never at a bound)."""
     reasons = []
+    base = dataclasses.replace(base, **res.get("centre", {}))      # the ranges lie around the fit's search centre
     worst = sorted(((g, v) for g, v in res["residuals"].items() if g != "all"), key=lambda gv: -gv[1])[:3]
     if res["loss"] > GOOD_LOSS:
         reasons.append(f"loss {res['loss']:.3g} > {GOOD_LOSS:g} (a good fit ends below 1): the model does not "
@@ -611,11 +674,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     base = _base_plant(args.overrides)
     log = read_probe(Path(args.run))
-    res = fit(log, base, generations=args.generations, popsize=args.popsize, seed=args.seed)
+    held = frozenset(o.split("=", 1)[0][len("plant."):] for o in args.overrides)
+    res = fit(log, base, generations=args.generations, popsize=args.popsize, seed=args.seed, given=held)
     out = Path(args.out) if args.out else Path(args.run) / "identified.yaml"
-    held = {o.split("=", 1)[0][len("plant."):] for o in args.overrides}
     judged = verdict(res, log, base, held)
-    out.write_text(yaml.safe_dump({"plant": {k: round(v, 6) for k, v in res["values"].items()},
+    written = {**res["values"], **({} if res["sensor_noise_std"] is None else
+                                   {"sensor_noise_std": res["sensor_noise_std"]})}
+    out.write_text(yaml.safe_dump({"plant": {k: round(v, 6) for k, v in written.items()},
                                    "fit": {"verdict": judged["verdict"], "reasons": judged["reasons"],
                                            "loss": round(res["loss"], 6), "probe": str(args.run)}},
                                   sort_keys=False))
@@ -623,7 +688,9 @@ def main(argv: list[str] | None = None) -> int:
     report = {**res, **judged, "true": truth, "probe": str(args.run), "held": list(args.overrides),
               "error": {k: res["values"][k] - truth[k] for k in PARAMS} if truth else None}
     if truth:     # an emulator's probe: the fitted plant's responses against the true plant's
-        f = Fit(log, base, args.seed)
+        report["true_sensor_noise_std"] = log.plant.get("sensor_noise_std")
+        noise = res["sensor_noise_std"]
+        f = Fit(log, base if noise is None else dataclasses.replace(base, sensor_noise_std=noise), args.seed)
         fields = {x.name for x in dataclasses.fields(PlantCfg)}
         true_plant = PlantCfg(**{k: v for k, v in log.plant.items() if k in fields})
         report["response_error"] = response_error(f, np.array([res["values"][k] for k in PARAMS]), true_plant)
@@ -632,8 +699,12 @@ def main(argv: list[str] | None = None) -> int:
         det, v = res["determined"][k], res["values"][k]
         true = "" if not truth else f"  (true {truth[k]:.5g}" + (
             f", {100 * (v / truth[k] - 1):+.1f} %)" if truth[k] else ")")
-        print(f"{k:20s} {v:10.5g}  " + (f"not determined (±40 %): kept at its nominal value (the fit: "
-                                          f"{res['fitted'][k]:.5g})" if det is None else f"±{det:.0%}") + true)
+        print(f"{k:20s} {v:10.5g}  " + (f"not determined (the fit: {res['fitted'][k]:.5g}): "
+                                          f"{res['kept_why'][k]}" if det is None else f"±{det:.0%}") + true)
+    if res["sensor_noise_std"] is not None:
+        true = "" if not log.plant or "sensor_noise_std" not in log.plant else \
+            f"  (true {log.plant['sensor_noise_std']:.5g})"
+        print(f"{'sensor_noise_std':20s} {res['sensor_noise_std']:10.5g}  from the still-water decay" + true)
     if truth:
         e = report["response_error"]
         worst = max(e["per_segment"], key=lambda r: r["rel"])

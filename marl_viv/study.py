@@ -4,17 +4,13 @@
     python -m marl_viv.study fully_actuated         # sb3_ppo (paper) and ppo / mappo (batched)
     python -m marl_viv.study underactuated_inline   # equal vs asymmetric weights
     python -m marl_viv.study staggered              # direct vs the staggered_2stage curriculum
-    python -m marl_viv.study all --seeds 0,1 --out benchmarks/results/study
     python -m marl_viv.study all --quick            # tiny budgets: the pipeline and its files, not the science
 
-Each trial (config x algorithm x overrides x seed) is one ``python -m marl_viv.train`` run in its own directory
-``OUT/trials/<study>/<trial>``; a finished trial (summary.json, not interrupted) is skipped, a started one is
-resumed, so an interrupted study picks up where it stopped. With the optional Ray extra (``pip install
-marl_viv[sweep]``) the trials run through Ray Tune (local, ``--workers`` at a time, or a cluster with
-``--address``); without it they run one after another, and the command says how to get Ray. At the end
-``OUT/results.md`` is regenerated from every finished trial: each of the paper's tables beside our figures (mean +-
-sd over seeds), the discovered control (dominant frequency, phase, mean rpm) beside the paper's, wall times per
-protocol, and training curves as PNGs.
+Each trial (config x algorithm x overrides x seed) is one ``python -m marl_viv.train`` run in
+``OUT/trials/<study>/<trial>``; a finished trial is skipped and a started one resumed. With ``pip install
+marl_viv[sweep]`` the trials run through Ray Tune (``--workers`` at a time, or a cluster with ``--address``).
+``OUT/results.md`` (default OUT: benchmarks/results/study) is regenerated from every finished trial: the paper's
+tables beside ours, the discovered control laws, wall times and training curves as PNGs.
 """
 
 from __future__ import annotations
@@ -599,7 +595,7 @@ def _log_invocation(out: Path, argv: list[str], use_ray: bool, workers: int, n: 
         f.write(json.dumps(rec) + "\n")
 
 
-DEFAULT_OUT, DOCS = "benchmarks/results/study", "docs/results.md"
+DEFAULT_OUT = "benchmarks/results/study"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -615,8 +611,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-ray", action="store_true", help="run the trials one after another even with Ray")
     ap.add_argument("--limit", type=int, default=None, help="only the first N trials (tests, dry runs)")
     ap.add_argument("--docs", default=None, metavar="FILE",
-                    help="also write the results page there (default: docs/results.md with the default --out, "
-                         "none otherwise; 'none' to skip)")
+                    help="also write a copy of the results page there, its figure links relative to it "
+                         "(default: none; OUT/results.md is always written)")
     args = ap.parse_args(argv)
     try:
         seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
@@ -655,7 +651,7 @@ def main(argv: list[str] | None = None) -> int:
                     interrupted=not all(r["ok"] for r in res))
     by_name = {r["trial"]: r for r in res}
     kept, kept_res = carried_trials(out, {t.study for t in ts}, args.quick)
-    docs = args.docs if args.docs is not None else (DOCS if args.out == DEFAULT_OUT else "none")
+    docs = args.docs if args.docs is not None else "none"
     order = sorted(kept + ts, key=lambda t: STUDIES.index(t.study))
     path = report(order, {**kept_res, **by_name}, out, argv, args.quick, None if docs == "none" else Path(docs))
     failed = [r["trial"] for r in res if not r["ok"]]

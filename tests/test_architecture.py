@@ -152,3 +152,24 @@ def test_no_function_is_longer_than_60_lines_but_generated_source():
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 60
             and (name, node.name) not in generated]
     assert not long, long
+
+
+def test_the_manual_is_short_undated_and_its_module_docstrings_brief():
+    """docs/ reads in well under an hour (< 8,000 words), README under 15,360 bytes, no dates in the package,
+    docs or README, and module docstrings of at most 15 lines (the env pages, which document the spaces, may be
+    longer)."""
+    import re
+
+    root = PKG.parent
+    words = sum(len(p.read_text().split()) for p in (root / "docs").glob("*.md"))
+    assert words < 8000, f"docs/ has {words} words"
+    assert len((root / "README.md").read_bytes()) < 15360
+    date = re.compile(r"20[0-9]{2}-[0-9]{2}-[0-9]{2}")
+    dated = [str(p.relative_to(root)) for p in [*(root / "marl_viv").rglob("*.py"), *(root / "docs").glob("*.md"),
+                                                root / "README.md"] if date.search(p.read_text())]
+    assert not dated, dated
+    env_pages = {"marl_viv.envs.core", "marl_viv.envs.pettingzoo_env", "marl_viv.envs.gymnasium_env"}
+    long = [f"{name} ({doc.count(chr(10)) + 1} lines)" for name, path in modules().items()
+            if name not in env_pages and (doc := ast.get_docstring(ast.parse(path.read_text()), clean=False))
+            and doc.count("\n") + 1 > 15]
+    assert not long, long

@@ -112,11 +112,15 @@ def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     torch.set_num_threads(1)
     true = {**{k: getattr(PlantCfg(), k) for k in PARAMS}, "fn_up_hz": 1.40, "fn_down_hz": 1.27, "zeta_up": 0.0015,
             "zeta_down": 0.002, "motor_tau_s": 0.09, "magnus_k": 1.6}
-    res = fit(_synthetic(true, seed=5), seed=0)          # the fit simulates with its own seed: other noise
+    # a third of the CLI's default budget (120 x 32): enough from the closed-form centres, and CI time
+    res = fit(_synthetic(true, seed=5), generations=40, popsize=16, seed=0)   # its own seed: other noise
     rel = {k: res["values"][k] / true[k] - 1 for k in PARAMS if true[k]}
     assert abs(rel["fn_up_hz"]) < 0.03 and abs(rel["fn_down_hz"]) < 0.03, rel
     assert all(abs(rel[k]) < 0.25 for k in ("zeta_up", "zeta_down", "motor_tau_s")), rel
-    assert res["evaluations"] == 120 * 32 + 40 * 16 and set(res["determined"]) == set(PARAMS)
+    assert res["evaluations"] == 40 * 16 + 40 * 16 and set(res["determined"]) == set(PARAMS)
+    assert set(res["priors"]) == {"fn_up_hz", "fn_down_hz", "zeta_up", "zeta_down", "motor_tau_s",
+                                  "motor_max_rpm_up", "motor_max_rpm_down"}
+    assert res["sensor_noise_std"] == pytest.approx(PlantCfg().sensor_noise_std, rel=0.05)
     assert res["from_decay"] == ["fn_up_hz", "fn_down_hz", "zeta_up", "zeta_down"]    # the decay's own stage
     assert set(res["residuals"]) == {"all", "y_rms", "rpm_rms", "frequency", "decay", "step_y_mean", "step_rpm",
                                      "spin_y_mean"}
@@ -126,9 +130,10 @@ def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     assert abs(rel["fn_up_hz"]) < 0.005 and abs(rel["fn_down_hz"]) < 0.005, rel
     assert abs(rel["zeta_up"]) < 0.05 and abs(rel["zeta_down"]) < 0.05, rel
     assert res["residuals"]["all"] ** 2 == pytest.approx(res["loss"], rel=1e-6)    # the reported loss, recomputed
-    # what the probe does not determine keeps its nominal value in the plant file; the rest is the fit
-    assert res["kept_nominal"] == [k for k in PARAMS if res["determined"][k] is None]
-    assert all(res["values"][k] == (getattr(PlantCfg(), k) if k in res["kept_nominal"] else res["fitted"][k])
+    # what the probe does not determine keeps its search centre (closed-form or nominal); the rest is the fit
+    assert res["kept_nominal"] == [k for k in PARAMS if res["determined"][k] is None] == sorted(res["kept_why"],
+                                                                                                 key=PARAMS.index)
+    assert all(res["values"][k] == (res["centre"][k] if k in res["kept_nominal"] else res["fitted"][k])
                for k in PARAMS)
 
 
@@ -208,7 +213,7 @@ def test_the_verdict_names_a_bound_a_misfit_and_an_aborted_segment_and_train_ref
     """identify's verdict: good for a fit inside its ranges at a low loss; poor, with the reason, for a loss above
     GOOD_LOSS, a parameter at a bound of its range, an aborted segment. train --plant refuses a poor fit with the
     clear error and takes it with --accept-poor-fit."""
-    from marl_viv.identify import GOOD_LOSS, ProbeLog, verdict
+    from marl_viv.identify import GOOD_LOSS, RANGES, ProbeLog, verdict
     from marl_viv.train import parse
 
     base = PlantCfg()
@@ -220,11 +225,14 @@ def test_the_verdict_names_a_bound_a_misfit_and_an_aborted_segment_and_train_ref
     assert verdict(good, log, base) == {"verdict": "good fit", "reasons": [],
                                         "worst_statistics": [{"group": "uncontrolled", "rms_z": 0.9},
                                                              {"group": "step", "rms_z": 0.4}]}
-    bad = {**good, "loss": 10 * GOOD_LOSS, "fitted": {**fitted, "zeta_up": 2 * base.zeta_up}}
+    bad = {**good, "loss": 10 * GOOD_LOSS, "fitted": {**fitted, "zeta_up": RANGES["zeta_up"][1] * base.zeta_up}}
     got = verdict(bad, log, base)
     assert got["verdict"] == "poor fit" and len(got["reasons"]) == 2
     assert "does not reproduce uncontrolled (RMS z-score 0.9)" in got["reasons"][0]
-    assert got["reasons"][1].startswith("zeta_up = 0.002 at the high end of its search range")
+    assert got["reasons"][1].startswith("zeta_up = 0.005 at the high end of its search range")
+    # the ranges lie around the fit's search centre (its closed-form estimate): there the same value is inside
+    centred = verdict({**bad, "centre": {"zeta_up": 2 * base.zeta_up}}, log, base)
+    assert len(centred["reasons"]) == 1
     assert verdict(bad, log, base, held={"zeta_up"})["reasons"] == got["reasons"][:1]
     aborted = ProbeLog(log.actions, log.y, log.rpm, [{"kind": "sine", "aborts": [3]}], 0.1, None)
     assert verdict(good, aborted, base)["reasons"] == ["segments that aborted: sine 0"]
@@ -236,3 +244,77 @@ def test_the_verdict_names_a_bound_a_misfit_and_an_aborted_segment_and_train_ref
     assert "--accept-poor-fit" in res.stderr and "Traceback" not in res.stderr and not (tmp_path / "r").exists()
     args = parse(["--plant", str(plant_file), "--accept-poor-fit"])
     assert "plant.zeta_up=0.002" in args.overrides
+
+
+def _analytic_probe(fn=(1.42, 1.21), zeta=(0.004, 0.0012), tau=0.11, top=(450.0, 330.0), sigma=0.003, latency=0.015):
+    """A probe log written from closed forms with known answers: a still-water decay of two damped oscillators with
+    Gaussian sensor noise, first-order motor steps seen ``latency`` s early, and spins at full command."""
+    g = torch.Generator().manual_seed(3)
+    dt, segs, y, rpm = 0.1, [], [], []
+
+    def add(kind, n, motor=None, amp=0.0, yy=None, rr=None, **extra):
+        start = sum(len(a) for a in y)
+        y.append(torch.zeros(n, 2, dtype=torch.float64) if yy is None else yy)
+        rpm.append(torch.zeros(n, 2, dtype=torch.float64) if rr is None else rr)
+        segs.append({"kind": kind, "motor": motor, "amp": amp, "start": start, "stop": start + n, **extra})
+
+    for motor in (0, 1):
+        for amp in (0.5, 1.0):
+            t = torch.arange(1, 101, dtype=torch.float64) * dt - latency      # each sample 15 ms early
+            rr = torch.zeros(100, 2, dtype=torch.float64)
+            rr[:50, motor] = amp * top[motor] * (1 - torch.exp(-t[:50] / tau))
+            add("step", 100, motor, amp, rr=rr, delay_s=[latency] * 3)
+        for amp in (1.0, -1.0):
+            rr = torch.zeros(200, 2, dtype=torch.float64)
+            rr[:, motor] = amp * top[motor] * (1 - torch.exp(-torch.arange(1, 201, dtype=torch.float64) * dt / tau))
+            add("spin", 200, motor, amp, rr=rr)
+    t = torch.arange(600, dtype=torch.float64) * dt
+    dec = torch.stack([0.3 * torch.exp(-z * 2 * np.pi * f * t) * torch.cos(2 * np.pi * f * np.sqrt(1 - z * z) * t)
+                       for f, z in zip(fn, zeta)], 1)
+    add("decay", 600, yy=dec + sigma * torch.randn(600, 2, generator=g, dtype=torch.float64))
+    return ProbeLog(torch.zeros(len(torch.cat(y)), 2), torch.cat(y), torch.cat(rpm), segs, dt, None)
+
+
+def test_closed_form_priors_and_the_sensor_noise_recover_known_answers():
+    """#27: the search centres come from the data: f_n from the decay's zero crossings, zeta from its logarithmic
+    decrement, the motor lag from the steps' first-order rise (latency included), the top speeds from the spins,
+    and the sensor noise from the decay's residual; each against the closed form that wrote the log."""
+    from marl_viv.identify import noise_estimate, priors
+
+    log = _analytic_probe()
+    est = {k: v for k, (v, _) in priors(log).items()}
+    assert est["fn_up_hz"] == pytest.approx(1.42, rel=2e-4) and est["fn_down_hz"] == pytest.approx(1.21, rel=2e-4)
+    assert est["zeta_up"] == pytest.approx(0.004, rel=0.05) and est["zeta_down"] == pytest.approx(0.0012, rel=0.1)
+    assert est["motor_tau_s"] == pytest.approx(0.11, rel=0.01)
+    assert est["motor_max_rpm_up"] == pytest.approx(450, rel=0.01) and est["motor_max_rpm_down"] == pytest.approx(
+        330, rel=0.01)
+    assert noise_estimate(log, PlantCfg(sensor_quant=0.0)) == pytest.approx(0.003, rel=0.05)
+    # without the decay: no structural prior and no noise estimate (the centres stay nominal)
+    no_decay = ProbeLog(log.actions[:1200], log.y[:1200], log.rpm[:1200], log.segments[:-1], 0.1, None)
+    assert set(priors(no_decay)) == {"motor_tau_s", "motor_max_rpm_up", "motor_max_rpm_down"}
+    assert noise_estimate(no_decay, PlantCfg()) is None
+
+
+def test_a_parameter_the_data_determine_stays_determined_when_another_misfit_dominates_the_loss():
+    """#27: identifiability from the data's information (the loss's chi-square increase), not from whether a change
+    doubles a loss: a loss of 4e3 from a misfit elsewhere left every parameter 'not determined' by the doubling
+    test. Here one parameter is informative (motor_tau_s: a 5 % change raises the chi-square sum by 12.5, 2 %
+    by 2) and one is not (magnus_k: 40 % raises it by 0.2)."""
+    from marl_viv.identify import INFO_CHI2, determination
+
+    best = np.array([getattr(PlantCfg(), k) or 0.05 for k in PARAMS])
+    chi2 = np.array([{"motor_tau_s": 5000.0, "magnus_k": 1.0}.get(k, 0.0) for k in PARAMS])
+    n_stats = 100
+
+    class Quadratic:             # mean squared z-score: a misfit of 4e3 plus sum_i chi2_i log(v_i / best_i)^2 / F
+        log_scale = np.array([k != "motor_deadband" for k in PARAMS])
+        lo, hi, target = np.zeros(len(PARAMS)), np.ones(len(PARAMS)), torch.zeros(n_stats)
+
+        def losses(self, values):
+            x = np.log(np.maximum(values, 1e-12) / best)
+            return torch.tensor(4000.0 + (chi2 * x ** 2).sum(1) / n_stats)
+
+    assert INFO_CHI2 == 9.0
+    det = determination(Quadratic(), best)
+    assert det["motor_tau_s"] == 0.05
+    assert det["magnus_k"] is None and det["zeta_up"] is None

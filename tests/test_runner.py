@@ -61,7 +61,7 @@ stages:
 """
 
 
-def train_three(tmp_path: Path, algo: str) -> Path:
+def train_three(tmp_path: Path, algo: str, more: tuple[str, ...] = ()) -> Path:
     from marl_viv.train import main
 
     run = tmp_path / algo
@@ -72,7 +72,7 @@ def train_three(tmp_path: Path, algo: str) -> Path:
         return run
     extra = SMALL if algo != "sb3_ppo" else ["env.episode_steps=64", "train.batch_size=32"]
     code = main(["--config", "fully_actuated", "--algo", algo, "--seed", "7", "--run-dir", str(run), "--no-eval",
-                 "--quiet", BUDGET[algo], *extra])
+                 "--quiet", BUDGET[algo], *extra, *more])
     assert code == 0
     return run
 
@@ -89,6 +89,22 @@ def test_three_iterations_match_the_reference_within_float32_rounding(tmp_path, 
     differ = {k: (got[k]["sum"], ref[k]["sum"]) for k in ref
               if got[k]["sum"] != pytest.approx(ref[k]["sum"], rel=1e-5, abs=1e-5)}
     assert not differ, differ
+
+
+def _moved(got: dict, ref: dict) -> list[str]:
+    return [k for k in ref if got[k]["sum"] != pytest.approx(ref[k]["sum"], rel=1e-5, abs=1e-5)]
+
+
+def test_two_runs_in_one_process_are_bit_identical_and_a_one_percent_change_leaves_the_tolerance(tmp_path):
+    """Determinism holds bit for bit on one machine; the cross-CPU tolerance still sees a real change: the
+    learning rate 1 % higher moves every parameter tensor's sum out of it."""
+    ref = json.loads(REF.read_text())["ppo"]
+    a = parameters(train_three(tmp_path / "a", "ppo"), "ppo")
+    b = parameters(train_three(tmp_path / "b", "ppo"), "ppo")
+    assert {k: v["sha256"] for k, v in a.items()} == {k: v["sha256"] for k, v in b.items()}
+    assert not _moved(a, ref)
+    c = parameters(train_three(tmp_path / "c", "ppo", ("train.learning_rate=0.00101",)), "ppo")
+    assert len(_moved(c, ref)) == len(ref), sorted(set(ref) - set(_moved(c, ref)))
 
 
 def record() -> None:

@@ -1,20 +1,16 @@
 """Temporally correlated exploration for rsl-rl PPO: a Gaussian policy whose rollout noise is an AR(1) process.
 
 The policy is the usual diagonal Gaussian ``a = mu(o) + sigma * e``; only the way rollouts draw ``e`` changes.
-White noise (rsl-rl's own) draws ``e_t ~ N(0, 1)`` independently every 0.1 s step, so a slow actuation (the
-underactuated laws are 0.3-0.7 Hz, 14-33 control steps a period) is hardly ever tried: of white noise's variance
-only ~6 % falls in 0.3-0.6 Hz. Here each env and action keeps a unit-variance AR(1) (discrete Ornstein-Uhlenbeck)
-state::
+White noise puts only ~6 % of its variance in 0.3-0.6 Hz, where the underactuated laws live. Here each env and
+action keeps a unit-variance AR(1) (discrete Ornstein-Uhlenbeck) state::
 
     e_t = rho * e_{t-1} + sqrt(1 - rho^2) * w_t,   w_t ~ N(0, 1),   rho = exp(-dt / tau)
 
-with ``tau = train.noise_tau_s`` seconds. Each step's marginal is still N(0, 1), so the action's log-probability
-under the policy, which PPO's ratio uses, is exactly rsl-rl's Gaussian one (the same approach as coloured-noise
-exploration, Eberhard et al., ICLR 2023; gSDE, Raffin et al., CoRL 2021, correlates noise through the state
-instead). ``tau = 0`` is white noise.
+with ``tau = train.noise_tau_s``. Each step's marginal is still N(0, 1), so PPO's likelihood ratio is rsl-rl's
+Gaussian one (as in coloured-noise exploration, Eberhard et al., ICLR 2023). ``tau = 0`` is white noise.
 
 Written here because rsl-rl's distributions draw independent samples and neither rsl-rl nor the ``colorednoise``
-package keeps a per-env streaming state that survives checkpoints (colorednoise makes whole sequences at once).
+package keeps a per-env streaming state that survives checkpoints.
 """
 
 from __future__ import annotations

@@ -1,22 +1,14 @@
 """The surrogate's equations of motion, as pure batched tensor functions (docs/model.md).
 
 plant/simd.py mirrors these equations line for line in C++ (the default CPU path) and tests/test_plant_simd.py
-compares the two step by step: an edit here needs the same edit there.
+compares the two step by step: an edit here needs the same edit there. Everything is a function of packed tensors,
+so one control step (20 Strang-split RK4 substeps) compiles into a few fused kernels (ahead of time, plant.aot):
 
-Everything here is a function of packed tensors so that one control step (20 Strang-split RK4 substeps) compiles
-into a few fused kernels (ahead of time, see plant.aot):
-
-- state ``x``: Shape (15, num_envs). Rows, in this order (spec)::
-
-      0 y_u   1 dy_u   2 q_u   3 dq_u   4 y_d   5 dy_d   6 q_d   7 dq_d      [D, D/s, -, 1/s]
-      8 Om_u  9 Om_d   10 at_u 11 at_d  12 z    13 E     14 m_w              [rad/s, -, D, -, D]
-
-  (``at`` is the lagged circulation spin ratio alpha-tilde.) Variable-major rows keep each quantity contiguous,
-  which is what the vectorised kernels want; the plant exposes ``(num_envs, 15)`` views.
-- delayed upstream rows ``d``: Shape (5, num_envs): q_u, y_u, at_u, c_u, sigma_u at t - tau (the delay line).
-- commands ``cmd``: Shape (2, num_envs): target motor speeds a_i Omega_max,i [rad/s], held over the step (ZOH).
-- parameters ``p``: Shape (NUM_PARAMS, num_envs): rows named in :data:`PARAM_ROWS` (physical constants of
-  PlantCfg plus derived per-env quantities, see :func:`derive`).
+- state ``x``: Shape (15, num_envs), rows y_u, dy_u, q_u, dq_u, y_d, dy_d, q_d, dq_d, Om_u, Om_d, at_u, at_d, z,
+  E, m_w (``at``: the lagged circulation spin ratio); the plant exposes ``(num_envs, 15)`` views;
+- delayed upstream rows ``d``: Shape (5, num_envs): q_u, y_u, at_u, c_u, sigma_u at t - tau (the delay line);
+- commands ``cmd``: Shape (2, num_envs): target motor speeds a_i Omega_max,i [rad/s], held over the step;
+- parameters ``p``: Shape (NUM_PARAMS, num_envs), rows named in :data:`PARAM_ROWS` (see :func:`derive`).
 """
 
 from __future__ import annotations

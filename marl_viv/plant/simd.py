@@ -1,19 +1,15 @@
 """The control step as one hand-written AVX-512 kernel: the plant's fast path on CPUs that have AVX-512 (float32).
 
 Why by hand: inductor's fused graph of dynamics.substeps_chunk keeps its intermediates in memory between its loops
-and computes the shedding term |a|^p as exp(p log|a|). This kernel processes 16 envs per vector with the 15 state
-rows, the RK4 stages and the parameters in registers over all substeps, reads the delayed rows straight from the
-ring buffer and writes the new ones back, and uses two squares for |a|^4 in the lanes whose shedding exponent is 4
-(the spec's value; other lanes keep pow). Its speed against the compiled graphs: docs/performance.md
-(``python -m marl_viv.bench plant``).
+and computes |a|^p as exp(p log|a|). This kernel keeps 16 envs per vector, the state, RK4 stages and parameters in
+registers over all substeps, reads and writes the ring buffer in place, and uses two squares for |a|^4 where p = 4.
+Speed: ``python -m marl_viv.bench plant`` (docs/model.md, Speed).
 
-The equations are those of :mod:`marl_viv.plant.dynamics` (Strang-split RK4, spec), line for line; the
-tests compare the two. One call advances one control step: ``step(x, buf, head, k, cmd, p, substeps, dt)``
-returns the new state (15, N) and writes rows head+1..head+substeps (mod K) of ``buf`` (5, K, N) in place.
-Each block of 16 envs reads all its delayed rows before it writes any, so a short ring buffer is safe.
-
-The extension is built once per machine with torch.utils.cpp_extension (gcc, ~30 s) into the package cache
-(plant.aot.cache_dir), keyed by a hash of this source and torch's version.
+The equations are those of :mod:`marl_viv.plant.dynamics`, line for line; the tests compare the two. One call
+advances one control step: ``step(x, buf, head, k, cmd, p, substeps, dt)`` returns the new state (15, N) and writes
+rows head+1..head+substeps (mod K) of ``buf`` (5, K, N) in place; each block of 16 envs reads all its delayed rows
+before it writes any, so a short ring buffer is safe. Built once per machine with torch.utils.cpp_extension into
+the package cache (plant.aot.cache_dir), keyed by a hash of this source and torch's version.
 """
 
 from __future__ import annotations

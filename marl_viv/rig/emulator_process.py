@@ -1,34 +1,33 @@
 """The device emulator: the firmware rules (marl_viv.rig.firmware) around the surrogate plant, on a pseudo-terminal,
 in real time (time-scalable), with seeded fault injection in both directions (docs/rig.md).
 
-It is a separate process that owns the master side of ``os.openpty()`` and exposes the slave under a stable symlink
-(like /dev/serial/by-id), so the host opens it with the real ``serial.Serial`` and a replug swaps the pty under the
-same name. It outlives host processes, as the rig does, so crash-resume is tested end to end.
-
-Run::
+A separate process owns the master side of ``os.openpty()`` and exposes the slave under a stable symlink (like
+/dev/serial/by-id), so the host opens it with the real ``serial.Serial`` and a replug swaps the pty under the same
+name; it outlives host processes, as a rig does. The sensor tick is 200 Hz of physical time (one 5 ms plant
+substep, then the firmware's watchdog and limits; a TLM every 200/tlm_hz ticks); physical time is ``time_scale``
+x the monotonic clock, and a late loop catches up tick by tick, so the dynamics stay deterministic.
 
     python -m marl_viv.rig.emulator_process --spec SPEC.json     # SPEC: {"link": PATH, "plant": {...}, "rig": {...}}
 
-Clocks: the sensor tick is 200 Hz of physical time; each tick advances the plant one 5 ms substep with the PWM the
-firmware drives, then runs the firmware's watchdog and limits; every 200/tlm_hz ticks a TLM goes out. Physical time
-is ``time_scale`` x the monotonic clock; a late loop catches up tick by tick, so the dynamics stay deterministic.
-
-Control (one JSON object per line on stdin; replies and events as JSON lines on stdout)::
-
-    {"op": "stats"}                                    counters
-    {"op": "link_drop", "down_s": 1.0}                 close the pty, replug a new one under the link after down_s
-    {"op": "reboot"}                                   new boot_id, seq from 1, BOOT state, outputs 0
-    {"op": "stall", "s": 0.3}                          stop reading and writing for s (physical) seconds
-    {"op": "garbage", "n": 40}                         a garbage burst now (zeros included)
-    {"op": "sensor", "cyl": 0, "kind": "dropout"|"spike"|"stuck"|"invalid", "ticks": 20, "magnitude": 5.0}
-    {"op": "force_y", "cyl": 0, "y_over_d": 1.4, "s": 1.0}   add a displacement offset (past a limit)
-    {"op": "encoder_stall", "cyl": 0, "s": 1.0}        the encoder reads 0 rpm
-    {"op": "estop", "on": true}                        the hardware e-stop input
-    {"op": "flow", "on": false}                        stop (or restart) the channel's flow: still water
-    {"op": "faults", "flip_per_byte": 1e-3, ...}        change the fault rates (keys of FaultCfg)
-    {"op": "device_id", "value": 123} / {"op": "proto_major", "value": 2}   identity faults (from the next boot)
-    {"op": "quit"}
+Control: one JSON object per line on stdin (the comment below gives each op with its fields: stats, link_drop,
+reboot, stall, garbage, sensor, force_y, encoder_stall, estop, flow, faults, device_id, proto_major, quit);
+replies and events come back as JSON lines on stdout.
 """
+
+# Control ops (one JSON object per line on stdin):
+#   {"op": "stats"}                                    counters
+#   {"op": "link_drop", "down_s": 1.0}                 close the pty, replug a new one under the link after down_s
+#   {"op": "reboot"}                                   new boot_id, seq from 1, BOOT state, outputs 0
+#   {"op": "stall", "s": 0.3}                          stop reading and writing for s (physical) seconds
+#   {"op": "garbage", "n": 40}                         a garbage burst now (zeros included)
+#   {"op": "sensor", "cyl": 0, "kind": "dropout"|"spike"|"stuck"|"invalid", "ticks": 20, "magnitude": 5.0}
+#   {"op": "force_y", "cyl": 0, "y_over_d": 1.4, "s": 1.0}   add a displacement offset (past a limit)
+#   {"op": "encoder_stall", "cyl": 0, "s": 1.0}        the encoder reads 0 rpm
+#   {"op": "estop", "on": true}                        the hardware e-stop input
+#   {"op": "flow", "on": false}                        stop (or restart) the channel's flow: still water
+#   {"op": "faults", "flip_per_byte": 1e-3, ...}        change the fault rates (keys of FaultCfg)
+#   {"op": "device_id", "value": 123} / {"op": "proto_major", "value": 2}   identity faults (from the next boot)
+#   {"op": "quit"}
 
 from __future__ import annotations
 

@@ -1,20 +1,11 @@
 """The rig plant: the surrogate's API (``num_envs = 1``) over the physical channel, on a safe, timed, logged 10 Hz loop.
 
-``step(action)`` sends the command for the current tick, sleeps to the next absolute deadline (skip-forward on
-overrun), takes the newest telemetry, checks it (obs age, link, device state, sensor validity and spikes, soft
-limits, overruns) and returns Y/D and rpm like :class:`marl_viv.plant.SurrogatePlant`, plus ``abort`` when the
-episode must end (the device is then DISARMed; the next step recovers: reconnect with backoff, handshake, the
-allowed CLEAR_FAULT, the soft-limit settling wait, ARM). A supervisor thread DISARMs a step whose compute runs past
-``host_wdt_ms`` after its wake-up. :meth:`hold` runs the same loop with the safe action (motors off, still ARMED,
-every tick logged as ``hold``) on its own thread while the learner updates, so the rig is never uncontrolled and
-those steps never enter a training batch; :meth:`idle` starts such a hold that lasts until :meth:`resume` (a trainer
-holds from the end of one rollout to the start of the next), and :attr:`recent` keeps the last ticks, held ones
-included, so the first action after a hold is computed on the newest measurements.
-
-Each tick becomes one line of ``RUN/episodes/NNNNN.jsonl`` (timestamps of docs/rig.md, obs, action,
-reward, flags, TLM seq and device time); ``run_summary.json`` holds the counters of
-
-Example::
+``step(action)`` sends the tick's command, sleeps to the next absolute deadline (skip-forward on overrun), takes
+the newest telemetry, checks it and returns Y/D and rpm like :class:`marl_viv.plant.SurrogatePlant`, plus ``abort``
+when the episode must end (the device is DISARMed; the next step recovers). :meth:`hold` runs the same loop with
+the motors off on its own thread while the learner updates; :meth:`idle` holds until :meth:`resume`;
+:attr:`recent` keeps the last ticks, held ones included. Each tick is one line of ``RUN/episodes/NNNNN.jsonl``;
+``run_summary.json`` holds the counters (docs/rig.md).
 
     rig = RigPlant(load_rig_config("emulator"), run=Path("runs/dry"), plant_cfg=PlantCfg())
     out = rig.reset()                       # the current measurement (a rig cannot be reset)

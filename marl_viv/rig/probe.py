@@ -1,30 +1,15 @@
 """``python -m marl_viv.rig probe``: a short identification protocol on a rig, inside every safety rule of the loop.
 
-The protocol, in physical time with the defaults ``--segment-s 10 --decay-s 60`` (about 5.8 minutes of channel
-time, plus any recovery after an abort and the pump's stop):
+With the defaults (``--segment-s 10 --decay-s 60``, about 350 s of channel time): 30 s uncontrolled; for each
+motor, steps to 0.5 and 1.0 (held half a segment), sines of 0.5, 1.35 and 2.3 Hz at amplitudes 0.25 and 0.5, a
+small sine (0.1 at 0.5 Hz, which a deadband zeroes) and constant full rotation each way for two segments
+(``spin``: the Magnus offset); then a still-water free decay (``--decay-s``; 0 leaves it out), which determines
+the structural damping and natural frequencies. The emulator stops its own flow; on a physical rig the probe
+holds the loop with the motors off and asks the operator at the terminal to stop and restart the pump.
 
-1. an uncontrolled segment, motors off, 3 segments long (30 s): the free VIV of both cylinders;
-2. for each motor (upstream, then downstream):
-   - steps to 0.5 and 1.0: the command held for half a segment, then 0 for the other half;
-   - sines of 0.5, 1.35 and 2.3 Hz (below, near and above the natural frequency) at amplitudes 0.25 and 0.5, one
-     segment each. A full-command sine at 1.35 Hz drove the emulator's upstream cylinder past the soft limit;
-   - a small sine, 0.1 at 0.5 Hz, one segment: a deadband of 0.05 zeroes a third of it, one of 0.1 all of it. The
-     larger commands hardly tell a deadband of 0.1 from none (the loss was flat from 0 to 0.12);
-   - constant full-command rotation one way, then the other, two segments each (``spin``): the mean offset of each
-     cylinder measures the Magnus lift. The steps' half-segment offsets are too short for it: the VIV beats move a
-     4 s mean by about as much as a 20 % weaker Magnus slope does, and a 20 s mean by a fifth of that;
-3. a still-water free decay (``--decay-s``, default 60 s; 0 leaves it out): the pump stopped, motors off, the
-   vibration of both cylinders dies away at their structural damping. With the flow on, the structural damping is
-   a few per cent of the cylinders' total damping and the damping ratios are hardly determined; this segment
-   determines them and the natural frequencies in water, as a free-decay test does. The emulator stops its flow
-   itself (control op ``flow``); on a physical rig the probe holds the loop with the motors off and asks the
-   operator to stop the pump, then to restart it after the segment, so it needs an interactive terminal.
-
-Every tick goes through :class:`marl_viv.rig.plant.RigPlant`: the same deadlines, checks, aborts and recoveries as
-a training run, and one step-log file per segment (``RUN/episodes/NNNNN.jsonl``). An abort ends nothing but the tick:
-the next tick recovers (reconnect, settle, ARM) and the segment goes on, with the abort recorded.
-``RUN/probe.json`` lists the segments (kind, motor, amplitude, frequency, step-log episode, first step, steps,
-aborts) and the rig's plant parameters where the rig is the emulator, for ``python -m marl_viv.identify``.
+Every tick goes through :class:`marl_viv.rig.plant.RigPlant`, one step-log file per segment; an abort recovers and
+the segment goes on. ``RUN/probe.json`` lists the segments (kind, motor, amplitude, frequency, episode, first
+step, steps, aborts) and, on the emulator, the plant's parameters, for ``python -m marl_viv.identify``.
 """
 
 from __future__ import annotations
