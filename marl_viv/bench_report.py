@@ -45,6 +45,8 @@ COLUMNS = {
         ("zero-shot Δ_u / Δ_d %", lambda r: _pair(r, "zero_shot_delta_u", "zero_shot_delta_d")),
         ("rig episodes", lambda r: str(r["rig_episodes"])), ("reached", lambda r: _num(r.get("reached"))),
         ("deployed after Δ_u / Δ_d %", lambda r: _pair(r, "deployed_delta_u", "deployed_delta_d")),
+        ("kept (start / fine-tuned score)", lambda r: "" if "kept" not in r else
+         f"{r['kept']} ({r['judged_start_score']:.1f} / {r['judged_fine_tuned_score']:.1f})"),
         ("aborts", lambda r: _num(r.get("aborts")))],
     "identify": [
         ("twin", lambda r: f"random:{r['twin']}"), ("verdict", lambda r: r["verdict"]),

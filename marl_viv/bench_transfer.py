@@ -9,9 +9,9 @@ Minari dataset of the nominal policy's zero-shot rig deployment). ``--task under
 pre-trained by ``--curriculum staggered_2stage`` with its last stage as ``--population`` candidates.
 
 A warm-started rig stage caps its exploration at std 0.1 (the underactuated one also fine-tunes at learning rate
-3e-4). Each pre-trained policy is deployed on the rig as it is (zero-shot) and again after its rig stage. An
-identified or tuned variant refuses a fit marked poor unless ``--accept-poor-fit``. A finished run in ``--out`` is
-reused, so an interrupted bench goes on where it stopped.
+3e-4) and ends with the better of its start and its fine-tuned policy (the no-harm rule, ``kept``). Each pre-trained
+policy is deployed on the rig as it is (zero-shot) and again after its rig stage. An identified or tuned variant
+refuses a fit marked poor unless ``--accept-poor-fit``. A finished run in ``--out`` is reused.
 """
 
 from __future__ import annotations
@@ -212,7 +212,10 @@ def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale
     end = s["stage_ends"][-1]
     rig_sum = json.loads((run / "run_summary.json").read_text())
     reached = end["reason"].startswith(TASKS[task]["metric"])
-    return {"rig_episodes": int(end["episodes_per_env"]), "reached": reached,
+    judged = end.get("keep_better")          # the no-harm rule's two rig deployments (a warm-started stage)
+    kept = {} if judged is None else {"kept": judged["kept"], "judged_start_score": judged["start"]["score"],
+                                      "judged_fine_tuned_score": judged["fine_tuned"]["score"]}
+    return {"rig_episodes": int(end["episodes_per_env"]), "reached": reached, **kept,
             "train_score": s["last_log"].get("VIV/score"),
             "train_delta_u": s["last_log"].get("VIV/delta_upstream"),
             "train_delta_d": s["last_log"].get("VIV/delta_downstream"),

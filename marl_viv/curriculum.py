@@ -5,11 +5,12 @@ for every stage, and ``stages``, each with ``name``, ``overrides``, ``advance`` 
 ``{metric, threshold, patience, max_episodes}``) and ``carry`` (any of ``actor``, ``critic``, ``optimizer``). A
 stage may also have ``population: K`` with ``select: nominal | robust`` (K candidates from the same warm start, the
 best by a validation deployment goes on) or ``rig: NAME`` (the stage trains on that rig, one env that is never
-reset, ``RIG_STAGE_DEFAULTS``). Each stage builds its environment afresh from its own config; a stage that would
-change the observation or action spaces (``SPACE_KEYS``) is refused before training starts.
+reset, ``RIG_STAGE_DEFAULTS``; warm-started, it ends with the better policy, ``keep_better``). Each stage builds
+its environment afresh from its own config; a stage that would change the observation or action spaces
+(``SPACE_KEYS``) is refused before training starts.
 
-    cur = load_curriculum("staggered_2stage")       # validated: unknown keys, metrics, carry parts refused
-    cfgs = [stage_config(cur, i) for i in range(len(cur.stages))]
+    cur = load("staggered_2stage")                  # validated: unknown keys, metrics, carry parts refused
+    cfgs = stage_configs(cur, cur.algo)             # one typed config per stage
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ class Stage:
     population: int = 1       # candidates trained from the same start with different seeds; the best one goes on
     rig: str | None = None    # a rig (rigs/NAME.yaml or a path) to train this stage on instead of the surrogate
     select: str = "nominal"   # how a population is judged: nominal (the task's plant) or robust (mean over R)
+    keep_better: bool = True  # a warm-started rig stage ends with the better of its start and its fine-tuned policy
 
 
 @dataclass
@@ -91,7 +93,12 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
         close = difflib.get_close_matches(str(name), available(), n=1)
         raise ConfigError(f"Unknown curriculum {str(name)!r}. Available: {', '.join(available())}."
                           f"{f' Did you mean {close[0]!r}?' if close else ''}")
-    raw = OmegaConf.to_container(OmegaConf.load(path))
+    try:
+        raw = OmegaConf.to_container(OmegaConf.load(path))
+    except Exception as err:          # yaml's scanner and parser errors, omegaconf's own: a malformed file
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ConfigError(f"curriculum {str(path)!r} is not readable YAML ({first}; {type(err).__name__}). Fix the "
+                          f"file (indentation, a missing colon or bracket), or start from one of curricula/.") from None
     where = f"curriculum {path.name}"
     allowed = {"description", "base", "algo", "overrides", "stages"}
     _no_unknown(raw, allowed, where)
@@ -100,7 +107,8 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
     stages = []
     for i, st in enumerate(raw["stages"]):
         swhere = f"{where}, stage {i + 1}"
-        _no_unknown(st, {"name", "overrides", "advance", "carry", "population", "rig", "select"}, swhere)
+        _no_unknown(st, {"name", "overrides", "advance", "carry", "population", "rig", "select", "keep_better"},
+                    swhere)
         population = st.get("population", 1)
         if not isinstance(population, int) or isinstance(population, bool) or not 1 <= population <= 16:
             raise ConfigError(f"{swhere}: population = {population!r}; give the number of candidates to train and "
@@ -114,6 +122,11 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
             raise ConfigError(f"{swhere}: select = {select!r} judges the candidates of a population, but the stage "
                               f"has population 1. Give population: 2 or more, or drop select.")
         rig = _stage_rig(st, population, swhere)
+        keep = st.get("keep_better", True)
+        if not isinstance(keep, bool) or ("keep_better" in st and rig is None):
+            raise ConfigError(f"{swhere}: keep_better = {keep!r}; it is true or false, and only for a stage with "
+                              f"rig: (whether the stage ends with the better of its starting and its fine-tuned "
+                              f"policy, each deployed on the rig). Drop it, or give the stage a rig.")
         adv = st.get("advance") or {}
         _no_unknown(adv, {"episodes", "metric", "threshold", "patience", "max_episodes"}, swhere + " advance")
         rule = AdvanceRule(**adv)
@@ -127,7 +140,7 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
         if bad:
             raise ConfigError(f"{swhere}: carry {bad} is not allowed; choose from {', '.join(CARRY_PARTS)}.")
         stages.append(Stage(st.get("name") or f"stage{i + 1}", dict(st.get("overrides") or {}), rule, carry,
-                            population, rig, select))
+                            population, rig, select, keep))
     names = [s.name for s in stages]
     if len(set(names)) != len(names):
         raise ConfigError(f"{where}: stage names must be unique, got {names}.")

@@ -210,7 +210,7 @@ def _population_stage(cur, si, cfg, run, prev, ckpt, stop, stage_ends):
     return tr, unselected
 
 
-def _rig_stage(cur, si, cfg, run, start, stop, stage_ends, rule, rig, resumed: bool) -> tuple:
+def _rig_stage(cur, si, cfg, run, start, stop, stage_ends, rule, rig, resumed: bool, judge: bool = False) -> tuple:
     """Stage ``si`` on its rig (``rig``: (RigCfg, the PlantCfg its emulator runs)); ``start(trainer)`` warm-starts.
 
     Returns:
@@ -221,7 +221,7 @@ def _rig_stage(cur, si, cfg, run, start, stop, stage_ends, rule, rig, resumed: b
     plan = StagePlan(cur, si, rule, cfg.env.num_envs, stage_ends)
     print(f"stage {si + 1}/{len(cur.stages)} {cur.stages[si].name}: on the rig {cur.stages[si].rig} "
           f"({rig[0].port})", flush=True)
-    tr, summary, _ = train_rig_stage(cfg, rig[0], run, stop, plan, start, rig[1], resumed=resumed)
+    tr, summary, _ = train_rig_stage(cfg, rig[0], run, stop, plan, start, rig[1], resumed=resumed, judge=judge)
     return tr, summary
 
 
@@ -252,7 +252,7 @@ def run_curriculum(cur: Curriculum, cfgs, run: Path, resume: bool, stop=None, in
             warm = functools.partial(_start, cur=cur, si=si, prev=prev, ckpt=start, same_stage=rule_state is not None)
             tr, rig_out = _rig_stage(cur, si, cfg, run, warm, stop, stage_ends,
                                      RuleState(stage.advance, cfg.env.num_envs, rule_state), rigs[si],
-                                     resume and si == si0)
+                                     resume and si == si0, judge=stage.keep_better and (prev or start) is not None)
             out.update({k: rig_out[k] for k in ("exit_code", "error") if k in rig_out})
         else:
             tr = _surrogate_stage(cur, si, cfg, run, prev, start, rule_state, stop, stage_ends, on_stage_start,

@@ -36,6 +36,7 @@ stages:
     advance: {{episodes: 2}}
   - name: on_rig
     rig: {rig}
+    keep_better: false
     overrides: {{train.learning_rate: 0.0003{extra}}}
     advance: {{episodes: 3}}
 {more}"""
@@ -170,3 +171,68 @@ def test_a_rig_checkpoint_keeps_the_sidecar_of_an_sb3_model(tmp_path):
     kept = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
     assert kept == ["ckpt-3.json", "ckpt-3.zip", "ckpt-4.json", "ckpt-4.zip", "ckpt-5.json", "ckpt-5.zip",
                     "manifest.json"]                      # the pruned ones go with their sidecars, no temporaries
+
+
+def test_the_no_harm_rule_keeps_the_starting_policy_when_the_fine_tuned_one_deploys_worse(tmp_path, monkeypatch):
+    """#27: a warm-started rig stage ends with the better of its start and its fine-tuned policy, each deployed on
+    the rig from the developed flow. The rule alone, with the two deployments' scores given: the start wins and is
+    loaded back; then the fine-tuned one wins and stays."""
+    from marl_viv.rig import train_rig
+
+    loaded = []
+
+    class Trainer:
+        def core_policy(self):
+            return "fine-tuned"
+
+        def load(self, path):
+            loaded.append(path)
+
+    class First:
+        def load(self, path):
+            self.path = path
+
+        def core_policy(self):
+            return "start"
+
+    scores = {}
+    monkeypatch.setattr(train_rig, "make_trainer", lambda cfg: First())
+    monkeypatch.setattr(train_rig, "rig_score", lambda cfg, act, plant, steps: {"score": scores[act]})
+    cfg = curriculum.stage_configs(curriculum.load("sim_to_real"), "ppo")[1]
+    scores.update({"start": 90.0, "fine-tuned": 80.0})
+    got = train_rig.keep_better(Trainer(), cfg, tmp_path, None, tmp_path / "snap.pt")
+    assert got["kept"] == "start" and loaded == [tmp_path / "snap.pt"]
+    scores.update({"start": 70.0, "fine-tuned": 80.0})
+    assert train_rig.keep_better(Trainer(), cfg, tmp_path, None, tmp_path / "snap.pt")["kept"] == "fine-tuned"
+    assert len(loaded) == 1
+    with pytest.raises(ConfigError, match="keep_better = 'yes'"):
+        p = tmp_path / "bad.yaml"
+        p.write_text(SMALL.format(rig="emulator", extra="", more="").replace("keep_better: false",
+                                                                            "keep_better: 'yes'"))
+        curriculum.load(str(p))
+    p.write_text("stages:\n  - name: a\n    overrides: {x: 1\n    advance: b: c\n")   # malformed YAML: no traceback
+    with pytest.raises(ConfigError, match="is not readable YAML"):
+        curriculum.load(str(p))
+
+
+@pytest.mark.pty
+@pytest.mark.timeout(400)
+def test_a_warm_started_rig_stage_judges_both_policies_on_the_rig(tmp_path):
+    """End to end on the emulator: the stage's start is kept on disk, both policies are deployed on the rig after
+    the stage, the verdict is in the summary's stage end and the last checkpoint, and it names the higher score."""
+    run = tmp_path / "run"
+    cur = small(tmp_path).read_text().replace("    keep_better: false\n", "").replace(
+        "advance: {episodes: 3}", "advance: {episodes: 1}").replace(
+        "train.learning_rate: 0.0003", "train.learning_rate: 0.0003, train.eval_steps: 200")
+    (tmp_path / "judged.yaml").write_text(cur)
+    res = train("--curriculum", str(tmp_path / "judged.yaml"), "--run-dir", str(run), "--seed", "3",
+                "rig.time_scale=10")
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert (run / "checkpoints" / "rig-stage-1-start.pt").exists()
+    summary = json.loads((run / "summary.json").read_text())
+    verdict = summary["stage_ends"][-1]["keep_better"]
+    better = "start" if verdict["start"]["score"] > verdict["fine_tuned"]["score"] else "fine-tuned"
+    assert verdict["kept"] == better and "no-harm rule" in res.stdout
+    man = read_manifest(run)
+    infos = torch.load(run / "checkpoints" / man[-1]["file"], weights_only=False)["infos"]
+    assert infos["keep_better"] == verdict and infos["curriculum"]["stage_name"] == "on_rig"

@@ -31,7 +31,8 @@ def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
     return summary, code
 
 
-def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: PlantCfg, resumed: bool) -> tuple:
+def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: PlantCfg, resumed: bool,
+                    judge: bool = False) -> tuple:
     """One curriculum stage on a rig: the same session as :func:`train_rig`, with the stage's plan.
 
     Args:
@@ -43,6 +44,9 @@ def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: Plant
         plant_cfg: the plant the emulator runs (the base config's plant with the twin's ``plant:`` section; the
             surrogate stages' plant keys are the model, not the rig).
         resumed: the curriculum was resumed into this stage: repair the step logs and mark the orphans first.
+        judge: the no-harm rule (a warm-started stage with ``keep_better``): the stage's starting policy is kept
+            (``RUN/checkpoints/rig-stage-<i>-start``), and at the stage's end it and the fine-tuned policy are each
+            deployed on the rig (:func:`keep_better`); the better one is the stage's last checkpoint.
 
     Returns:
         (the trainer, or None if the rig never came up; the session summary; the exit code, as train_rig's).
@@ -50,13 +54,70 @@ def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: Plant
     def body(tr, plant, ck):
         start(tr)
         mark = [tr.episodes]
+        snap = run / "checkpoints" / f"rig-stage-{plan.si}-start{tr.suffix}"
+        if judge and not snap.exists():       # before the first rig update (a resume inside the stage has it)
+            snap.parent.mkdir(parents=True, exist_ok=True)
+            tr.save(snap)
 
         def after_update(t):
             new, mark[0] = t.episodes - mark[0], t.episodes
             _checkpoint(t, run, plant, t.suffix, extra=plan.info_after(t, new))
         tr.after_update = after_update
         Runner(tr, run, stop, save_interval=None, progress="echo").train(plan)
+        if judge and stop.signum is None and plan.finished(tr):
+            verdict = keep_better(tr, cfg, run, plant, snap)
+            _checkpoint(tr, run, plant, tr.suffix, extra={**plan.info_after(tr, 0), "keep_better": verdict})
+            if plan.stage_ends and plan.stage_ends[-1].get("index") == plan.si:
+                plan.stage_ends[-1]["keep_better"] = verdict
     return _session(cfg, rig_cfg, run, resumed, stop, plant_cfg, body)
+
+
+KEEP_BETTER_SETTLE_S = 60.0      # physical seconds with the motors off before each judging deployment
+
+
+def rig_score(cfg, act, plant, steps: int) -> dict:
+    """Deploy ``act`` on the rig as a deployment does, from the developed uncontrolled flow: the motors off for
+    KEEP_BETTER_SETTLE_S (a hold, logged as such), then ``steps`` deterministic steps, scored 100 (w_u Delta_u +
+    w_d Delta_d) with the config's weights against the rig's own uncontrolled RMS."""
+    from marl_viv.evaluate import deploy
+
+    plant.idle()
+    time.sleep(KEEP_BETTER_SETTLE_S / plant.cfg.time_scale)
+    plant.resume()
+    budget, plant.episode_steps = plant.episode_steps, steps + 1     # the overrun budget of one deployment
+    try:
+        res = deploy(cfg, act, steps, plant=plant)
+    finally:
+        plant.episode_steps = budget
+    w = cfg.reward
+    return {"score": round(100 * (w.w_u * res["delta_u"] + w.w_d * res["delta_d"]), 2),
+            "delta_u": round(res["delta_u"], 4), "delta_d": round(res["delta_d"], 4)}
+
+
+def keep_better(tr, cfg, run, plant, snap: Path) -> dict:
+    """The no-harm rule of a warm-started rig stage: deploy the fine-tuned policy and the policy the stage started
+    from (``snap``) on the rig, each from the developed flow (:func:`rig_score`); when the start scores higher, load
+    it back into ``tr`` (actor, critic, optimizer; the counters stay). Returns both scores and ``kept``
+    ("fine-tuned" or "start")."""
+    import copy
+
+    steps = cfg.train.eval_steps
+    final = rig_score(cfg, tr.core_policy(), plant, steps)
+    surrogate = copy.deepcopy(cfg)                 # the starting policy, in a trainer of its own on the surrogate
+    surrogate.env.device = "cpu"
+    first = make_trainer(surrogate)
+    try:
+        first.load(snap)
+        begin = rig_score(cfg, first.core_policy(), plant, steps)
+    finally:
+        if hasattr(first, "close"):
+            first.close()
+    kept = "start" if begin["score"] > final["score"] else "fine-tuned"
+    if kept == "start":
+        tr.load(snap)
+    print(f"no-harm rule: the stage's start deployed {begin['score']:.1f}, the fine-tuned policy {final['score']:.1f} "
+          f"on the rig: kept the {kept} policy", flush=True)
+    return {"start": begin, "fine_tuned": final, "kept": kept}
 
 
 def _session(cfg, rig_cfg, run: Path, resume: bool, stop, plant_cfg: PlantCfg, body) -> tuple:
