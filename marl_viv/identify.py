@@ -45,7 +45,7 @@ START_SPAN_S = 60.0       # the starts sample the developed flow over this long 
 FLOOR_REL, FLOOR_ABS = 0.01, 0.002     # the least spread a statistic is given: 1 % of it plus 0.002
 DECAY_FLOOR_REL = 0.0002                 # of a still-water decay's frequency and damping: 0.02 % of it
 STRUCTURAL = ("fn_up_hz", "fn_down_hz", "zeta_up", "zeta_down")   # fitted to the still-water decay first
-DECAY_GENERATIONS, DECAY_POPSIZE = 40, 16
+DECAY_GENERATIONS, DECAY_POPSIZE = 40, 16      # the decay's own stage: at most 40 generations (fewer if asked)
 
 
 @dataclasses.dataclass
@@ -183,7 +183,10 @@ def decay_damping(y: torch.Tensor, dt: float, times: torch.Tensor | None = None)
     w = x.shape[1] // DECAY_WINDOWS
     x = x[:, :w * DECAY_WINDOWS] - x.mean(1, keepdim=True)
     rms = x.reshape(x.shape[0], DECAY_WINDOWS, w, -1).pow(2).mean(2).sqrt().clamp_min(1e-9)   # (M, K, C)
-    t = (torch.arange(DECAY_WINDOWS, dtype=y.dtype) + 0.5) * w * dt
+    # each window's centre in time: by the log's sample times where given (a device that fell behind its host's
+    # ticks, or stale samples, space them unevenly), every dt otherwise
+    t = ((torch.arange(DECAY_WINDOWS, dtype=y.dtype) + 0.5) * w * dt if times is None else
+         times[:w * DECAY_WINDOWS].to(y.dtype).reshape(DECAY_WINDOWS, w).mean(1))
     t = (t - t.mean())[None, :, None]
     slope = (t * rms.log()).sum(1) / t.pow(2).sum()
     f = crossing_frequency(x, dt, None if times is None else times[:x.shape[1]])
@@ -202,17 +205,20 @@ def noise_estimate(log: ProbeLog, base: PlantCfg) -> float | None:
     if dec is None:
         return None
     y = _decay_record(log.y[None, dec["start"]:dec["stop"]], log.dt)[0]
-    f = crossing_frequency(y[None], log.dt)[0]
+    n = y.shape[0]
+    times = (torch.arange(n, dtype=torch.float64) * log.dt if log.times is None else
+             _decay_record(log.times[None, dec["start"]:dec["stop"], None], log.dt)[0, :, 0].double())
+    f = crossing_frequency(y[None], log.dt, times)[0]
     w = int(round(NOISE_WINDOW_S / log.dt))
-    t = torch.arange(w, dtype=torch.float64) * log.dt
     var = []
     for j in range(2):
         if f[j] <= 0:
             continue
         om = 2 * np.pi * float(f[j])
-        basis = torch.stack([torch.ones_like(t), torch.cos(om * t), torch.sin(om * t), t * torch.cos(om * t),
-                             t * torch.sin(om * t)], 1)
-        for a in range(0, y.shape[0] - w + 1, w):
+        for a in range(0, n - w + 1, w):
+            t = times[a:a + w] - times[a]                   # the samples' own times (a log's device clock)
+            basis = torch.stack([torch.ones_like(t), torch.cos(om * t), torch.sin(om * t), t * torch.cos(om * t),
+                                 t * torch.sin(om * t)], 1)
             seg = y[a:a + w, j:j + 1]
             r = seg - basis @ torch.linalg.lstsq(basis, seg).solution
             var.append(float(r.pow(2).sum()) / (w - basis.shape[1]))
@@ -480,7 +486,7 @@ def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, pop
             return rows
         es = cma.CMAEvolutionStrategy([0.5] * len(idx), 0.2, {"popsize": DECAY_POPSIZE, "bounds": [0.0, 1.0],
                                                              "verbose": -9, "seed": seed + 1})
-        for _ in range(DECAY_GENERATIONS):
+        for _ in range(min(DECAY_GENERATIONS, generations)):
             xs = es.ask()
             es.tell(xs, f.losses(with_structure(xs), decay).tolist())
         structural = dict(zip(STRUCTURAL, _decode_subset(f, idx, es.result.xbest).tolist()))
@@ -500,7 +506,7 @@ def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, pop
               f"information about it; kept at " + (f"its closed-form estimate ({est[k][1]})" if k in est else
                                                     "its nominal or given value") for k in kept}
     values = np.array([getattr(base, k) if k in kept else v for k, v in zip(PARAMS, best.tolist())])
-    evaluations = generations * popsize + (DECAY_GENERATIONS * DECAY_POPSIZE if structural else 0)
+    evaluations = generations * popsize + (min(DECAY_GENERATIONS, generations) * DECAY_POPSIZE if structural else 0)
     return {"values": dict(zip(PARAMS, values.tolist())), "loss": float(f.losses(values[None])[0]),
             "determined": det, "residuals": f.residuals(values), "evaluations": evaluations,
             "fitted": dict(zip(PARAMS, best.tolist())), "fitted_loss": float(es.result.fbest), "kept_nominal": kept,
@@ -661,7 +667,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m marl_viv.identify", description=__doc__.split("\n\n")[0])
     ap.add_argument("run", help="a probe run directory (python -m marl_viv.rig probe --run-dir RUN)")
     ap.add_argument("--out", default=None, help="the plant-override file (default RUN/identified.yaml)")
-    ap.add_argument("--generations", type=int, default=120, help="CMA-ES generations (default 120)")
+    ap.add_argument("--generations", type=int, default=120,
+                    help="CMA-ES generations (default 120; the still-water decay's own stage runs at most 40)")
     ap.add_argument("--popsize", type=int, default=32, help="candidates simulated per generation (default 32)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("overrides", nargs="*", help="plant.KEY=VALUE: what is known of the rig and held in the fit "

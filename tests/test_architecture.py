@@ -173,3 +173,15 @@ def test_the_manual_is_short_undated_and_its_module_docstrings_brief():
             if name not in env_pages and (doc := ast.get_docstring(ast.parse(path.read_text()), clean=False))
             and doc.count("\n") + 1 > 15]
     assert not long, long
+
+
+def test_every_test_that_must_run_alone_is_named_as_it_exists():
+    """conftest.ALONE_TESTS and ALONE_MODULES keep the real-time rig tests alone on the machine under xdist; a
+    renamed test or module would silently lose that (and fail now and then on a busy machine)."""
+    import conftest
+
+    tests = PKG.parent / "tests"
+    names = {n.name for p in tests.glob("test_*.py") for n in ast.walk(ast.parse(p.read_text()))
+             if isinstance(n, ast.FunctionDef) and n.name.startswith("test_")}
+    assert conftest.ALONE_TESTS <= names, sorted(conftest.ALONE_TESTS - names)
+    assert all((tests / f"{m}.py").exists() for m in conftest.ALONE_MODULES)

@@ -154,10 +154,19 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
     assert report["true"]["fn_up_hz"] == 1.40 and set(report["values"]) == set(PARAMS)
     assert report["held"] == ["plant.u_reduced=7.0"] and 0 <= report["response_error"]["mean"] <= \
         report["response_error"]["max"] and report["response_error"]["statistics"] > 20
-    for bad, msg in (("plant.u_reducd=7", "Did you mean 'plant.u_reduced'"), ("env.num_envs=2", "only plant keys")):
-        res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), bad], capture_output=True,
-                             text=True, timeout=120)
-        assert res.returncode == 2 and msg in res.stderr and "Traceback" not in res.stderr
+    # the closed-form centres and the noise estimate of the still-water decay, written with the rest
+    assert {"fn_up_hz", "fn_down_hz", "zeta_up", "zeta_down", "motor_tau_s"} <= set(report["priors"])
+    assert report["priors"]["fn_up_hz"]["value"] == pytest.approx(1.40, rel=0.01)
+    assert report["sensor_noise_std"] == pytest.approx(report["true_sensor_noise_std"], rel=0.25)
+    assert "sensor_noise_std:" in out.read_text()
+    res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), "plant.u_reducd=7"],
+                         capture_output=True, text=True, timeout=120)        # the CLI's own path: exit 2, no traceback
+    assert res.returncode == 2 and "Did you mean 'plant.u_reduced'" in res.stderr and "Traceback" not in res.stderr
+    from marl_viv import identify
+    from marl_viv.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="only plant keys"):
+        identify.main([str(run), "env.num_envs=2"])
     import shutil
 
     probe_json = (run / "probe.json").read_text()
@@ -167,16 +176,15 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
                         (lambda d: (d / "probe.json").write_text(json.dumps({"control_dt_s": 0.1})),
                          "'segments' is not a non-empty list"),
                         (lambda d: (d / "probe.json").write_text(probe_json.replace('"first_step"', '"first"', 1)),
-                         "lacks ['first_step']"),
+                         r"lacks \['first_step'\]"),
                         (lambda d: (d / "episodes" / "00002.jsonl").write_text(
                             (d / "episodes" / "00002.jsonl").read_text().replace('"rpm": [', '"rpm": [1, ', 1)),
                          "holds two of each")):
         shutil.rmtree(broken, ignore_errors=True)
         shutil.copytree(run, broken)
         damage(broken)
-        res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(broken), "--generations", "1",
-                              "--popsize", "4"], capture_output=True, text=True, timeout=120)
-        assert res.returncode == 2 and msg in res.stderr and "Traceback" not in res.stderr, (msg, res.stderr[-800:])
+        with pytest.raises(ConfigError, match=msg):
+            identify.main([str(broken), "--generations", "1", "--popsize", "4"])
         assert not (broken / "identified.yaml").exists()
     assert report["verdict"] in ("good fit", "poor fit") and report["verdict"] in res_fit.stdout
     accept = ["--accept-poor-fit"] if report["verdict"] == "poor fit" else []      # 2 generations: likely poor
