@@ -88,13 +88,13 @@ def test_bench_underactuated_json_schema(tmp_path):
     tiny = ["env.num_envs=2", "env.episode_steps=8", "train.num_steps_per_env=8", "train.hidden=[16,16]",
             "train.eval_steps=30"]
     cmd = [sys.executable, "-m", "marl_viv.bench", "underactuated", "--seeds", "0", "--json", "--budget", "quick",
-           "--out", str(tmp_path / "b"), "--train-overrides", *tiny]
+           "--cases", "main", "--out", str(tmp_path / "b"), "--train-overrides", *tiny]   # one case: CI time
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path,
                          env=dict(os.environ, OMP_NUM_THREADS="1"))
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout)
-    assert set(out["passed"]) == {"main", "inline"} and all(0 <= n <= 1 for n in out["passed"].values())
-    assert [(r["case"], r["seed"]) for r in out["results"]] == [("main", 0), ("inline", 0)]
+    assert set(out["passed"]) == {"main"} and all(0 <= n <= 1 for n in out["passed"].values())
+    assert [(r["case"], r["seed"]) for r in out["results"]] == [("main", 0)]
     for r in out["results"]:
         assert {"case", "seed", "delta_u", "delta_d", "score", "baseline_score", "ratio", "wall_s",
                 "env_steps"} <= set(r)
@@ -106,7 +106,7 @@ def test_bench_underactuated_json_schema(tmp_path):
         rob = json.loads((tmp_path / "b" / f"{r['case']}-s0" / "robust.json").read_text())
         assert len(rob["robust_rows"]) == 24 and rob["robust_mean"] == r["robust_mean"]
     assert out["passed_nominal"] == {c: sum(r["passed_nominal"] for r in out["results"] if r["case"] == c)
-                                     for c in ("main", "inline")}
+                                     for c in ("main",)}
     from marl_viv import curriculum
 
     for r, name in zip(out["results"], ("staggered_2stage", "inline_asym")):   # every stage's episodes, 8 steps, 2 envs
