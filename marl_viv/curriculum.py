@@ -93,12 +93,7 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
         close = difflib.get_close_matches(str(name), available(), n=1)
         raise ConfigError(f"Unknown curriculum {str(name)!r}. Available: {', '.join(available())}."
                           f"{f' Did you mean {close[0]!r}?' if close else ''}")
-    try:
-        raw = OmegaConf.to_container(OmegaConf.load(path))
-    except Exception as err:          # yaml's scanner and parser errors, omegaconf's own: a malformed file
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ConfigError(f"curriculum {str(path)!r} is not readable YAML ({first}; {type(err).__name__}). Fix the "
-                          f"file (indentation, a missing colon or bracket), or start from one of curricula/.") from None
+    raw = _read_yaml(path, OmegaConf)
     where = f"curriculum {path.name}"
     allowed = {"description", "base", "algo", "overrides", "stages"}
     _no_unknown(raw, allowed, where)
@@ -146,6 +141,16 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
         raise ConfigError(f"{where}: stage names must be unique, got {names}.")
     return Curriculum(display_name or path.stem, raw.get("description", ""), raw.get("base", "fully_actuated"),
                       raw.get("algo", "ppo"), dict(raw.get("overrides") or {}), stages)
+
+
+def _read_yaml(path: Path, omegaconf) -> dict:
+    """The curriculum file's content; a malformed file is a ConfigError, not a traceback."""
+    try:
+        return omegaconf.to_container(omegaconf.load(path))
+    except Exception as err:          # yaml's scanner and parser errors, omegaconf's own: a malformed file
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ConfigError(f"curriculum {str(path)!r} is not readable YAML ({first}; {type(err).__name__}). Fix the "
+                          f"file (indentation, a missing colon or bracket), or start from one of curricula/.") from None
 
 
 def _stage_rig(st: dict, population: int, where: str) -> str | None:

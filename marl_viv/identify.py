@@ -445,16 +445,29 @@ def _decode_subset(f: Fit, idx: list[int], x) -> np.ndarray:
     return np.where(f.log_scale[idx], np.exp(v), v)
 
 
+def _centred(log: ProbeLog, base: PlantCfg, given: frozenset) -> tuple:
+    """``base`` with the closed-form priors (those the user did not give) as search centres and the sensor noise
+    estimated from the decay; returns (that plant, the priors, the noise estimate or None)."""
+    est = {k: v for k, v in priors(log).items() if k not in given}
+    noise = None if "sensor_noise_std" in given else noise_estimate(log, base)
+    return (dataclasses.replace(base, **{k: v for k, (v, _) in est.items()},
+                                **({} if noise is None else {"sensor_noise_std": noise})), est, noise)
+
+
+def _why_kept(k: str, est: dict) -> str:
+    """Why parameter ``k`` keeps its search centre in the plant file."""
+    return (f"moving it by 40 % raises the loss's chi-square sum by less than {INFO_CHI2:g}: the probe carries no "
+            f"information about it; kept at " + (f"its closed-form estimate ({est[k][1]})" if k in est else
+                                                  "its nominal or given value"))
+
+
 def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, popsize: int = 32,
         seed: int = 0, given: frozenset = frozenset()) -> dict:
     """Fit PARAMS to ``log`` with CMA-ES. Returns {"values", "loss", "determined", "residuals", "evaluations",
     "fitted", "fitted_loss", "kept_nominal", "kept_why", "from_decay", "priors", "centre", "sensor_noise_std"}.
 
-    The search centre of each parameter is its closed-form estimate (:func:`priors`) unless the user gave it
-    (``given``: plant keys set on the command line); the sensor noise is estimated from the decay
-    (:func:`noise_estimate`) and held, so the simulated decays carry the rig's noise and the damping is not biased.
-    Where the probe has a still-water decay, the natural frequencies and damping ratios (STRUCTURAL, listed in
-    ``from_decay``) are fitted to its statistics alone first and held in the fit of the rest.
+    Search centres: the closed-form priors unless the user gave the key (``given``); the decay's noise estimate is
+    held (:func:`_centred`). With a still-water decay, STRUCTURAL (``from_decay``) is fitted to it first and held.
 
     ``values`` are what the plant file gets: the fit, except that a parameter about which the data carry no
     information (:func:`determination`) keeps its search centre, listed in ``kept_nominal`` with the reason in
@@ -463,11 +476,7 @@ def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, pop
     """
     import cma
 
-    base = base or PlantCfg()
-    est = {k: v for k, v in priors(log).items() if k not in given}
-    noise = None if "sensor_noise_std" in given else noise_estimate(log, base)
-    base = dataclasses.replace(base, **{k: v for k, (v, _) in est.items()},
-                               **({} if noise is None else {"sensor_noise_std": noise}))
+    base, est, noise = _centred(log, base or PlantCfg(), given)
     f = Fit(log, base, seed)
     decay = torch.tensor([g == "decay" for g in statistic_groups(log.segments)])
     structural = {}
@@ -502,9 +511,7 @@ def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, pop
         f.lo, f.hi = ranges            # unpinned: the determination moves every parameter
     det = determination(f, best)
     kept = [k for k in PARAMS if det[k] is None]
-    why = {k: f"moving it by 40 % raises the loss's chi-square sum by less than {INFO_CHI2:g}: the probe carries no "
-              f"information about it; kept at " + (f"its closed-form estimate ({est[k][1]})" if k in est else
-                                                    "its nominal or given value") for k in kept}
+    why = {k: _why_kept(k, est) for k in kept}
     values = np.array([getattr(base, k) if k in kept else v for k, v in zip(PARAMS, best.tolist())])
     evaluations = generations * popsize + (min(DECAY_GENERATIONS, generations) * DECAY_POPSIZE if structural else 0)
     return {"values": dict(zip(PARAMS, values.tolist())), "loss": float(f.losses(values[None])[0]),
@@ -660,6 +667,20 @@ def _base_plant(overrides: list[str]) -> PlantCfg:
     return load_config(overrides=list(overrides)).plant
 
 
+def _print_values(res: dict, log: ProbeLog, truth: dict | None) -> None:
+    """One line per written parameter: its value, how well the probe determines it, the truth on an emulator."""
+    for k in PARAMS:
+        det, v = res["determined"][k], res["values"][k]
+        true = "" if not truth else f"  (true {truth[k]:.5g}" + (
+            f", {100 * (v / truth[k] - 1):+.1f} %)" if truth[k] else ")")
+        print(f"{k:20s} {v:10.5g}  " + (f"not determined (the fit: {res['fitted'][k]:.5g}): "
+                                          f"{res['kept_why'][k]}" if det is None else f"±{det:.0%}") + true)
+    if res["sensor_noise_std"] is not None:
+        true = "" if not log.plant or "sensor_noise_std" not in log.plant else \
+            f"  (true {log.plant['sensor_noise_std']:.5g})"
+        print(f"{'sensor_noise_std':20s} {res['sensor_noise_std']:10.5g}  from the still-water decay" + true)
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m marl_viv.identify RUN [--out FILE]``; returns the exit code."""
     import yaml
@@ -702,16 +723,7 @@ def main(argv: list[str] | None = None) -> int:
         true_plant = PlantCfg(**{k: v for k, v in log.plant.items() if k in fields})
         report["response_error"] = response_error(f, np.array([res["values"][k] for k in PARAMS]), true_plant)
     out.with_name(out.name + ".json").write_text(json.dumps(report, indent=1))
-    for k in PARAMS:
-        det, v = res["determined"][k], res["values"][k]
-        true = "" if not truth else f"  (true {truth[k]:.5g}" + (
-            f", {100 * (v / truth[k] - 1):+.1f} %)" if truth[k] else ")")
-        print(f"{k:20s} {v:10.5g}  " + (f"not determined (the fit: {res['fitted'][k]:.5g}): "
-                                          f"{res['kept_why'][k]}" if det is None else f"±{det:.0%}") + true)
-    if res["sensor_noise_std"] is not None:
-        true = "" if not log.plant or "sensor_noise_std" not in log.plant else \
-            f"  (true {log.plant['sensor_noise_std']:.5g})"
-        print(f"{'sensor_noise_std':20s} {res['sensor_noise_std']:10.5g}  from the still-water decay" + true)
+    _print_values(res, log, truth)
     if truth:
         e = report["response_error"]
         worst = max(e["per_segment"], key=lambda r: r["rel"])
