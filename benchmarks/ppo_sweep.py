@@ -18,7 +18,7 @@ import torch
 
 from marl_viv.algo.rsl_trainer import RslTrainer
 from marl_viv.config import ALGO_PRESETS, load_config
-from marl_viv.evaluate import deploy, policy_for_core
+from marl_viv.envs.rollout import deploy, policy_for_core
 
 
 def trial(ov: list, seed: int, every: int = 2, budget: int = 80, cap_s: float = 120.0) -> dict:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import sys
 from typing import Callable
 
@@ -50,3 +51,31 @@ def run_cli(main: Callable[[list[str] | None], int | None], argv: list[str] | No
         print(f"error: {err}", file=sys.stderr)   # one paragraph, one line: easy to read and to grep
         sys.exit(2)
     sys.exit(code or 0)
+
+
+class StopFlag:
+    """SIGINT/SIGTERM set a flag; the trainer stops after the current iteration. A second signal exits at once."""
+
+    def __init__(self) -> None:
+        self.signum = None
+        self.on_signal = None      # the rig: end the episode at the next tick and DISARM
+        self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        if self.on_signal is not None:
+            self.on_signal()
+        print("\nstopping after this iteration (signal again to abort without a checkpoint)", file=sys.stderr)
+
+    def restore(self) -> None:
+        """Put back the signal handlers that were there before."""
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+class NoStop:
+    """A stop flag that is never set (library use: benchmarks, the comparison, tests)."""
+
+    signum = None

@@ -101,6 +101,60 @@ def test_the_plant_imports_nothing_of_the_rig():
     assert not any(bad.values()), bad
 
 
+# The package's layers, lowest first: a module imports only from its own folder and from layers below it. The
+# ground floor is the top level's shared plumbing; every other top-level module is a thin entry point
+# (``python -m marl_viv.NAME``) above all layers, which no layer imports.
+LAYERS = ("ground", "plant", "rig", "envs", "algo", "sysid", "classical", "training", "deploy", "experiments")
+GROUND = {"marl_viv", "marl_viv.config", "marl_viv.errors", "marl_viv.progress", "marl_viv.run_dir", "marl_viv.cli"}
+ENTRY_MAX_LINES = 80
+
+
+def layer(name: str) -> tuple[int, str]:
+    """(rank, folder) of the module ``name``: its layer's index in LAYERS (entry points rank above all)."""
+    parts = name.split(".")
+    if name in GROUND:
+        return 0, "ground"
+    if len(parts) == 2 and parts[1] not in LAYERS:               # marl_viv.train, marl_viv.bench, ...
+        return len(LAYERS), "entry"
+    if parts[1] not in LAYERS:
+        raise AssertionError(f"{name}: the folder marl_viv/{parts[1]} is not a layer of LAYERS {LAYERS}")
+    return LAYERS.index(parts[1]), parts[1]
+
+
+def upward_imports(g: dict[str, set[str]]) -> list[str]:
+    """The imports of ``g`` that point up the layers or sideways into another folder of the same rank."""
+    bad = []
+    for mod, deps in sorted(g.items()):
+        rank, folder = layer(mod)
+        for d in sorted(deps):
+            r, f = layer(d)
+            if r > rank or (r == rank and f != folder) or (f == "entry" and folder == "entry"):
+                bad.append(f"{mod} ({folder}) imports {d} ({f})")
+    return bad
+
+
+def test_the_layer_check_finds_an_upward_import():
+    ok = {"marl_viv.envs.core": {"marl_viv.plant.surrogate", "marl_viv.config"},
+          "marl_viv.train": {"marl_viv.training.command", "marl_viv.deploy.evaluate"}}
+    assert upward_imports(ok) == []
+    assert upward_imports({**ok, "marl_viv.plant.surrogate": {"marl_viv.rig.plant"}}) == [
+        "marl_viv.plant.surrogate (plant) imports marl_viv.rig.plant (rig)"]
+    assert upward_imports({"marl_viv.training.jobs": {"marl_viv.deploy.evaluate"}})          # training -> deploy
+    assert upward_imports({"marl_viv.deploy.evaluate": {"marl_viv.evaluate"}})               # a layer -> an entry
+    assert upward_imports({"marl_viv.sysid.identify": {"marl_viv.classical.laws"}})          # up, one layer
+
+
+def test_every_module_imports_only_its_own_layer_and_those_below():
+    bad = upward_imports(graph())
+    assert not bad, "imports against the layer order " + str(LAYERS) + ":\n" + "\n".join(bad)
+
+
+def test_every_entry_point_is_thin():
+    long = [f"{name} ({len(path.read_text().splitlines())} lines)" for name, path in modules().items()
+            if layer(name)[1] == "entry" and len(path.read_text().splitlines()) > ENTRY_MAX_LINES]
+    assert not long, long
+
+
 def test_train_only_parses_and_dispatches():
     deps = graph()["marl_viv.train"]
     assert not any(d.startswith(("marl_viv.algo", "marl_viv.envs", "marl_viv.plant", "marl_viv.rig.")) for d in deps)

@@ -107,7 +107,7 @@ def test_bench_underactuated_json_schema(tmp_path):
         assert len(rob["robust_rows"]) == 24 and rob["robust_mean"] == r["robust_mean"]
     assert out["passed_nominal"] == {c: sum(r["passed_nominal"] for r in out["results"] if r["case"] == c)
                                      for c in ("main",)}
-    from marl_viv import curriculum
+    from marl_viv.training import curriculum
 
     for r, name in zip(out["results"], ("staggered_2stage", "inline_asym")):   # every stage's episodes, 8 steps, 2 envs
         assert r["env_steps"] == sum(st.advance.episodes for st in curriculum.load(name).stages) * 8 * 2
@@ -118,7 +118,7 @@ def test_bench_underactuated_json_schema(tmp_path):
 
 
 def test_bench_transfer_summary_counts_seeds_and_compares_identified_with_nominal():
-    from marl_viv.bench_transfer import _summary
+    from marl_viv.experiments.bench_transfer import _summary
 
     def row(seed, variant, episodes, reached, zero=None):
         r = {"rig": "twin_stiff", "seed": seed, "variant": variant, "rig_episodes": episodes, "reached": reached}
@@ -139,8 +139,8 @@ def test_bench_transfer_summary_counts_seeds_and_compares_identified_with_nomina
 def test_bench_transfer_underactuated_rig_stage_is_the_main_jobs_task(tmp_path):
     """--task underactuated: the rig stage trains the main job's task with its actor and reward (so its checkpoint
     warm-starts it), one env, exploration capped, ended by the score; at_target scores deployments the same way."""
-    from marl_viv import curriculum
-    from marl_viv.bench_transfer import _curriculum, at_target
+    from marl_viv.training import curriculum
+    from marl_viv.experiments.bench_transfer import _curriculum, at_target
 
     path = _curriculum(tmp_path / "rig.yaml", "twin_stiff", "never", 0.889, 10, True, "underactuated")
     cur = curriculum.load(str(path))
@@ -168,8 +168,8 @@ def test_bench_transfer_pretraining_population_is_the_shipped_curriculum_with_ca
     (the rest unchanged, so K = 1 is the shipped file itself); the runs it warm-starts are named apart."""
     import yaml
 
-    from marl_viv import curriculum
-    from marl_viv.bench_transfer import TASKS, _pop, _pretrain_curriculum
+    from marl_viv.training import curriculum
+    from marl_viv.experiments.bench_transfer import TASKS, _pop, _pretrain_curriculum
 
     assert TASKS["underactuated"]["population"] == 3 and TASKS["fully_actuated"]["population"] == 1
     assert _pretrain_curriculum(tmp_path, "underactuated", "nominal", 1) == ("staggered_2stage", [])
@@ -192,7 +192,7 @@ def test_bench_robustness_deploys_a_runs_policy_on_departed_plants(tmp_path):
     """bench robustness: the run's own plant, then one key moved at a time; the same value reproduces the nominal
     row exactly (the deployment depends on the plant alone), the defaults are factors of the run's plant, and a bad
     --values is a one-paragraph error before anything is written."""
-    from marl_viv.bench_robustness import DEPARTURES, departures
+    from marl_viv.experiments.bench_robustness import DEPARTURES, departures
     from marl_viv.config import load_config
 
     run = tmp_path / "run"
@@ -242,7 +242,7 @@ def test_bench_transfer_tuned_is_the_nominal_pretraining_refit_on_the_identified
     warm-started from the nominal checkpoint; its cost counts both; the summary compares it with nominal too."""
     import json
 
-    from marl_viv import bench_transfer as bt
+    from marl_viv.experiments import bench_transfer as bt
 
     def finished(run: Path, steps: int, counter: int) -> None:
         (run / "checkpoints").mkdir(parents=True)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from marl_viv import bench
+from marl_viv.experiments import bench
 from marl_viv.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -53,7 +53,7 @@ def test_report_refuses_a_missing_folder_and_a_damaged_file(tmp_path):
 
 
 def test_each_bench_result_records_its_command_and_machine():
-    from marl_viv import bench_report
+    from marl_viv.experiments import bench_report
 
     assert bench_report.command(["underactuated", "--seeds", "0,1"]) == \
         "python -m marl_viv.bench underactuated --seeds 0,1"

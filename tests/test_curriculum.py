@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from marl_viv import curriculum
+from marl_viv.training import curriculum
 from marl_viv.errors import ConfigError
 
 TINY = ("{env.num_envs: 4, train.num_steps_per_env: 16, train.hidden: '[32,32]', train.eval_steps: 60, "
@@ -77,7 +77,7 @@ def test_a_stage_that_changes_the_observation_size_is_refused(tmp_path):
 
 @pytest.mark.parametrize("algo", ["ppo", "mappo"])
 def test_first_stage2_policy_equals_last_stage1_policy(tmp_path, algo):
-    from marl_viv.curriculum_run import run_curriculum
+    from marl_viv.training.curriculum_run import run_curriculum
 
     cur = curriculum.load(str(_yaml(tmp_path)))
     cfgs = curriculum.stage_configs(cur, algo)
@@ -169,7 +169,7 @@ def test_a_bad_init_checkpoint_is_refused_before_any_file_is_written(tmp_path):
 def test_a_stage_learning_rate_reaches_the_carried_optimizer(tmp_path):
     """A stage that sets train.learning_rate trains at that rate, even though the optimizer state it carries was
     saved at the previous stage's rate (Adam's state dict holds the rate; loading it used to win)."""
-    from marl_viv.curriculum_run import run_curriculum
+    from marl_viv.training.curriculum_run import run_curriculum
 
     cur = curriculum.load(str(_yaml(tmp_path, s2_extra=", train.learning_rate: 0.0003", episodes=(1, 1))))
     cfgs = curriculum.stage_configs(cur, "ppo")
@@ -212,8 +212,8 @@ def test_a_bad_population_is_refused(tmp_path):
 
 
 def test_a_population_stage_keeps_the_best_candidate_by_validation(tmp_path):
-    from marl_viv.evaluate import validate
-    from marl_viv.runner import load_run
+    from marl_viv.envs.rollout import validate
+    from marl_viv.training.runner import load_run
 
     run = tmp_path / "run"
     res = _train(["--curriculum", str(_population_yaml(tmp_path, 2, 3)), "--run-dir", str(run), "--seed", "4",
@@ -245,7 +245,7 @@ def test_a_population_stage_keeps_the_best_candidate_by_validation(tmp_path):
 
 
 def test_resume_after_a_population_stage_goes_on_with_the_selected_candidate(tmp_path):
-    from marl_viv.curriculum_run import run_curriculum
+    from marl_viv.training.curriculum_run import run_curriculum
 
     cur = curriculum.load(str(_population_yaml(tmp_path, 2, 1)))
     cfgs = curriculum.stage_configs(cur, "ppo", seed=3)
@@ -271,7 +271,7 @@ def test_resume_after_a_population_stage_goes_on_with_the_selected_candidate(tmp
 
 
 def test_the_delta_min_rule_waits_for_both_cylinders():
-    from marl_viv.curriculum import AdvanceRule, RuleState
+    from marl_viv.training.curriculum import AdvanceRule, RuleState
 
     rule = RuleState(AdvanceRule(metric="delta_min", threshold=0.9, patience=2, max_episodes=50), num_envs=1)
     logs = [{"VIV/delta_upstream": 0.95, "VIV/delta_downstream": 0.80},     # downstream not there yet
@@ -286,7 +286,7 @@ def test_the_delta_min_rule_waits_for_both_cylinders():
 def test_the_score_metric_is_the_reward_weighted_delta_of_the_finished_episodes():
     """VIV/score of the rsl-rl view's log is w_u Delta_u + w_d Delta_d per finished episode, averaged; a score rule
     advances on it."""
-    from marl_viv.curriculum import AdvanceRule, RuleState
+    from marl_viv.training.curriculum import AdvanceRule, RuleState
     from marl_viv.envs.rsl_rl_env import episode_log
 
     ep = {"reward": torch.tensor([-1.0, -2.0]), "phase_deg": torch.zeros(2), "rms": torch.zeros(2, 2),

@@ -106,7 +106,7 @@ def deployment(tmp_path_factory):
 
 
 def test_a_recorded_surrogate_deployment_and_the_errors(deployment, tmp_path, monkeypatch):
-    from marl_viv.dataset import write_dataset
+    from marl_viv.envs.dataset import write_dataset
 
     run, out = deployment
     info = write_dataset(out, tmp_path / "ds", "marl_viv/dep-v0")
@@ -151,9 +151,9 @@ def test_behaviour_cloning_from_a_dataset_and_a_damaged_one(deployment, tmp_path
     import torch
 
     from marl_viv.algo.rsl_trainer import RslTrainer
-    from marl_viv.baseline import imitate_into
+    from marl_viv.classical.laws import imitate_into
     from marl_viv.config import load_config
-    from marl_viv.dataset import imitation_pairs, write_dataset
+    from marl_viv.envs.dataset import imitation_pairs, write_dataset
 
     _, out = deployment
     write_dataset(out, tmp_path / "ds", "marl_viv/bc-v0")
@@ -187,7 +187,7 @@ def test_behaviour_cloning_from_a_dataset_and_a_damaged_one(deployment, tmp_path
 def test_a_probe_and_a_rig_deployment_become_datasets(deployment, tmp_path, monkeypatch):
     """A probe (no agent: every commanded tick, rewards by the core's rule from the logged measurements) and a
     deployment of an exported policy on the emulator rig."""
-    from marl_viv.dataset import read_log, read_source, write_dataset
+    from marl_viv.envs.dataset import read_log, read_source, write_dataset
 
     probe = tmp_path / "probe"
     res = _cli("marl_viv.rig", "probe", "--rig", "twin_flow", "--run-dir", str(probe), "--segment-s", "1",

@@ -1,4 +1,5 @@
-"""Exported policies (marl_viv.export): equal to the torch policy, self-contained, deployable on surrogate and rig."""
+"""Exported policies (marl_viv.deploy.export): equal to the torch policy, self-contained, deployable on surrogate
+and rig."""
 
 import copy
 import json
@@ -50,8 +51,9 @@ def _recorded_observations(cfg, act, n=1000):
 @pytest.mark.parametrize("algo", ["ppo", "mappo", "ippo", "sb3_ppo"])
 @pytest.mark.parametrize("fmt", ["onnx", "torchscript"])
 def test_exported_policy_equals_the_torch_policy(runs, algo, fmt, tmp_path):
-    from marl_viv.evaluate import load_run, policy_for_core
-    from marl_viv.export import export_run, load_policy
+    from marl_viv.deploy.evaluate import load_run
+    from marl_viv.envs.rollout import policy_for_core
+    from marl_viv.deploy.export import export_run, load_policy
 
     cfg, tr = load_run(runs[algo])
     pol = policy_for_core(cfg, tr)
@@ -85,8 +87,8 @@ def test_evaluate_from_the_file_alone_on_surrogate_and_emulator(runs, tmp_path):
     """The file deploys without its run directory, as the run's own deployment does; and on the device emulator."""
     import shutil
 
-    from marl_viv.evaluate import evaluate_run
-    from marl_viv.export import export_run
+    from marl_viv.deploy.evaluate import evaluate_run
+    from marl_viv.deploy.export import export_run
 
     src = tmp_path / "copy_of_run"
     shutil.copytree(runs["ppo"], src)

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from marl_viv.config import PlantCfg, load_config
-from marl_viv.identify import PARAMS, ProbeLog, fit, peak_frequency, simulate
+from marl_viv.sysid.identify import PARAMS, ProbeLog, fit, peak_frequency, simulate
 from marl_viv.rig.probe import command, schedule
 
 
@@ -34,14 +34,14 @@ def test_the_peak_frequency_is_continuous():
 
 
 def test_the_decay_reads_the_damping_ratio_of_a_free_decay():
-    from marl_viv.identify import decay_damping
+    from marl_viv.sysid.identify import decay_damping
 
     t = torch.arange(600, dtype=torch.float64) * 0.1
     y = torch.stack([0.4 * torch.exp(-z * 2 * np.pi * f * t) * torch.cos(2 * np.pi * f * t)
                      for z, f in ((0.001, 1.35), (0.0025, 1.27))], 1)
     assert decay_damping(y[None], 0.1)[0].tolist() == pytest.approx([0.1, 0.25], rel=0.01)
     # a cylinder at rest (noise only, or nothing) has no frequency to time: 0, not a negative or infinite figure
-    from marl_viv.identify import crossing_frequency
+    from marl_viv.sysid.identify import crossing_frequency
 
     still = torch.stack([torch.zeros(600, dtype=torch.float64), torch.linspace(0, 1, 600, dtype=torch.float64)], 1)
     assert crossing_frequency(still[None], 0.1)[0].tolist() == [0.0, 0.0]
@@ -52,7 +52,7 @@ def test_the_decay_reads_the_damping_ratio_of_a_free_decay():
 def test_zero_crossings_are_timed_by_the_devices_clock():
     # a rig's host reads the newest 50 Hz telemetry frame, so now and then a sample is 20 ms older than its tick;
     # timed by the device clock the crossings give f_n to 1e-5, timed by the ticks a few such samples move it
-    from marl_viv.identify import crossing_frequency
+    from marl_viv.sysid.identify import crossing_frequency
 
     tick = torch.arange(500, dtype=torch.float64) * 0.1
     stale = torch.zeros(500, dtype=torch.float64)
@@ -69,7 +69,7 @@ def test_zero_crossings_are_timed_by_the_devices_clock():
 def test_an_aborts_recovery_runs_on_the_plant_with_the_motors_off():
     # the device clock shows two more control periods passing over an abort's ticks (reconnect, settle, ARM); a
     # stale sample (20 ms early) is its own tick. The model runs the missing periods with the motors DISARMed.
-    from marl_viv.identify import recovery_gaps
+    from marl_viv.sysid.identify import recovery_gaps
 
     segs = [{"kind": "sine", "motor": 0, "amp": 0.5, "freq_hz": 1.35, "seconds": 3.0, "start": 0, "stop": 30},
             {"kind": "sine", "motor": 1, "amp": 0.5, "freq_hz": 1.35, "seconds": 3.0, "start": 30, "stop": 60}]
@@ -93,7 +93,7 @@ def test_an_aborts_recovery_runs_on_the_plant_with_the_motors_off():
 
 def test_the_step_response_is_moved_to_the_logs_sample_times():
     # a first-order motor from rest sampled at 0.1, 0.2, 0.3 s; the log's samples came 12 ms earlier than that
-    from marl_viv.identify import statistics
+    from marl_viv.sysid.identify import statistics
 
     tau, top, n = 0.08, 500.0, 40
     t = 0.1 * torch.arange(1, n + 1, dtype=torch.float64)
@@ -139,7 +139,7 @@ def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
 
 @pytest.mark.timeout(300)
 def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_path):
-    from marl_viv.train import parse
+    from marl_viv.training.command import parse
 
     run = tmp_path / "probe"
     res = subprocess.run([sys.executable, "-m", "marl_viv.rig", "probe", "--rig", "twin_stiff", "--run-dir", str(run),
@@ -164,7 +164,7 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
     res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), "plant.u_reducd=7"],
                          capture_output=True, text=True, timeout=120)        # the CLI's own path: exit 2, no traceback
     assert res.returncode == 2 and "Did you mean 'plant.u_reduced'" in res.stderr and "Traceback" not in res.stderr
-    from marl_viv import identify
+    from marl_viv.sysid import identify
     from marl_viv.errors import ConfigError
 
     with pytest.raises(ConfigError, match="only plant keys"):
@@ -204,7 +204,7 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
 @pytest.mark.timeout(300)
 def test_the_response_error_compares_expected_amplitudes_over_independent_stretches_of_flow():
     # a 3 % error in the upstream natural frequency against the true plant: visible above the estimate's own noise
-    from marl_viv.identify import Fit, response_error
+    from marl_viv.sysid.identify import Fit, response_error
 
     torch.set_num_threads(1)
     true = {k: getattr(PlantCfg(), k) for k in PARAMS}
@@ -223,8 +223,8 @@ def test_the_verdict_names_a_bound_a_misfit_and_an_aborted_segment_and_train_ref
     """identify's verdict: good for a fit inside its ranges at a low loss; poor, with the reason, for a loss above
     GOOD_LOSS, a parameter at a bound of its range, an aborted segment. train --plant refuses a poor fit with the
     clear error and takes it with --accept-poor-fit."""
-    from marl_viv.identify import GOOD_LOSS, RANGES, ProbeLog, verdict
-    from marl_viv.train import parse
+    from marl_viv.sysid.identify import GOOD_LOSS, RANGES, ProbeLog, verdict
+    from marl_viv.training.command import parse
 
     base = PlantCfg()
     log = ProbeLog(torch.zeros(1, 2), torch.zeros(1, 2), torch.zeros(1, 2), [{"kind": "step", "aborts": []}], 0.1,
@@ -289,7 +289,7 @@ def test_closed_form_priors_and_the_sensor_noise_recover_known_answers():
     """#27: the search centres come from the data: f_n from the decay's zero crossings, zeta from its logarithmic
     decrement, the motor lag from the steps' first-order rise (latency included), the top speeds from the spins,
     and the sensor noise from the decay's residual; each against the closed form that wrote the log."""
-    from marl_viv.identify import noise_estimate, priors
+    from marl_viv.sysid.identify import noise_estimate, priors
 
     log = _analytic_probe()
     est = {k: v for k, (v, _) in priors(log).items()}
@@ -310,7 +310,7 @@ def test_a_parameter_the_data_determine_stays_determined_when_another_misfit_dom
     doubles a loss: a loss of 4e3 from a misfit elsewhere left every parameter 'not determined' by the doubling
     test. Here one parameter is informative (motor_tau_s: a 5 % change raises the chi-square sum by 12.5, 2 %
     by 2) and one is not (magnus_k: 40 % raises it by 0.2)."""
-    from marl_viv.identify import INFO_CHI2, determination
+    from marl_viv.sysid.identify import INFO_CHI2, determination
 
     best = np.array([getattr(PlantCfg(), k) or 0.05 for k in PARAMS])
     chi2 = np.array([{"motor_tau_s": 5000.0, "magnus_k": 1.0}.get(k, 0.0) for k in PARAMS])

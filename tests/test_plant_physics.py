@@ -9,7 +9,7 @@ import math
 import pytest
 import torch
 
-from marl_viv.calibrate import sweep
+from marl_viv.sysid.calibrate import sweep
 from marl_viv.config import PlantCfg
 from marl_viv.plant import SurrogatePlant
 from marl_viv.plant.openloop import Forcing, run_open_loop

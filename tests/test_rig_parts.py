@@ -323,7 +323,7 @@ def test_a_resumed_core_observes_the_held_ticks():
 def test_the_trainer_holds_a_rig_between_rollouts_and_acts_on_fresh_ticks():
     """ppo on a rig: held from its reset to the first rollout and from each rollout's end to the next one's first
     action (GAE, update, checkpoint, logs), and each rollout's first action is computed on the resumed history."""
-    from marl_viv.runner import make_trainer
+    from marl_viv.training.runner import make_trainer
 
     cfg, core, plant = _held_core("train.algo=ppo")
     seen = []
@@ -349,7 +349,7 @@ def test_the_trainer_holds_a_rig_between_rollouts_and_acts_on_fresh_ticks():
 def test_sb3_holds_a_rig_between_rollouts_and_acts_on_fresh_ticks():
     """sb3_ppo on a rig (the paper's protocol): held from each rollout's end to the next one's first action, which
     SB3 computes on the resumed history, not on the observation it kept from before the hold."""
-    from marl_viv.runner import make_trainer
+    from marl_viv.training.runner import make_trainer
 
     cfg, core, plant = _held_core("train.algo=sb3_ppo", "train.batch_size=16")
     seen = []

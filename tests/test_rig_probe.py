@@ -60,7 +60,7 @@ def test_a_probe_of_a_twin_logs_every_commanded_tick(tmp_path):
                 continue
             assert rec["action"] == pytest.approx(command(seg, k * out["control_dt_s"])[0].tolist(), abs=1e-6)
     # the still-water decay: the emulator stopped its flow, and both cylinders ring down at their damping ratios
-    from marl_viv.identify import decay_damping
+    from marl_viv.sysid.identify import decay_damping
 
     import torch
 

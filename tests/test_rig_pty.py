@@ -19,7 +19,7 @@ from marl_viv.rig.emulator import EmulatorProcess
 from marl_viv.rig.link import Clock, RigLink, SerialTransport
 from marl_viv.errors import DiskError
 from marl_viv.rig.plant import RigPlant
-from marl_viv.rig.session import RunLock
+from marl_viv.training.rig_session import RunLock
 from marl_viv.rig.steplog import read_jsonl
 
 pytestmark = [pytest.mark.pty, pytest.mark.timeout(240)]

@@ -20,7 +20,7 @@ import pytest
 
 from marl_viv.config import PlantCfg, load_rig_config
 from marl_viv.rig.emulator import EmulatorProcess
-from marl_viv.rig.session import read_manifest
+from marl_viv.training.rig_session import read_manifest
 from marl_viv.rig.steplog import read_jsonl
 
 pytestmark = [pytest.mark.pty]
@@ -145,7 +145,12 @@ def test_soak_link_drop_reboot_sigkill_resume(tmp_path):
         summary = json.loads((run / "run_summary.json").read_text())
         assert summary["steps_lost"] == 0 and summary["resumes"] == 1 and summary["steps_orphaned"] > 0
         aborts = [e["reason"] for e in ev if e["event"] == "abort"]
-        assert {"link_down", "link_stale"} & set(aborts)                       # the link drop, counted
+        # the link drop, seen (the reader's link_down event, a reconnect wait, or an abort for it: a drop that falls
+        # in the recovery after another abort, e.g. a host_wdt on a slow machine, aborts nothing) and survived
+        kinds = [e["event"] for e in ev]
+        seen = [i for i, e in enumerate(ev) if e["event"] in ("link_down", "reconnect_wait")
+                or (e["event"] == "abort" and e["reason"] in ("link_down", "link_stale"))]
+        assert seen and "handshake" in kinds[seen[0]:]                     # and the link came back
         assert any(e["event"] == "device_reboot" for e in ev) or "device_reboot" in aborts
         st = emu.control("stats")
         assert st["link_drops"] == 1 and st["reboots"] == 1

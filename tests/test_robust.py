@@ -38,7 +38,7 @@ def _episodes(core, k):
 
 # ------------------------------------------------------------------------------------------------ config
 def test_default_ranges_hold_the_robustness_set():
-    from marl_viv.evaluate import ROBUST_SET
+    from marl_viv.envs.rollout import ROBUST_SET
 
     cfg = load_config()
     assert len(ROBUST_SET) == 24 and ROBUST_SET[0] == ("nominal", {})
@@ -134,15 +134,16 @@ def test_running_on_keeps_the_state_and_restarts_take_the_new_sets_developed_sta
 
 # ------------------------------------------------------------------------------------------------ R
 def test_the_robust_score_of_an_open_loop_law_matches_a_direct_openloop_computation():
-    from marl_viv import baseline
-    from marl_viv.evaluate import ROBUST_SET, validate_robust
+    from marl_viv.classical import laws
+    from marl_viv.training.curriculum import resolve_task
+    from marl_viv.envs.rollout import ROBUST_SET, validate_robust
     from marl_viv.plant.openloop import Forcing, run_open_loop
 
-    cfg, _ = baseline.resolve_task("staggered_2stage")
+    cfg, _ = resolve_task("staggered_2stage")
     law = {"family": "open_loop", "wave": "square", "params": dict(zip(
-        baseline.OpenLoopFamily(1).labels(), [-0.5, 0.5, 0.53, 0.0, 0.0, 1.0, 0.0]))}
-    fam, theta = baseline.law_of(law)
-    got = validate_robust(cfg, baseline.law_policy(fam, theta), 1000)
+        laws.OpenLoopFamily(1).labels(), [-0.5, 0.5, 0.53, 0.0, 0.0, 1.0, 0.0]))}
+    fam, theta = laws.law_of(law)
+    got = validate_robust(cfg, laws.law_policy(fam, theta), 1000)
     direct = []
     for (name, factors), row in zip(ROBUST_SET, got["rows"]):
         plant = dataclasses.replace(cfg.plant, **{k: getattr(cfg.plant, k) * f for k, f in factors.items()})
@@ -157,10 +158,10 @@ def test_the_robust_score_of_an_open_loop_law_matches_a_direct_openloop_computat
 
 
 def test_a_malformed_law_is_refused_with_the_fix():
-    from marl_viv import baseline
+    from marl_viv.classical import laws
 
     with pytest.raises(ConfigError, match="needs 'family'"):
-        baseline.law_of({"family": "open_loop", "params": {"bias_0": 0.1}})
+        laws.law_of({"family": "open_loop", "params": {"bias_0": 0.1}})
 
 
 # ------------------------------------------------------------------------------------------------ training
@@ -217,7 +218,7 @@ stages:
 
 
 def test_select_robust_needs_a_population(tmp_path):
-    from marl_viv import curriculum
+    from marl_viv.training import curriculum
 
     cur = tmp_path / "c.yaml"
     cur.write_text("base: underactuated_staggered\nstages:\n  - name: a\n    overrides: {}\n"
@@ -231,15 +232,15 @@ def test_select_robust_needs_a_population(tmp_path):
 
 # ------------------------------------------------------------------------------------------------ imitation
 def test_behaviour_cloning_of_the_shipped_law_deploys_like_the_law():
-    from marl_viv import baseline
-    from marl_viv.runner import make_trainer
+    from marl_viv.classical import laws
+    from marl_viv.training.runner import make_trainer
 
     cfg = load_config(files=["underactuated_staggered"], overrides=[
         "env.num_envs=4", "train.hidden=[64,64]", "train.squash_mean=true", "reward.w_u=0.2", "reward.w_d=0.8",
         "train.imitate_law=staggered_2stage", "train.imitate_steps=1500"])
     tr = make_trainer(cfg)
     before = torch.get_rng_state()
-    out = baseline.imitate_into(tr, cfg, log=lambda *a: None)
+    out = laws.imitate_into(tr, cfg, log=lambda *a: None)
     assert torch.equal(torch.get_rng_state(), before)            # the run's own random stream is untouched
     assert out["samples"] == 2 * 256 * (600 - cfg.obs.history) and out["loss"] < 0.05
     assert out["actor_score"] == pytest.approx(out["law_score"], abs=4.0) and out["law_score"] > 90
@@ -252,15 +253,15 @@ def test_imitation_is_refused_where_it_cannot_apply(tmp_path):
         load_config(overrides=["train.imitate_law=staggerd"])
     bad = tmp_path / "law.json"
     bad.write_text('{"best": {"family": "open_loop"')
-    from marl_viv import baseline
+    from marl_viv.classical import laws
 
     with pytest.raises(ConfigError, match="is not a law of marl_viv.baseline"):     # refused before any run
         load_config(files=["underactuated_staggered"], overrides=[f"train.imitate_law={bad}"])
     cfg = load_config(files=["underactuated_staggered"])
     with pytest.raises(ConfigError, match="cannot be read as JSON"):
-        baseline.resolve_law(cfg, str(bad))
+        laws.resolve_law(cfg, str(bad))
     with pytest.raises(ConfigError, match="law for 1 motor.*this task actuates 2"):
-        baseline.resolve_law(load_config(), "staggered_2stage")
+        laws.resolve_law(load_config(), "staggered_2stage")
 
 
 def test_a_short_training_from_the_law_through_the_cli(tmp_path):

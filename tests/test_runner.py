@@ -1,4 +1,4 @@
-"""The one training loop (marl_viv.runner): behaviour-preserving against parameters recorded before it existed.
+"""The one training loop (marl_viv.training.runner): behaviour-preserving against parameters recorded before it existed.
 
 ``tests/data/runner_reference.json`` holds, per algorithm, the shape and sum (and SHA-256) of every parameter
 tensor after 3 PPO updates of ``python -m marl_viv.train --config fully_actuated --algo A --seed 7`` (plus the

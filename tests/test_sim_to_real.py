@@ -19,10 +19,10 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from marl_viv import curriculum
+from marl_viv.training import curriculum
 from marl_viv.errors import ConfigError
-from marl_viv.jobs import stage_rigs
-from marl_viv.rig.session import read_manifest
+from marl_viv.training.jobs import stage_rigs
+from marl_viv.training.rig_session import read_manifest
 from marl_viv.rig.steplog import read_jsonl
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
@@ -159,8 +159,8 @@ def test_killed_at_the_stage_switch_and_resumed_no_step_is_lost(tmp_path):
 def test_a_rig_checkpoint_keeps_the_sidecar_of_an_sb3_model(tmp_path):
     # SB3Trainer.save writes PATH and PATH.with_suffix(".json") (the counters and the curriculum's record); the rig's
     # crash-safe write saves to a temporary name first, and the sidecar must follow the model to its final name
-    from marl_viv.curriculum_run import checkpoint_info
-    from marl_viv.rig.session import write_checkpoint
+    from marl_viv.training.curriculum_run import checkpoint_info
+    from marl_viv.training.rig_session import write_checkpoint
 
     def save(path):
         Path(path).write_bytes(b"zip")

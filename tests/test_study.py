@@ -85,7 +85,7 @@ def test_two_trial_study_through_ray(tmp_path):
 
 
 def test_verdict_and_circular_phase_summaries():
-    from marl_viv.study import _pm_deg, verdict
+    from marl_viv.experiments.study import _pm_deg, verdict
 
     conv = {"train_delta_u": 0.96, "train_delta_d": 0.94, "eval_delta_u": 0.97, "eval_delta_d": 0.70}
     stuck = {"train_delta_u": 0.30, "train_delta_d": 0.10}
@@ -104,8 +104,8 @@ def test_verdict_and_circular_phase_summaries():
 def test_the_inline_study_runs_the_shipped_recipe_beside_the_plain_configs(tmp_path):
     """underactuated_inline has a row for curricula/inline_asym.yaml (the command the underactuated bench runs);
     --quick gives it a one-episode-per-stage copy of the curriculum."""
-    from marl_viv import curriculum
-    from marl_viv.study import trials
+    from marl_viv.training import curriculum
+    from marl_viv.experiments.study import trials
 
     full = [t for t in trials("underactuated_inline", [0, 1], False, tmp_path) if t.row == "asym recipe ppo"]
     assert [t.args for t in full] == [["--curriculum", "inline_asym"]] * 2 and full[0].name == "asym_recipe_ppo-fast-s0"

@@ -149,7 +149,7 @@ def test_checkpoint_retention_keeps_the_newest_and_every_stage_end_and_resumes_e
     """train.keep_checkpoints=2: the newest two, every plan's (stage's) last one, the rig manifest's; resuming from
     the newest continues bit-exactly; 0 keeps all."""
     from marl_viv.algo.rsl_trainer import RslTrainer
-    from marl_viv.runner import Plan, Runner
+    from marl_viv.training.runner import Plan, Runner
 
     run = tmp_path / "keep"
     (run / "checkpoints").mkdir(parents=True)
@@ -241,7 +241,7 @@ def test_device_flag_is_checked_before_anything_is_written(tmp_path):
 
 
 def test_device_flag_sets_learner_and_plant():
-    from marl_viv.train import parse
+    from marl_viv.training.command import parse
 
     args = parse(["--device", "cuda:1", "seed=3"])
     assert args.overrides == ["seed=3", "train.device=cuda:1", "env.device=cuda:1"]

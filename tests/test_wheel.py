@@ -45,15 +45,16 @@ def test_the_wheel_installs_and_trains_from_another_directory(tmp_path):
 
     def run(*args):
         return subprocess.run([str(py), *args], capture_output=True, text=True, timeout=600, cwd=elsewhere, env=env)
-    res = run("-c", "import marl_viv, marl_viv.config as c, marl_viv.curriculum as k; "
+    res = run("-c", "import marl_viv, marl_viv.config as c, marl_viv.training.curriculum as k; "
                     "print(marl_viv.__file__); print(c.CONFIG_DIR); print(k.CURRICULA_DIR); print(c.RIG_DIR)")
     assert res.returncode == 0, res.stderr[-2000:]
     paths = res.stdout.split()
     assert all(str(venv) in p for p in paths), paths          # the wheel's files, not the clone's
     res = run("-m", "marl_viv.train", "--help")
     assert res.returncode == 0 and "usage" in res.stdout, res.stderr[-2000:]
-    res = run("-c", "from marl_viv import curriculum, config; curriculum.load('staggered_2stage'); "
-                    "config.load_rig_config('twin_stiff'); config.law_path('staggered_2stage').read_text()")
+    res = run("-c", "from marl_viv import config; from marl_viv.training import curriculum; "
+                    "curriculum.load('staggered_2stage'); config.load_rig_config('twin_stiff'); "
+                    "config.law_path('staggered_2stage').read_text()")
     assert res.returncode == 0, res.stderr[-2000:]
     res = run("-m", "marl_viv.train", "--config", "underactuated_staggered", "--algo", "ppo", "--run-dir",
               str(tmp_path / "r"), "env.num_envs=4", "train.num_steps_per_env=16", "train.hidden=[16,16]",

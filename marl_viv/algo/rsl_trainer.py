@@ -82,7 +82,7 @@ def learner_specs(cfg, agents: list[str]) -> list[dict]:
 
 class RslTrainer:
     """Iterations of rsl-rl PPO learners over one batched env, with checkpoints and TensorBoard (a
-    :class:`marl_viv.runner.Trainer`).
+    :class:`marl_viv.training.runner.Trainer`).
 
     Args:
         cfg: the root config (cfg.train.algo in {ppo, mappo, ippo}); run: the run directory (None: no files).

@@ -92,7 +92,7 @@ def _callback_class():
 
 
 class SB3Trainer:
-    """The paper's protocol through Stable-Baselines3 (a :class:`marl_viv.runner.Trainer`): one :meth:`iterate` is
+    """The paper's protocol through Stable-Baselines3 (a training ``Trainer``): one :meth:`iterate` is
     one rollout of ``n_steps`` from every env (one 256-step episode with the paper's single env) and one update.
 
     Args:

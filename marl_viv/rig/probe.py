@@ -106,7 +106,7 @@ def probe(rig_name: str, overrides: list[str], run_dir: str | Path, segment_s: f
     from marl_viv.errors import ConfigError
     from marl_viv.rig.plant import RigPlant
     from marl_viv.run_dir import atomic_write_text
-    from marl_viv.runner import StopFlag
+    from marl_viv.cli import StopFlag
 
     if segment_s < 1.0:
         raise ConfigError(f"--segment-s {segment_s}: a segment must last at least 1 s (10 ticks) to show a response; "

@@ -15,14 +15,13 @@ sb3_ppo (``train.episodes``, the paper's protocol of one update per 256-step epi
 
 from __future__ import annotations
 
-import signal
-import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
 from typing import Callable, Protocol
 
 from marl_viv import run_dir
+from marl_viv.cli import NoStop
 from marl_viv.progress import StageProgress
 
 
@@ -87,34 +86,6 @@ def make_trainer(cfg, run: Path | None = None, core=None) -> Trainer:
 def checkpoint_suffix(algo: str) -> str:
     """".zip" for sb3_ppo, ".pt" for the rsl-rl trainers."""
     return ".zip" if algo == "sb3_ppo" else ".pt"
-
-
-class StopFlag:
-    """SIGINT/SIGTERM set a flag; the trainer stops after the current iteration. A second signal exits at once."""
-
-    def __init__(self) -> None:
-        self.signum = None
-        self.on_signal = None      # the rig: end the episode at the next tick and DISARM
-        self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
-
-    def _handle(self, signum, frame) -> None:
-        if self.signum is not None:
-            raise KeyboardInterrupt
-        self.signum = signum
-        if self.on_signal is not None:
-            self.on_signal()
-        print("\nstopping after this iteration (signal again to abort without a checkpoint)", file=sys.stderr)
-
-    def restore(self) -> None:
-        """Put back the signal handlers that were there before."""
-        for s, h in self._old.items():
-            signal.signal(s, h)
-
-
-class NoStop:
-    """A stop flag that is never set (library use: benchmarks, the comparison, tests)."""
-
-    signum = None
 
 
 def hyperparameter_text(cfg) -> str:
@@ -305,5 +276,5 @@ def train_plain(cfg, run: Path, resume: bool, stop, fresh=None) -> dict:
     return out
 
 
-__all__ = ["Trainer", "Runner", "Plan", "StopFlag", "NoStop", "make_trainer", "train_plain", "hyperparameter_text",
+__all__ = ["Trainer", "Runner", "Plan", "make_trainer", "train_plain", "hyperparameter_text",
            "checkpoint_suffix", "load_run"]

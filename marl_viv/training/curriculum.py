@@ -19,7 +19,7 @@ import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from marl_viv.config import ALGO_PRESETS, Cfg, load_config, shipped_dir
+from marl_viv.config import ALGO_PRESETS, Cfg, load_config, resolve_config_path, shipped_dir
 from marl_viv.errors import ConfigError
 
 CURRICULA_DIR = shipped_dir("curricula")
@@ -112,7 +112,7 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
         if select not in SELECT:
             raise ConfigError(f"{swhere}: select = {select!r}; choose from {', '.join(SELECT)} (nominal: the "
                               f"validation score on the task's plant; robust: the mean score over the robustness "
-                              f"set R of marl_viv.evaluate.ROBUST_SET).")
+                              f"set R of marl_viv.envs.rollout.ROBUST_SET).")
         if select != "nominal" and population == 1:
             raise ConfigError(f"{swhere}: select = {select!r} judges the candidates of a population, but the stage "
                               f"has population 1. Give population: 2 or more, or drop select.")
@@ -279,3 +279,19 @@ class RuleState:
     def as_dict(self) -> dict:
         """The rule's state, for a checkpoint."""
         return {"episodes": self.episodes, "streak": self.streak, "reason": self.reason}
+
+
+def resolve_task(name: str, overrides=()) -> tuple[Cfg, str]:
+    """A config file of configs/ or, failing that, the last stage of a curriculum of curricula/."""
+    try:
+        resolve_config_path(name)
+        return load_config(files=[name], overrides=list(overrides)), f"config {name}"
+    except ConfigError as err:
+        if name not in available():
+            raise ConfigError(f"--config {name!r}: {err} Curricula (their last stage is searched): "
+                              f"{', '.join(available())}.") from None
+    cur = load(name)
+    cfg = stage_configs(cur, cur.algo, list(overrides))[-1]
+    return cfg, f"curriculum {name}, stage {cur.stages[-1].name}"
+
+

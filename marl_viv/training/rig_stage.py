@@ -20,8 +20,8 @@ from marl_viv.config import PlantCfg
 from marl_viv.envs.core import effective_plant_cfg
 from marl_viv.errors import DiskError, RigLost
 from marl_viv.rig.plant import RigPlant
-from marl_viv.rig.session import RunLock, orphaned_steps, prepare_resume, write_checkpoint
-from marl_viv.runner import Plan, Runner, hyperparameter_text, make_trainer
+from marl_viv.training.rig_session import RunLock, orphaned_steps, prepare_resume, write_checkpoint
+from marl_viv.training.runner import Plan, Runner, hyperparameter_text, make_trainer
 
 
 def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
@@ -38,7 +38,7 @@ def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: Plant
     Args:
         cfg: the stage's config (one env, never reset); rig_cfg: its rig; run: the curriculum's run directory (the
             step logs, events and manifest live there, as in a rig run).
-        plan: the stage's :class:`marl_viv.curriculum_run.StagePlan`; its ``info_after`` is what each checkpoint
+        plan: the stage's ``StagePlan`` (marl_viv.training.curriculum_run); its ``info_after`` is what each checkpoint
             records (the rule as this update leaves it), so ``--resume`` finds the stage and its progress.
         start: ``start(trainer)`` warm-starts the new trainer (from the previous stage or a checkpoint).
         plant_cfg: the plant the emulator runs (the base config's plant with the twin's ``plant:`` section; the
@@ -79,7 +79,7 @@ def rig_score(cfg, act, plant, steps: int) -> dict:
     """Deploy ``act`` on the rig as a deployment does, from the developed uncontrolled flow: the motors off for
     KEEP_BETTER_SETTLE_S (a hold, logged as such), then ``steps`` deterministic steps, scored 100 (w_u Delta_u +
     w_d Delta_d) with the config's weights against the rig's own uncontrolled RMS."""
-    from marl_viv.evaluate import deploy
+    from marl_viv.envs.rollout import deploy
 
     plant.idle()
     time.sleep(KEEP_BETTER_SETTLE_S / plant.cfg.time_scale)
@@ -227,7 +227,7 @@ def _train(tr, cfg, run, plant, ck, stop) -> None:
     else:
         tr.add_text("hyperparameters", hyperparameter_text(cfg))
         if cfg.train.imitate_dataset is not None:      # offline warm start from logged steps: no surrogate needed
-            from marl_viv.baseline import imitate_into
+            from marl_viv.classical.laws import imitate_into
 
             imitate_into(tr, cfg)
     tr.after_update = lambda t: _checkpoint(t, run, plant, t.suffix)

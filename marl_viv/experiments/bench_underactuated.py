@@ -37,14 +37,15 @@ ROBUST_MEAN_MIN = 90.0
 def baseline_score(task: str, out: Path, budget: str = "full", overrides=()) -> dict:
     """The best law of marl_viv.baseline for ``task`` with the trainings' ``overrides`` (cached in
     ``out/baseline-<task>.json``)."""
-    from marl_viv import baseline
+    from marl_viv.classical import laws
+    from marl_viv.training.curriculum import resolve_task
 
     path = out / f"baseline-{task}.json"
     if path.exists():
         return json.loads(path.read_text())
-    cfg, _ = baseline.resolve_task(task, overrides)
+    cfg, _ = resolve_task(task, overrides)
     t0 = time.time()
-    laws = baseline.best_laws(cfg, budget, log=lambda *a: None)
+    laws = laws.best_laws(cfg, budget, log=lambda *a: None)
     res = {"task": task, "best": laws[0], "laws": laws, "wall_s": round(time.time() - t0, 2)}
     path.write_text(json.dumps(res, indent=2))
     return res
@@ -89,7 +90,7 @@ def train_one(case: str, seed: int, out: Path, extra=()) -> dict:
 def run(cases: list[str], seeds: list[int], out: Path, jobs: int = 1, ratio: float = 0.95, budget: str = "full",
         extra=(), log=print) -> dict:
     """Every (case, seed), ``jobs`` at a time; scores against each case's baseline; the passes per case."""
-    from marl_viv import baseline
+    from marl_viv.training.curriculum import resolve_task
 
     out.mkdir(parents=True, exist_ok=True)
     base = {}
@@ -105,7 +106,7 @@ def run(cases: list[str], seeds: list[int], out: Path, jobs: int = 1, ratio: flo
             log(f"finished {r['case']} seed {r['seed']} ({r['wall_s']:.0f} s of training)")
         results = [f.result() for f in futures]
     for r in results:
-        cfg, _ = baseline.resolve_task(CASES[r["case"]]["task"], extra)
+        cfg, _ = resolve_task(CASES[r["case"]]["task"], extra)
         w_u, w_d = cfg.reward.w_u, cfg.reward.w_d
         r["score"] = round(100 * (w_u * r["delta_u"] + w_d * r["delta_d"]) / (w_u + w_d), 2)
         r["baseline_score"] = round(base[r["case"]]["best"]["score"], 2)
@@ -134,9 +135,9 @@ def run(cases: list[str], seeds: list[int], out: Path, jobs: int = 1, ratio: flo
 def robust_of(r: dict, out: Path, law: dict) -> dict:
     """The robust figures over R of a finished (case, seed) run and of the case's best law (cached in the run's
     ``robust.json``, so a rerun bench reuses them)."""
-    from marl_viv.bench_robustness import robust_figures
+    from marl_viv.experiments.bench_robustness import robust_figures
     from marl_viv.run_dir import atomic_write_text
-    from marl_viv.runner import load_run
+    from marl_viv.training.runner import load_run
 
     run = out / f"{r['case']}-s{r['seed']}"
     path = run / "robust.json"

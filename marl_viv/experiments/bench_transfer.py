@@ -90,7 +90,7 @@ def _pretrain_curriculum(out: Path, task: str, variant: str, population: int) ->
     last stage trained as ``population`` candidates when more than one."""
     import yaml
 
-    from marl_viv import curriculum
+    from marl_viv.training import curriculum
 
     reset = "randomised" if variant == "randomised" else "never"
     shipped = TASKS[task]["pretrain"]
@@ -138,7 +138,7 @@ def _pretrained(run: Path) -> dict:
 
 def _last_stage(cur: str) -> str:
     """The name of the last stage of a curriculum (a file, or a shipped name)."""
-    from marl_viv import curriculum
+    from marl_viv.training import curriculum
 
     return curriculum.load(cur).stages[-1].name
 

@@ -4,8 +4,8 @@ Moves one plant parameter at a time away from the run's own plant (``DEPARTURES`
 +-10 %, damping ratios x0.5 and x2, flow speed +-5 and +-10 %, motor lag x2 and x3, top speeds -10 and -20 %,
 deadband 0.05 and 0.1, Magnus slope and rotation forcing +-20 and +-40 %, sensor noise x2 and x5; or
 ``--values plant.KEY=V1,V2``) and deploys the run's deterministic policy on each from 8 developed starts, 100 s,
-scored by the run's reward weights (:func:`marl_viv.evaluate.validate`). Beside them it prints the worst and mean
-score over the robustness set R (:data:`marl_viv.evaluate.ROBUST_SET`) for the policy and for the task's best
+scored by the run's reward weights (:func:`marl_viv.envs.rollout.validate`). Beside them it prints the worst and mean
+score over the robustness set R (:data:`marl_viv.envs.rollout.ROBUST_SET`) for the policy and for the task's best
 classical law (``--law FILE``, or searched by :mod:`marl_viv.baseline`) in the same run.
 """
 
@@ -58,11 +58,11 @@ def best_law(cfg, law_file: str | None, log=print) -> dict:
     bench's ``baseline-<task>.json``: its ``best``), else searched on ``cfg`` by :mod:`marl_viv.baseline` (quick)."""
     import json
 
-    from marl_viv import baseline
+    from marl_viv.classical import laws
 
     if law_file is None:
         log("searching the task's best classical law (marl_viv.baseline, quick budget) ...")
-        return baseline.best_laws(cfg, "quick", log=lambda *a: None)[0]
+        return laws.best_laws(cfg, "quick", log=lambda *a: None)[0]
     path = Path(law_file)
     try:
         found = json.loads(path.read_text()).get("best")
@@ -70,17 +70,17 @@ def best_law(cfg, law_file: str | None, log=print) -> dict:
         raise ConfigError(f"--law {law_file!r} cannot be read as JSON ({type(err).__name__}: {err}). Give the "
                           f"output of 'python -m marl_viv.baseline --config TASK --json' saved to a file, or a "
                           f"bench's baseline-<task>.json; or leave --law out to search the law.") from None
-    baseline.check_law(cfg, found, f"--law {law_file!r}")      # checked now, before any deployment
+    laws.check_law(cfg, found, f"--law {law_file!r}")      # checked now, before any deployment
     return found
 
 
 def robust_figures(cfg, act, law: dict) -> dict:
-    """The robust score over R of ``act`` and of ``law`` (:func:`marl_viv.evaluate.validate_robust`), same run."""
-    from marl_viv import baseline
-    from marl_viv.evaluate import validate_robust
+    """The robust score over R of ``act`` and of ``law`` (:func:`marl_viv.envs.rollout.validate_robust`), same run."""
+    from marl_viv.classical import laws
+    from marl_viv.envs.rollout import validate_robust
 
-    fam, theta = baseline.law_of(law)
-    pol, ref = validate_robust(cfg, act, STEPS), validate_robust(cfg, baseline.law_policy(fam, theta), STEPS)
+    fam, theta = laws.law_of(law)
+    pol, ref = validate_robust(cfg, act, STEPS), validate_robust(cfg, laws.law_policy(fam, theta), STEPS)
     return {"robust_worst": pol["worst"], "robust_mean": pol["mean"], "robust_worst_condition": pol["worst_condition"],
             "baseline_robust_worst": ref["worst"], "baseline_robust_mean": ref["mean"],
             "baseline_robust_worst_condition": ref["worst_condition"], "baseline_law": law.get("law"),
@@ -90,8 +90,8 @@ def robust_figures(cfg, act, law: dict) -> dict:
 
 def run(run_dir: Path, values: list[str], log=print, law_file: str | None = None) -> dict:
     """Deploy ``run_dir``'s policy on its own plant and on each departure, and over R beside the best law."""
-    from marl_viv.evaluate import validate
-    from marl_viv.runner import load_run
+    from marl_viv.envs.rollout import validate
+    from marl_viv.training.runner import load_run
 
     cfg, tr = load_run(Path(run_dir))
     act = tr.core_policy()

@@ -4,7 +4,7 @@ Every checkpoint records (in a .pt's ``infos``, or an SB3 zip's JSON sidecar) th
 name, the stage's rule state (episodes in the stage, streak, completion reason) and the stage ends so far, so
 ``--resume`` continues in the right stage at the right episode. Iterations, episodes and env-steps count on across
 stages (TensorBoard x = the global iteration, ``Curriculum/stage`` = the stage index). Each stage is one
-:meth:`marl_viv.runner.Runner.train` call with a :class:`StagePlan`, for every algorithm.
+:meth:`marl_viv.training.runner.Runner.train` call with a :class:`StagePlan`, for every algorithm.
 """
 
 from __future__ import annotations
@@ -17,10 +17,11 @@ from pathlib import Path
 
 import torch
 
-from marl_viv.baseline import imitate_into
-from marl_viv.curriculum import Curriculum, RuleState
+from marl_viv.classical.laws import imitate_into
+from marl_viv.training.curriculum import Curriculum, RuleState
 from marl_viv.run_dir import checkpoints, store_checkpoint
-from marl_viv.runner import NoStop, Plan, Runner, checkpoint_suffix, hyperparameter_text, make_trainer
+from marl_viv.cli import NoStop
+from marl_viv.training.runner import Plan, Runner, checkpoint_suffix, hyperparameter_text, make_trainer
 
 ALL_PARTS = ("actor", "critic", "optimizer")
 
@@ -111,7 +112,7 @@ def checkpoint_info(path: Path) -> dict:
 
 def resume_point(run: Path, suffix: str) -> tuple:
     """(stage index to run, rule state dict or None, checkpoint path or None, stage ends) of a run."""
-    from marl_viv.rig.session import unverified
+    from marl_viv.training.rig_session import unverified
 
     bad = unverified(run)              # a rig stage's checkpoint whose file no longer matches its manifest entry
     ckpts = [c for c in checkpoints(run, suffix) if c.name not in bad]
@@ -157,7 +158,7 @@ def _population_stage(cur, si, cfg, run, prev, ckpt, stop, stage_ends):
     """
     from torch.utils.tensorboard import SummaryWriter
 
-    from marl_viv.evaluate import validate, validate_robust
+    from marl_viv.envs.rollout import validate, validate_robust
 
     stage = cur.stages[si]
     found = []
@@ -216,7 +217,7 @@ def _rig_stage(cur, si, cfg, run, start, stop, stage_ends, rule, rig, resumed: b
     Returns:
         (trainer or None, the rig session's summary: its exit code and any error).
     """
-    from marl_viv.rig.train_rig import train_rig_stage
+    from marl_viv.training.rig_stage import train_rig_stage
 
     plan = StagePlan(cur, si, rule, cfg.env.num_envs, stage_ends)
     print(f"stage {si + 1}/{len(cur.stages)} {cur.stages[si].name}: on the rig {cur.stages[si].rig} "

@@ -16,7 +16,7 @@ import json
 import shutil
 from pathlib import Path
 
-from marl_viv.bench_transfer import _cmd
+from marl_viv.experiments.bench_transfer import _cmd
 
 FN, DAMPING_LAG = ("fn_up_hz", "fn_down_hz"), ("zeta_up", "zeta_down", "motor_tau_s")
 FN_TOL, DAMPING_LAG_TOL, RESPONSE_TOL = 0.02, 0.25, 0.10

@@ -1,8 +1,9 @@
 """What ``python -m marl_viv.train`` runs, once its arguments are parsed: a plain run, a curriculum or a rig run.
 
 Everything is validated before a file is written (a user mistake leaves no half-made run directory). Each job builds
-its trainer with :func:`marl_viv.runner.make_trainer` and trains it through the one loop of
-:class:`marl_viv.runner.Runner`; the plain job and the curriculum then deploy the final policy on the surrogate.
+its trainer with :func:`marl_viv.training.runner.make_trainer` and trains it through the one loop of
+:class:`~marl_viv.training.runner.Runner`; the plain job and the curriculum then deploy the final policy on the
+surrogate with the ``evaluate`` function the entry point hands in (evaluation is the layer above training).
 """
 
 from __future__ import annotations
@@ -12,11 +13,12 @@ import sys
 from pathlib import Path
 
 from marl_viv import run_dir
-from marl_viv.baseline import imitate_into
+from marl_viv.classical.laws import imitate_into
 from marl_viv.cli import check_device, cpu_threads
 from marl_viv.config import ALGO_PRESETS, Cfg, RigCfg, load_config, to_yaml
 from marl_viv.errors import ConfigError
-from marl_viv.runner import StopFlag, checkpoint_suffix, train_plain
+from marl_viv.cli import StopFlag
+from marl_viv.training.runner import checkpoint_suffix, train_plain
 
 
 RIG_EVAL = "skipped: a rig run is evaluated on the rig (deploy the checkpoint), not on the surrogate"
@@ -166,17 +168,16 @@ def is_curriculum_run(run: Path) -> bool:
     return meta.exists() and bool(json.loads(meta.read_text()).get("curriculum"))
 
 
-def finish(run: Path, summary: dict, stop: "StopFlag", no_eval: bool, code: int = 0) -> int:
-    """Deploy the final policy (unless interrupted, failed or --no-eval), write summary.json, return the exit
-    code (``code``: a rig stage's, e.g. 75 when the link did not come back)."""
+def finish(run: Path, summary: dict, stop: "StopFlag", evaluate, code: int = 0) -> int:
+    """Deploy the final policy with ``evaluate`` (run directory -> eval dict; None: --no-eval or a rig) unless
+    interrupted or failed, write summary.json, return the exit code (``code``: a rig stage's, e.g. 75 when the link
+    did not come back)."""
     summary["interrupted"] = stop.signum is not None
     if code:
         run_dir.write_summary(run, summary)
         return code
-    if stop.signum is None and not no_eval:
-        from marl_viv.evaluate import evaluate_run
-
-        summary["eval"] = evaluate_run(run)
+    if stop.signum is None and evaluate is not None:
+        summary["eval"] = evaluate(run)
         print("evaluation: " + json.dumps({k: summary["eval"][k] for k in ("delta_u", "delta_d",
                                                                         "dominant_freq_hz", "phase_deg")}))
     run_dir.write_summary(run, summary)
@@ -185,7 +186,7 @@ def finish(run: Path, summary: dict, stop: "StopFlag", no_eval: bool, code: int 
 
 def _load_curriculum(args):
     """(curriculum, algo, overrides, seed, run or None) of a new or resumed curriculum run."""
-    from marl_viv import curriculum
+    from marl_viv.training import curriculum
 
     if args.resume is None:
         cur = curriculum.load(args.curriculum)
@@ -208,10 +209,10 @@ def _start_stage(cur, stage: str | None) -> int:
     return names.index(stage)
 
 
-def curriculum_job(args, argv) -> int:
-    """Train a named curriculum (see marl_viv.curriculum)."""
-    from marl_viv import curriculum
-    from marl_viv.curriculum_run import run_curriculum
+def curriculum_job(args, argv, evaluate=None) -> int:
+    """Train a named curriculum (see marl_viv.training.curriculum)."""
+    from marl_viv.training import curriculum
+    from marl_viv.training.curriculum_run import run_curriculum
 
     cur, algo, overrides, seed, run = _load_curriculum(args)
     cfgs = curriculum.stage_configs(cur, algo, split_rig_overrides(overrides)[0], seed)
@@ -243,12 +244,13 @@ def curriculum_job(args, argv) -> int:
     summary.update({"algo": algo})
     if rigs[-1] is not None:         # the policy was last trained on a rig: it is evaluated there, not here
         summary["eval"] = RIG_EVAL
-    return finish(run, summary, stop, args.no_eval or rigs[-1] is not None, code=summary["exit_code"])
+    no_eval = args.no_eval or rigs[-1] is not None
+    return finish(run, summary, stop, None if no_eval else evaluate, code=summary["exit_code"])
 
 
 def rig_job(args, argv, cfg: Cfg, run: Path, resume: bool, rig) -> int:
     """Train on a rig (a RigPlant over the serial link); evaluation happens on the rig, not here."""
-    from marl_viv.rig.train_rig import train_rig
+    from marl_viv.training.rig_stage import train_rig
 
     stop = StopFlag()
     try:
@@ -261,7 +263,7 @@ def rig_job(args, argv, cfg: Cfg, run: Path, resume: bool, rig) -> int:
     return code
 
 
-def plain_job(args, argv) -> int:
+def plain_job(args, argv, evaluate=None) -> int:
     """One run of a config on the surrogate (or, with --rig, on a rig)."""
     cfg, run, resume = resolve(args)
     rig = resolve_rig(args, cfg, run)
@@ -281,7 +283,7 @@ def plain_job(args, argv) -> int:
     finally:
         stop.restore()
     summary.update({"algo": cfg.train.algo, "config": str(args.config)})
-    return finish(run, summary, stop, args.no_eval)
+    return finish(run, summary, stop, None if args.no_eval else evaluate)
 
 
 __all__ = ["plain_job", "curriculum_job", "rig_job", "resolve", "resolve_rig", "check_checkpoint", "finish"]
