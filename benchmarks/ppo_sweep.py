@@ -16,27 +16,30 @@ import time
 
 import torch
 
-from marl_viv.algo.rsl_trainer import RslTrainer
 from marl_viv.config import ALGO_PRESETS, load_config
 from marl_viv.envs.rollout import deploy, policy_for_core
+from marl_viv.training.runner import Plan, drive, make_trainer
 
 
 def trial(ov: list, seed: int, every: int = 2, budget: int = 80, cap_s: float = 120.0) -> dict:
     """Train ppo with overrides ``ov`` until the deterministic deployment reaches 0.9 on both cylinders."""
     cfg = load_config(files=["fully_actuated"], overrides=["train.algo=ppo", f"seed={seed}", *ov],
                       base=ALGO_PRESETS["ppo"])
-    tr = RslTrainer(cfg)
-    tr.iterate()                                   # the first iteration (start-up) is not timed
-    wall, hit, last = 0.0, None, None
-    while tr.iteration < budget and wall < cap_s:
-        t0 = time.perf_counter()
-        tr.iterate()
-        wall += time.perf_counter() - t0
-        if tr.iteration % every == 0:
-            last = deploy(cfg, policy_for_core(cfg, tr), cfg.train.eval_steps)
-            if last["delta_u"] >= 0.9 and last["delta_d"] >= 0.9:
-                hit = tr.iteration
-                break
+    tr = make_trainer(cfg)
+    drive(tr, Plan(1), progress="none")                # the first iteration (start-up) is not timed
+    st = {"wall": 0.0, "t0": time.perf_counter(), "hit": None, "last": None}
+
+    def check(t) -> bool:                              # after each update: time it, deploy every ``every``
+        st["wall"] += time.perf_counter() - st["t0"]
+        done = st["wall"] >= cap_s
+        if t.iteration % every == 0:
+            st["last"] = deploy(cfg, policy_for_core(cfg, t), cfg.train.eval_steps)
+            if st["last"]["delta_u"] >= 0.9 and st["last"]["delta_d"] >= 0.9:
+                st["hit"], done = t.iteration, True
+        st["t0"] = time.perf_counter()
+        return done
+    drive(tr, Plan(budget, check=check), progress="none")
+    wall, hit, last = st["wall"], st["hit"], st["last"]
     return {"ov": ov, "seed": seed, "hit_iter": hit, "iters": tr.iteration, "wall_excl_first": round(wall, 1),
             "per_iter": round(wall / max(tr.iteration - 1, 1), 3), "env_steps": tr.env_steps,
             "du": round(last["delta_u"], 3) if last else None, "dd": round(last["delta_d"], 3) if last else None,

@@ -11,6 +11,7 @@ Layout::
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -109,22 +110,63 @@ def latest_checkpoint(run: Path, suffix: str = ".pt") -> Path:
 RETAINED = "retained.json"        # checkpoints/: the names retention never removes (stage ends, validated bests)
 
 
-def store_checkpoint(trainer, run: Path, extra: dict, keep: int, protect: bool = False) -> Path:
-    """Write ``RUN/checkpoints/ckpt-<count><suffix>`` (atomically, through the trainer's ``save``), then apply the
-    retention rule: the newest ``keep`` checkpoints (0: all), every protected one (``protect``: a stage's end or a
-    validated best) and every rig checkpoint of ``manifest.json`` (the rig session keeps its own crash-safe set).
-    Older ones are removed only after the new one is on disk, so a crash leaves a run that resumes."""
+KEEP_LAST, KEEP_EVERY = 3, 25    # a rig run's retention (its manifest): the newest 3 and every 25th
+
+
+def sha256(path: Path) -> str:
+    """The SHA-256 of a file, hex."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def manifest_path(run: Path) -> Path:
+    """``RUN/checkpoints/manifest.json``: a rig run's verified checkpoints."""
+    return Path(run) / "checkpoints" / "manifest.json"
+
+
+def read_manifest(run: Path) -> list[dict]:
+    """The manifest's entries, oldest first ([] if there is none or it is unreadable)."""
+    p = manifest_path(run)
+    if not p.exists():
+        return []
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError:
+        return []
+
+
+def store_checkpoint(trainer, run: Path, extra: dict | None = None, keep: int = 0, protect: bool = False,
+                     number: int | None = None, record: dict | None = None) -> Path:
+    """The one checkpoint writer of every run kind: ``RUN/checkpoints/ckpt-<number><suffix>`` (``number``: the
+    trainer's count by default) through the trainer's own atomic save (temp -> fsync -> ``os.replace``; an SB3
+    model's JSON sidecar first), then the folder fsynced. Older ones are removed only after the new one is on disk,
+    so a crash leaves a run that resumes.
+
+    Args:
+        extra: what the checkpoint records besides the model (a plan's info, a curriculum stage).
+        keep, protect: retention of a surrogate run: the newest ``keep`` (0: all), every protected one (a stage's
+            end or a validated best, listed in ``checkpoints/retained.json``) and every one of the manifest.
+        record: a rig run's manifest fields (``update``, ``episodes``, ``log_episode``: the step-log episode current
+            at the checkpoint): the file enters ``checkpoints/manifest.json`` with its sha256 (resume verifies it)
+            and the manifest keeps its newest KEEP_LAST and every KEEP_EVERY-th.
+    """
     ckdir = Path(run) / "checkpoints"
     ckdir.mkdir(parents=True, exist_ok=True)
-    path = ckdir / f"ckpt-{trainer.count}{trainer.suffix}"
+    path = ckdir / f"ckpt-{trainer.count if number is None else number}{trainer.suffix}"
     trainer.save(path, extra=extra)
+    fsync_dir(ckdir)
+    if record is not None:
+        _manifest_add(run, path, record)
+        return path
     marked = retained(run)
     if protect and path.name not in marked:
         marked.add(path.name)
         atomic_write_text(ckdir / RETAINED, json.dumps(sorted(marked)))
     if keep > 0:
-        rig = ckdir / "manifest.json"
-        marked |= {e["file"] for e in json.loads(rig.read_text())} if rig.exists() else set()
+        marked |= {e["file"] for e in read_manifest(run)}
         drop = [p for p in checkpoints(run, trainer.suffix)[:-keep] if p.name not in marked]
         for p in drop:
             p.unlink(missing_ok=True)
@@ -132,6 +174,18 @@ def store_checkpoint(trainer, run: Path, extra: dict, keep: int, protect: bool =
         if drop:
             fsync_dir(ckdir)
     return path
+
+
+def _manifest_add(run: Path, path: Path, record: dict) -> None:
+    """Enter ``path`` into the manifest (replacing an entry of the same name) and apply the manifest's retention."""
+    entries = [e for e in read_manifest(run) if e["file"] != path.name]
+    entries.append({"file": path.name, "sha256": sha256(path), **record, "t_wall": time.time()})
+    keep = {e["file"] for e in entries[-KEEP_LAST:]} | {e["file"] for e in entries if e["update"] % KEEP_EVERY == 0}
+    for e in entries:
+        if e["file"] not in keep:
+            (path.parent / e["file"]).unlink(missing_ok=True)
+            (path.parent / e["file"]).with_suffix(".json").unlink(missing_ok=True)
+    atomic_write_text(manifest_path(run), json.dumps([e for e in entries if e["file"] in keep], indent=1))
 
 
 def retained(run: Path) -> set[str]:

@@ -20,7 +20,7 @@ import pytest
 
 from marl_viv.config import PlantCfg, load_rig_config
 from marl_viv.rig.emulator import EmulatorProcess
-from marl_viv.training.rig_session import read_manifest
+from marl_viv.run_dir import read_manifest
 from marl_viv.rig.steplog import read_jsonl
 
 pytestmark = [pytest.mark.pty]

@@ -22,7 +22,7 @@ import torch
 from marl_viv.training import curriculum
 from marl_viv.errors import ConfigError
 from marl_viv.training.jobs import stage_rigs
-from marl_viv.training.rig_session import read_manifest
+from marl_viv.run_dir import read_manifest
 from marl_viv.rig.steplog import read_jsonl
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
@@ -157,27 +157,37 @@ def test_killed_at_the_stage_switch_and_resumed_no_step_is_lost(tmp_path):
 
 
 def test_a_rig_checkpoint_keeps_the_sidecar_of_an_sb3_model(tmp_path):
-    # SB3Trainer.save writes PATH and PATH.with_suffix(".json") (the counters and the curriculum's record); the rig's
-    # crash-safe write saves to a temporary name first, and the sidecar must follow the model to its final name
+    # SB3Trainer.save writes PATH and PATH.with_suffix(".json") (the counters and the curriculum's record); the one
+    # checkpoint writer enters a rig checkpoint into the manifest, and its retention removes a pruned model together
+    # with its sidecar, leaving no temporaries
+    from marl_viv.run_dir import read_manifest, sha256, store_checkpoint
     from marl_viv.training.curriculum_run import checkpoint_info
-    from marl_viv.training.rig_session import write_checkpoint
 
-    def save(path):
-        Path(path).write_bytes(b"zip")
-        Path(path).with_suffix(".json").write_text(json.dumps({"episodes": 7, "curriculum": {"stage_index": 1}}))
+    class Fake:
+        count, suffix = 0, ".zip"
+
+        def save(self, path, extra=None):
+            Path(path).with_suffix(".json").write_text(json.dumps({"episodes": 7, **(extra or {})}))
+            Path(path).write_bytes(b"zip %d" % self.count)
+    tr = Fake()
     for update in range(1, 6):
-        final = write_checkpoint(save, tmp_path, update, 7, 0, ".zip")
+        tr.count = update
+        final = store_checkpoint(tr, tmp_path, {"curriculum": {"stage_index": 1}},
+                                 record={"update": update, "episodes": 7, "log_episode": 0})
     assert checkpoint_info(final) == {"episodes": 7, "curriculum": {"stage_index": 1}}
     kept = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
     assert kept == ["ckpt-3.json", "ckpt-3.zip", "ckpt-4.json", "ckpt-4.zip", "ckpt-5.json", "ckpt-5.zip",
                     "manifest.json"]                      # the pruned ones go with their sidecars, no temporaries
+    man = read_manifest(tmp_path)
+    assert [e["update"] for e in man] == [3, 4, 5]
+    assert all(e["sha256"] == sha256(tmp_path / "checkpoints" / e["file"]) for e in man)
 
 
 def test_the_no_harm_rule_keeps_the_starting_policy_when_the_fine_tuned_one_deploys_worse(tmp_path, monkeypatch):
     """#27: a warm-started rig stage ends with the better of its start and its fine-tuned policy, each deployed on
     the rig from the developed flow. The rule alone, with the two deployments' scores given: the start wins and is
     loaded back; then the fine-tuned one wins and stays."""
-    from marl_viv.rig import train_rig
+    from marl_viv.training import rig_stage as train_rig
 
     loaded = []
 

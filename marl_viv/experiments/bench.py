@@ -108,7 +108,7 @@ def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: 
         evals["last"] = out
         return out["delta_u"] >= target and out["delta_d"] >= target
 
-    from marl_viv.training.runner import Plan, Runner, make_trainer
+    from marl_viv.training.runner import Plan, drive, make_trainer
 
     t_build = time.perf_counter()
     tr = make_trainer(cfg)
@@ -116,7 +116,7 @@ def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: 
     t_start = time.perf_counter()
     plan = Plan(budget or (cfg.train.episodes if tr.unit == "episode" else 300),
                 check=lambda t: t.count % eval_every == 0 and check(t))
-    res["reached"] = Runner(tr, progress="none").train(plan) and plan.reason == "target reached"
+    res["reached"] = drive(tr, plan, progress="none") and plan.reason == "target reached"
     if tr.unit == "it":
         res["iterations"] = tr.iteration
     wall = time.perf_counter() - t_start - evals["s"]

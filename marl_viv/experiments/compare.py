@@ -26,7 +26,7 @@ ALGOS = ("sb3_ppo", "ppo", "mappo", "ippo")
 def train_one(algo: str, seed: int, budget: int, overrides, target: float = 0.9) -> dict:
     """Train one (algo, seed) for ``budget`` env-steps; return its curve, time to target and evaluation."""
     from marl_viv.envs.rollout import deploy, policy_for_core
-    from marl_viv.training.runner import Plan, Runner, make_trainer
+    from marl_viv.training.runner import Plan, drive, make_trainer
 
     cfg = load_config(files=["fully_actuated"], overrides=[f"train.algo={algo}", f"seed={seed}",
                                                            "env.num_envs=64", *overrides], base=ALGO_PRESETS[algo])
@@ -44,8 +44,8 @@ def train_one(algo: str, seed: int, budget: int, overrides, target: float = 0.9)
             reach.update(point)
 
     tr = make_trainer(cfg)
-    Runner(tr, progress="none").train(Plan(1 << 62, check=lambda t: record(t) or t.env_steps >= budget,
-                                           reason="budget spent"))
+    drive(tr, Plan(1 << 62, check=lambda t: record(t) or t.env_steps >= budget, reason="budget spent"),
+          progress="none")
     wall = time.perf_counter() - t0
     ev = deploy(cfg, policy_for_core(cfg, tr), cfg.train.eval_steps)
     return {"algo": algo, "seed": seed, "wall_s": wall, "env_steps": int(tr.env_steps), "curve": curve,

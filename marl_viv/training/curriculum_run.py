@@ -21,7 +21,7 @@ from marl_viv.classical.laws import imitate_into
 from marl_viv.training.curriculum import Curriculum, RuleState
 from marl_viv.run_dir import checkpoints, store_checkpoint
 from marl_viv.cli import NoStop
-from marl_viv.training.runner import Plan, Runner, checkpoint_suffix, hyperparameter_text, make_trainer
+from marl_viv.training.runner import Plan, drive, checkpoint_suffix, hyperparameter_text, make_trainer
 
 ALL_PARTS = ("actor", "critic", "optimizer")
 
@@ -172,7 +172,7 @@ def _population_stage(cur, si, cfg, run, prev, ckpt, stop, stage_ends):
         ends: list = []
         plan = StagePlan(cur, si, RuleState(stage.advance, ccfg.env.num_envs), ccfg.env.num_envs, ends,
                          tag=f" candidate {k + 1}/{stage.population}")
-        done = Runner(tr, crun, stop, save_interval=ccfg.train.save_interval).train(plan)
+        done = drive(tr, plan, crun, stop, save_interval=ccfg.train.save_interval)
         if not done:
             tr.close()
             return None, sum(f["steps"] for f in found) + tr.env_steps - steps0
@@ -287,8 +287,7 @@ def _surrogate_stage(cur, si, cfg, run, prev, ckpt, rule_state, stop, stage_ends
     if on_stage_start is not None:
         on_stage_start(si, tr)
     rule = RuleState(cur.stages[si].advance, cfg.env.num_envs, rule_state)
-    Runner(tr, run, stop, save_interval=cfg.train.save_interval).train(
-        StagePlan(cur, si, rule, cfg.env.num_envs, stage_ends))
+    drive(tr, StagePlan(cur, si, rule, cfg.env.num_envs, stage_ends), run, stop, save_interval=cfg.train.save_interval)
     return tr
 
 

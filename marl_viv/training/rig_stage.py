@@ -20,8 +20,9 @@ from marl_viv.config import PlantCfg
 from marl_viv.envs.core import effective_plant_cfg
 from marl_viv.errors import DiskError, RigLost
 from marl_viv.rig.plant import RigPlant
-from marl_viv.training.rig_session import RunLock, orphaned_steps, prepare_resume, write_checkpoint
-from marl_viv.training.runner import Plan, Runner, hyperparameter_text, make_trainer
+from marl_viv.run_dir import store_checkpoint
+from marl_viv.training.rig_session import RunLock, orphaned_steps, prepare_resume
+from marl_viv.training.runner import Plan, drive, hyperparameter_text, make_trainer
 
 
 def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
@@ -63,7 +64,7 @@ def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: Plant
             new, mark[0] = t.episodes - mark[0], t.episodes
             _checkpoint(t, run, plant, t.suffix, extra=plan.info_after(t, new))
         tr.after_update = after_update
-        Runner(tr, run, stop, save_interval=None, progress="echo").train(plan)
+        drive(tr, plan, run, stop, progress="echo")
         if judge and stop.signum is None and plan.finished(tr):
             verdict = keep_better(tr, cfg, run, plant, snap)
             _checkpoint(tr, run, plant, tr.suffix, extra={**plan.info_after(tr, 0), "keep_better": verdict})
@@ -179,10 +180,10 @@ def _updates(tr) -> int:
 def _checkpoint(tr, run, plant, suffix, extra: dict | None = None):
     """A crash-safe checkpoint of this update (inside the hold); ``extra``: a curriculum stage's record. A rig run
     names it by update; a curriculum's rig stage by the trainer's count, as its surrogate stages are named."""
-    save = tr.save if extra is None else (lambda path: tr.save(path, extra=extra))
     number = _updates(tr) if extra is None else tr.count
     try:
-        write_checkpoint(save, run, number, tr.episodes, plant.episode_index, suffix)
+        store_checkpoint(tr, run, extra, number=number, record={"update": number, "episodes": tr.episodes,
+                                                                "log_episode": plant.episode_index})
         plant.counters["checkpoints_written"] += 1
     except OSError:
         plant.counters["checkpoints_failed"] += 1
@@ -232,7 +233,7 @@ def _train(tr, cfg, run, plant, ck, stop) -> None:
             imitate_into(tr, cfg)
     tr.after_update = lambda t: _checkpoint(t, run, plant, t.suffix)
     total = cfg.train.episodes if tr.unit == "episode" else cfg.train.iterations
-    Runner(tr, run, stop, save_interval=None, progress="echo").train(Plan(total))
+    drive(tr, Plan(total), run, stop, progress="echo")
 
 
 __all__ = ["train_rig", "train_rig_stage", "effective_plant_cfg"]

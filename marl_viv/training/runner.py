@@ -230,6 +230,18 @@ class Runner:
             self.save(plan, stage_end=True)
 
 
+def drive(trainer: Trainer, plan: Plan, run: Path | None = None, stop=None, save_interval: int | None = None,
+          progress: str = "bar", final_checkpoint: bool = False) -> bool:
+    """Train ``trainer`` through ``plan`` in the one loop: the only place a :class:`Runner` is made (every run kind,
+    bench, comparison and rig stage comes through here). ``final_checkpoint``: after the loop, checkpoint the last
+    update if the loop wrote none (a plain run's end). Returns True when the plan completed."""
+    runner = Runner(trainer, run, stop, save_interval=save_interval, progress=progress)
+    done = runner.train(plan)
+    if final_checkpoint:
+        runner.finish(plan)
+    return done
+
+
 def load_run(run: Path) -> tuple:
     """(cfg, trainer with the newest checkpoint loaded) of a run directory."""
     import copy
@@ -264,10 +276,7 @@ def train_plain(cfg, run: Path, resume: bool, stop, fresh=None) -> dict:
             fresh(tr, cfg)
     t0 = time.time()
     total = cfg.train.episodes if tr.unit == "episode" else cfg.train.iterations
-    runner = Runner(tr, run, stop, save_interval=cfg.train.save_interval)
-    plan = Plan(total)
-    runner.train(plan)
-    runner.finish(plan)
+    drive(tr, Plan(total), run, stop, save_interval=cfg.train.save_interval, final_checkpoint=True)
     tr.close()
     out = {"episodes": tr.episodes, "env_steps": tr.env_steps, "wall_s": round(time.time() - t0, 2),
            "last_log": tr.last_log}
@@ -276,5 +285,5 @@ def train_plain(cfg, run: Path, resume: bool, stop, fresh=None) -> dict:
     return out
 
 
-__all__ = ["Trainer", "Runner", "Plan", "make_trainer", "train_plain", "hyperparameter_text",
+__all__ = ["Trainer", "Runner", "Plan", "drive", "make_trainer", "train_plain", "hyperparameter_text",
            "checkpoint_suffix", "load_run"]
