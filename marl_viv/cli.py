@@ -5,7 +5,10 @@ from __future__ import annotations
 import os
 import re
 import signal
+import subprocess
 import sys
+import time
+from pathlib import Path
 from typing import Callable
 
 from marl_viv.errors import ConfigError, MarlVivError
@@ -51,6 +54,33 @@ def run_cli(main: Callable[[list[str] | None], int | None], argv: list[str] | No
         print(f"error: {err}", file=sys.stderr)   # one paragraph, one line: easy to read and to grep
         sys.exit(2)
     sys.exit(code or 0)
+
+
+def run_module(args: list[str], log: Path, check: bool = True, append: bool = False,
+               own_source: bool = False) -> tuple[int, float]:
+    """Run ``python -m ARGS`` with one torch thread, its stdout and stderr into the file ``log``: the one way the
+    benches and the study start a job in its own process.
+
+    Args:
+        check: a RuntimeError (naming the command, its exit code and the log's tail) on a non-zero exit.
+        append: append to ``log`` (a resumed trial's log goes on) instead of writing it anew.
+        own_source: put the source tree of this very package first on PYTHONPATH (a Ray worker runs in a
+            directory of its own, where an uninstalled checkout would not be importable).
+
+    Returns:
+        (exit code, wall time [s]).
+    """
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    if own_source:
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
+    t0 = time.time()
+    with open(log, "a" if append else "w") as out:
+        code = subprocess.run([sys.executable, "-m", *args], stdout=out, stderr=subprocess.STDOUT, env=env).returncode
+    if check and code != 0:
+        tail = Path(log).read_text(errors="replace")[-1500:]
+        raise RuntimeError(f"python -m {' '.join(args)} failed ({code}); see {log}: {tail}")
+    return code, time.time() - t0
 
 
 class StopFlag:

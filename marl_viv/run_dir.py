@@ -204,6 +204,35 @@ def read_json(path: Path, what: str, fix: str) -> object:
                           f"marl_viv's. {fix}") from None
 
 
+# summary.json: one schema for every run kind (a plain run, a curriculum, a rig run), key -> what it holds
+SUMMARY = {
+    "kind": "plain, curriculum or rig",
+    "algo": "the trainer (ppo, mappo, ippo, sb3_ppo)",
+    "iterations": "PPO updates done",
+    "episodes": "training episodes",
+    "env_steps": "every env-step trained on or simulated (a population's unselected candidates included)",
+    "wall_s": "the training's wall time [s]",
+    "interrupted": "a signal stopped the run",
+    "exit_code": "the process's exit code (0; 130/143 after a signal; 75: the rig did not come back)",
+    "last_log": "the scalars of the last update",
+    "stage_ends": "one record per finished stage of a curriculum ([] for a plain or rig run)",
+    "eval": "the deployment's metrics (python -m marl_viv.evaluate), a reason why there is none, or null",
+}
+SUMMARY_OPTIONAL = {
+    "config": "the config file (a plain or rig run)",
+    "curriculum": "the curriculum's name", "final_stage": "its last stage's name",
+    "rig": "the rig's port", "rig_summary": "the rig's own counters file (run_summary.json)",
+    "error": "why the run stopped early (a lost rig, a full disk)",
+}
+
+
 def write_summary(run: Path, summary: dict) -> None:
-    """summary.json, atomically."""
-    atomic_write_text(Path(run) / "summary.json", json.dumps(summary, indent=2, default=float))
+    """summary.json, atomically, in the one schema (SUMMARY; a missing count is 0, a missing eval null). A key
+    outside SUMMARY and SUMMARY_OPTIONAL is a programming error (ValueError): every run kind reports alike."""
+    unknown = sorted(set(summary) - set(SUMMARY) - set(SUMMARY_OPTIONAL))
+    if unknown or summary.get("kind") not in ("plain", "curriculum", "rig"):
+        raise ValueError(f"summary.json: keys {unknown} are not in run_dir.SUMMARY, or kind "
+                         f"{summary.get('kind')!r} is not plain, curriculum or rig")
+    out = {"iterations": 0, "episodes": 0, "env_steps": 0, "wall_s": 0.0, "interrupted": False, "exit_code": 0,
+           "last_log": {}, "stage_ends": [], "eval": None, **summary}
+    atomic_write_text(Path(run) / "summary.json", json.dumps(out, indent=2, default=float))

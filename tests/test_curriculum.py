@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from marl_viv import run_dir
 from marl_viv.training import curriculum
 from marl_viv.errors import ConfigError
 
@@ -148,6 +149,7 @@ def test_sb3_curriculum_and_start_at_a_stage(tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     summary = json.loads((tmp_path / "sb3" / "summary.json").read_text())
     assert [e["stage"] for e in summary["stage_ends"]] == ["s1", "s2"] and "eval" in summary
+    assert set(run_dir.SUMMARY) <= set(summary) and summary["kind"] == "curriculum"   # the one summary schema
     ckpt = sorted((tmp_path / "sb3" / "checkpoints").glob("ckpt-*.zip"))[0]
     res = _train(["--curriculum", str(cur), "--stage", "s2", "--init", str(ckpt), "--run-dir",
                   str(tmp_path / "s2only"), "train.batch_size=32", "--no-eval"], tmp_path)

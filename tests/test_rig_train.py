@@ -20,6 +20,7 @@ import pytest
 
 from marl_viv.config import PlantCfg, load_rig_config
 from marl_viv.rig.emulator import EmulatorProcess
+from marl_viv import run_dir
 from marl_viv.run_dir import read_manifest
 from marl_viv.rig.steplog import read_jsonl
 
@@ -58,7 +59,8 @@ def test_train_on_the_emulator_through_the_cli(tmp_path, algo, budget):
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     summary = json.loads((run / "summary.json").read_text())
     rig = json.loads((run / "run_summary.json").read_text())
-    assert summary["updates"] == 2 and summary["exit_code"] == 0
+    assert summary["iterations"] == 2 and summary["exit_code"] == 0 and summary["kind"] == "rig"
+    assert set(run_dir.SUMMARY) <= set(summary) and summary["stage_ends"] == []       # the one summary schema
     assert rig["steps_lost"] == 0 and rig["steps_executed"] == rig["steps_logged"] > 128
     assert rig["checkpoints_written"] == 2 and [e["update"] for e in read_manifest(run)] == [1, 2]
     assert rig["motors_stopped_at_close"] and rig["steps_held"] >= 1

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from marl_viv import run_dir
 from marl_viv.config import ALGO_PRESETS, load_config
 
 TINY = ["env.num_envs=4", "train.num_steps_per_env=16", "train.hidden=[32,32]", "train.eval_steps=60",
@@ -50,6 +51,9 @@ def test_two_iterations_through_the_cli(tmp_path, algo, budget):
         assert (run / f).exists(), f
     summary = json.loads((run / "summary.json").read_text())
     ev = json.loads((run / "eval.json").read_text())
+    assert set(run_dir.SUMMARY) <= set(summary) and summary["kind"] == "plain"       # the one summary schema
+    assert summary[{"sb3_ppo": "episodes"}.get(algo, "iterations")] == 2 and summary["iterations"] >= 1   # the budget
+    assert summary["stage_ends"] == [] and summary["eval"]["delta_u"] == ev["delta_u"]
     assert summary["algo"] == algo and -5 < ev["delta_u"] <= 1 and len(ev["dominant_freq_hz"]) == 2
     hist = ev["command_hist"]            # per motor, fractions of the tail's commands in 10 bins over [-1, 1]
     assert len(hist) == 2 and all(len(h) == 10 and abs(sum(h) - 1) < 1e-9 for h in hist)
@@ -363,3 +367,13 @@ def test_sb3_ppo_says_which_rsl_rl_options_it_ignores(tmp_path):
     assert "sb3_ppo ignores train.noise_tau_s=1.0, train.squash_mean=true" in res.stderr
     run, res = _train(tmp_path, "sb3b", "train.episodes=1", "train.batch_size=32", "--no-eval", algo="sb3_ppo")
     assert "ignores" not in res.stderr
+
+
+def test_the_summary_schema_refuses_a_key_or_kind_it_does_not_know(tmp_path):
+    run_dir.write_summary(tmp_path, {"kind": "rig", "algo": "ppo", "error": "the rig was lost"})
+    got = json.loads((tmp_path / "summary.json").read_text())
+    assert set(got) == set(run_dir.SUMMARY) | {"error"} and got["stage_ends"] == [] and got["eval"] is None
+    with pytest.raises(ValueError, match="updates"):
+        run_dir.write_summary(tmp_path, {"kind": "rig", "algo": "ppo", "updates": 2})
+    with pytest.raises(ValueError, match="'sweep'"):
+        run_dir.write_summary(tmp_path, {"kind": "sweep", "algo": "ppo"})

@@ -19,10 +19,9 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
-import sys
-import time
 from pathlib import Path
+
+from marl_viv.cli import run_module
 
 VARIANTS = ("scratch", "nominal", "randomised", "identified", "tuned", "offline")
 DEFAULT_VARIANTS = ("scratch", "nominal", "randomised", "identified")
@@ -47,14 +46,8 @@ TASKS = {
 
 
 def _cmd(args: list[str], log: Path) -> float:
-    """Run ``python -m ARGS`` (one thread); its output to ``log``; returns the wall time [s]."""
-    t0 = time.time()
-    res = subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True,
-                         env=dict(os.environ, OMP_NUM_THREADS="1"))
-    log.write_text(res.stdout + res.stderr)
-    if res.returncode != 0:
-        raise RuntimeError(f"python -m {' '.join(args)} failed ({res.returncode}); see {log}: {res.stderr[-1500:]}")
-    return time.time() - t0
+    """Run ``python -m ARGS`` (cli.run_module: one thread, output to ``log``, an error on failure); its wall [s]."""
+    return run_module(args, log)[1]
 
 
 def _curriculum(path: Path, rig: str | None, reset: str, target: float, episodes: int, fine_tune: bool,

@@ -13,13 +13,11 @@ law's, Delta_d >= 0.85, and over the robustness set R its worst score is >= 84 a
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
+from marl_viv.cli import run_module
 from marl_viv.errors import ConfigError
 
 CASES = {
@@ -54,7 +52,7 @@ def baseline_score(task: str, out: Path, budget: str = "full", overrides=()) -> 
 def train_one(case: str, seed: int, out: Path, extra=()) -> dict:
     """Run one case's command for one seed; its deployment and last training episodes."""
     run = out / f"{case}-s{seed}"
-    cmd = [sys.executable, "-m", "marl_viv.train", *CASES[case]["args"], "--seed", str(seed), "--run-dir", str(run),
+    cmd = ["marl_viv.train", *CASES[case]["args"], "--seed", str(seed), "--run-dir", str(run),
            *extra]
     done = run / "summary.json"
     if done.exists() and "eval" in json.loads(done.read_text()):     # finished before (an interrupted bench):
@@ -65,13 +63,7 @@ def train_one(case: str, seed: int, out: Path, extra=()) -> dict:
             import shutil
 
             shutil.rmtree(run)
-        env = dict(os.environ, OMP_NUM_THREADS="1")
-        t0 = time.time()
-        res = subprocess.run(cmd, capture_output=True, text=True, env=env)
-        wall = time.time() - t0
-        (out / f"{case}-s{seed}.log").write_text(res.stdout + res.stderr)
-        if res.returncode != 0:
-            raise RuntimeError(f"{' '.join(cmd)} failed ({res.returncode}): {res.stderr[-1500:]}")
+        _, wall = run_module(cmd, out / f"{case}-s{seed}.log")
         summary = json.loads(done.read_text())
     ev, last = summary["eval"], summary.get("last_log", {})
     # the last training episodes that ran on from the one before (steady state, like the deployment's last 40 s);

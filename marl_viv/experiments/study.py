@@ -22,11 +22,11 @@ import os
 import re
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
 
+from marl_viv.cli import run_module
 from marl_viv.errors import ConfigError
 
 STUDIES = ("sensitivity", "fully_actuated", "underactuated_inline", "staggered")
@@ -140,15 +140,11 @@ def run_trial(spec: dict) -> dict:
         run.parent.mkdir(parents=True, exist_ok=True)
         args = ["--resume", str(run)] if (run / "config.yaml").exists() else [*t.args, "--seed", str(t.seed),
                                                                               "--run-dir", str(run)]
-        # Ray runs a trial in its own working directory: make this very package importable there, installed or not.
-        root = str(Path(__file__).resolve().parents[1])
-        env = {**os.environ, "OMP_NUM_THREADS": "1",
-               "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}
-        with open(run.parent / f"{t.name}.log", "a") as log:
-            res = subprocess.run([sys.executable, "-m", "marl_viv.train", *args], stdout=log,
-                                 stderr=subprocess.STDOUT, env=env)
-        if res.returncode != 0:
-            return {"trial": t.name, "ok": False, "returncode": res.returncode}
+        # Ray runs a trial in its own working directory: this very package must be importable there
+        code, _ = run_module(["marl_viv.train", *args], run.parent / f"{t.name}.log", check=False, append=True,
+                             own_source=True)
+        if code != 0:
+            return {"trial": t.name, "ok": False, "returncode": code}
     return {"trial": t.name, "ok": True, **metrics(run)}
 
 

@@ -241,7 +241,7 @@ def curriculum_job(args, argv, evaluate=None) -> int:
                                  rigs=rigs)
     finally:
         stop.restore()
-    summary.update({"algo": algo})
+    summary.update({"algo": algo, "kind": "curriculum"})
     if rigs[-1] is not None:         # the policy was last trained on a rig: it is evaluated there, not here
         summary["eval"] = RIG_EVAL
     no_eval = args.no_eval or rigs[-1] is not None
@@ -257,8 +257,8 @@ def rig_job(args, argv, cfg: Cfg, run: Path, resume: bool, rig) -> int:
         summary, code = train_rig(cfg, rig, run, resume, stop)
     finally:
         stop.restore()
-    summary.update({"algo": cfg.train.algo, "config": str(args.config), "interrupted": stop.signum is not None,
-                    "eval": RIG_EVAL})
+    summary.update({"kind": "rig", "algo": cfg.train.algo, "config": str(args.config),
+                    "interrupted": stop.signum is not None, "eval": RIG_EVAL})
     run_dir.write_summary(run, summary)
     return code
 
@@ -282,7 +282,7 @@ def plain_job(args, argv, evaluate=None) -> int:
         summary = train_plain(cfg, run, resume, stop, fresh=imitate_into)
     finally:
         stop.restore()
-    summary.update({"algo": cfg.train.algo, "config": str(args.config)})
+    summary.update({"kind": "plain", "algo": cfg.train.algo, "config": str(args.config)})
     return finish(run, summary, stop, None if args.no_eval else evaluate)
 
 

@@ -165,7 +165,7 @@ def _session(cfg, rig_cfg, run: Path, resume: bool, stop, plant_cfg: PlantCfg, b
     summary = {"rig": rig_cfg.port, "wall_s": round(time.time() - t0, 2), "exit_code": code,
                "rig_summary": "run_summary.json"}
     if tr is not None:
-        summary.update({"episodes": tr.episodes, "env_steps": tr.env_steps, "updates": _updates(tr),
+        summary.update({"episodes": tr.episodes, "env_steps": tr.env_steps, "iterations": _updates(tr),
                         "last_log": tr.last_log})
     if error:
         summary["error"] = error

@@ -278,11 +278,8 @@ def train_plain(cfg, run: Path, resume: bool, stop, fresh=None) -> dict:
     total = cfg.train.episodes if tr.unit == "episode" else cfg.train.iterations
     drive(tr, Plan(total), run, stop, save_interval=cfg.train.save_interval, final_checkpoint=True)
     tr.close()
-    out = {"episodes": tr.episodes, "env_steps": tr.env_steps, "wall_s": round(time.time() - t0, 2),
-           "last_log": tr.last_log}
-    if tr.unit == "it":
-        out = {"iterations": tr.iteration, **out}
-    return out
+    return {"iterations": tr.iteration, "episodes": tr.episodes, "env_steps": tr.env_steps,
+            "wall_s": round(time.time() - t0, 2), "last_log": tr.last_log}
 
 
 __all__ = ["Trainer", "Runner", "Plan", "drive", "make_trainer", "train_plain", "hyperparameter_text",
