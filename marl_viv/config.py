@@ -10,8 +10,6 @@ choices, checked by :func:`validate`. Unknown keys, wrong types and out-of-range
 
 from __future__ import annotations
 
-from typing import Iterator
-
 import ast
 import dataclasses
 import difflib
@@ -19,9 +17,10 @@ import inspect
 import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, Iterator, Optional, Sequence
 
 from marl_viv.errors import ConfigError
+
 
 def shipped_dir(name: str) -> Path:
     """A folder of shipped files (``configs``, ``curricula``, ``rigs``): an installed wheel's package data

@@ -19,14 +19,13 @@ import subprocess
 import time
 from pathlib import Path
 
+import marl_viv
 from marl_viv.config import to_yaml
 from marl_viv.errors import ConfigError
 
 
 def code_version() -> str:
     """marl_viv version plus the git commit (and '-dirty') of the source tree, if it is a git checkout."""
-    import marl_viv
-
     here = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=here, capture_output=True,

@@ -149,6 +149,23 @@ def test_every_module_imports_only_its_own_layer_and_those_below():
     assert not bad, "imports against the layer order " + str(LAYERS) + ":\n" + "\n".join(bad)
 
 
+def test_package_imports_sit_at_the_top_of_each_module_unless_a_comment_says_why():
+    """An import of a marl_viv module inside a function hides a dependency from the reader of the module's head;
+    one that must stay there (start-up time, an optional dependency) says why on its line."""
+    hidden = []
+    for name, path in modules().items():
+        lines = path.read_text().splitlines()
+        for fn in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for n in ast.walk(fn):
+                mods = ([a.name for a in n.names] if isinstance(n, ast.Import) else
+                        [n.module or ""] if isinstance(n, ast.ImportFrom) else [])
+                if any(m.startswith("marl_viv") for m in mods) and "#" not in lines[n.lineno - 1]:
+                    hidden.append(f"{name}:{n.lineno} in {fn.name}()")
+    assert not hidden, hidden
+
+
 def test_every_entry_point_is_thin():
     long = [f"{name} ({len(path.read_text().splitlines())} lines)" for name, path in modules().items()
             if layer(name)[1] == "entry" and len(path.read_text().splitlines()) > ENTRY_MAX_LINES]

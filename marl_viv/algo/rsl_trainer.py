@@ -15,22 +15,22 @@ Orthogonal initialisation and action clipping, which rsl-rl lacks, are added.
 
 from __future__ import annotations
 
-from typing import Callable
-
 import contextlib
 import copy
 import io
 import math
 import time
 from types import SimpleNamespace
+from typing import Callable
 
 import torch
 from torch import nn
 
 from marl_viv.algo.noise import rho_of
 from marl_viv.algo.rsl_ppo import runner_cfg
-from marl_viv.envs.rsl_rl_env import TandemRslRlEnv
+from marl_viv.envs.rsl_rl_env import TandemRslRlEnv, observation_groups
 from marl_viv.errors import ConfigError
+from marl_viv.run_dir import atomic_save
 
 
 def orthogonal_init(model: nn.Module, out_gain: float) -> None:
@@ -154,8 +154,6 @@ class RslTrainer:
 
     def save(self, path, extra: dict | None = None) -> None:
         """Write a checkpoint atomically (``extra``: its ``infos``, e.g. the curriculum stage)."""
-        from marl_viv.run_dir import atomic_save
-
         st = self.state()
         st["infos"] = extra or {}
         atomic_save(st, path)
@@ -346,8 +344,6 @@ class RslTrainer:
 
     def core_policy(self) -> Callable:
         """The deterministic policy as ``core -> actions (num_envs, num_actions)`` (observation groups of the core)."""
-        from marl_viv.envs.rsl_rl_env import observation_groups
-
         pol = self.policy()
         return lambda core: pol(observation_groups(core))
 

@@ -7,14 +7,15 @@ to TensorBoard) from the ``viv`` info of the batched SB3 view.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Callable
-
 from pathlib import Path
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import torch
 
 from marl_viv.envs.sb3_env import TandemSB3VecEnv
+from marl_viv.progress import announce
+from marl_viv.run_dir import atomic_write_text
 
 if TYPE_CHECKING:
     from stable_baselines3 import PPO
@@ -106,7 +107,6 @@ class SB3Trainer:
         self.cfg, self.run = cfg, run
         unused = rsl_only_options(cfg)
         if unused and run is not None:      # a curriculum may set them for its rsl-rl runs: say so, do not fail
-            from marl_viv.progress import announce
 
             announce(f"sb3_ppo ignores {', '.join(unused)} (options of the rsl-rl trainers ppo, mappo, ippo).")
         self.env = TandemSB3VecEnv(core if core is not None else cfg)
@@ -160,8 +160,6 @@ class SB3Trainer:
         """The SB3 zip, atomically; with ``extra``, a JSON sidecar (``path`` with .json) of the counters and it."""
         import json
         import os
-
-        from marl_viv.run_dir import atomic_write_text
 
         if extra is not None:      # the sidecar first: a zip on disk always has its sidecar (resume reads both)
             atomic_write_text(Path(path).with_suffix(".json"), json.dumps({"episodes": self.episodes, **extra}))

@@ -14,19 +14,20 @@ the same start as every trained policy's deployment, and that is the figure repo
 
 from __future__ import annotations
 
-from typing import Callable
-
 import copy
 import json
 import math
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
 
-from marl_viv.config import Cfg
+from marl_viv.config import Cfg, law_path
 from marl_viv.envs.core import TandemCore
+from marl_viv.envs.dataset import imitation_pairs
+from marl_viv.envs.rollout import deploy, validate
 from marl_viv.errors import ConfigError
 
 TAIL_S = 40.0
@@ -213,8 +214,6 @@ def law_of(found: dict) -> tuple:
 
 def deploy_law(cfg: Cfg, family, theta: np.ndarray, seed: int = 12345) -> dict:
     """The law run by the deployment protocol itself (marl_viv.envs.rollout.deploy, one env from the same start)."""
-    from marl_viv.envs.rollout import deploy
-
     res = deploy(cfg, law_policy(family, theta), cfg.train.eval_steps, seed)
     return {key: v for key, v in res.items() if not key.startswith("_")}
 
@@ -225,8 +224,6 @@ IMITATION_ENVS, IMITATION_STEPS, IMITATION_ROLLOUTS = 256, 600, 2
 
 def resolve_law(cfg: Cfg, spec: str, log=print) -> dict:
     """The law a ``train.imitate_law`` value names: searched (``search``), or the ``best`` of a JSON file."""
-    from marl_viv.config import law_path
-
     path = law_path(spec)
     if path is None:
         log("imitation: searching the task's best classical law (marl_viv.baseline, quick budget) ...")
@@ -282,8 +279,6 @@ def imitate_into(trainer, cfg: Cfg, log=print) -> dict | None:
     Returns the imitation's summary (law, samples, final loss, the law's and the imitating actor's validation
     scores) or None without ``train.imitate_law``.
     """
-    from marl_viv.envs.rollout import validate
-
     if cfg.train.imitate_dataset is not None:
         return _imitate_dataset(trainer, cfg, log)
     if cfg.train.imitate_law is None:
@@ -305,8 +300,6 @@ def imitate_into(trainer, cfg: Cfg, log=print) -> dict | None:
 
 def _imitate_dataset(trainer, cfg: Cfg, log=print) -> dict:
     """``train.imitate_dataset``: behaviour-clone a Minari dataset's actions into ``trainer``'s actor."""
-    from marl_viv.envs.dataset import imitation_pairs
-
     t0 = time.time()
     obs, actions, dataset_id = imitation_pairs(cfg, cfg.train.imitate_dataset)
     loss = trainer.imitate(obs, actions, cfg.train.imitate_steps)

@@ -16,10 +16,15 @@ from pathlib import Path
 import torch
 
 from marl_viv.cli import cpu_threads
+from marl_viv.config import load_rig_config, to_yaml
+from marl_viv.deploy.export import config_of, load_policy
 from marl_viv.envs.core import effective_plant_cfg
 from marl_viv.envs.rollout import TAIL_S, deploy, policy_for_core
 from marl_viv.errors import ConfigError
+from marl_viv.rig.plant import RigPlant
+from marl_viv.run_dir import atomic_write_text
 from marl_viv.training.runner import load_run
+
 
 def figures(result: dict, out_dir: Path) -> list[Path]:
     """The paper's deployment figures: displacement histories, motor rpm, PSD of motor speed (PNG)."""
@@ -74,8 +79,6 @@ def figures(result: dict, out_dir: Path) -> list[Path]:
 
 def evaluate_run(run: Path, steps: int | None = None, seed: int = 12345, plots: bool = True) -> dict:
     """Deploy a run's newest policy; write eval.json (and the PNGs) into the run directory."""
-    from marl_viv.run_dir import atomic_write_text
-
     cfg, tr = load_run(run)
     res = deploy(cfg, policy_for_core(cfg, tr), steps or cfg.train.eval_steps, seed)
     if plots:
@@ -88,8 +91,6 @@ def evaluate_run(run: Path, steps: int | None = None, seed: int = 12345, plots: 
 def write_record(out_dir: Path, lines: list[dict]) -> None:
     """A surrogate deployment's step log, ``OUT/episodes/00000.jsonl``, in the rig's format (the reward of each
     line carried by the next one, the last by the episode's end line), for python -m marl_viv.dataset."""
-    from marl_viv.run_dir import atomic_write_text
-
     ep = out_dir / "episodes"
     ep.mkdir(parents=True, exist_ok=True)
     recs = [{"episode_start": 0, "kind": "deploy"}]
@@ -111,9 +112,6 @@ def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig
     ``record.json`` (what python -m marl_viv.dataset reads)."""
     import numpy as np
 
-    from marl_viv.deploy.export import config_of, load_policy
-    from marl_viv.run_dir import atomic_write_text
-
     meta, run_policy = load_policy(path)
     cfg = config_of(meta)
     out_dir = Path(out_dir) if out_dir else Path(path).with_name(Path(path).name + ".eval")
@@ -127,9 +125,6 @@ def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig
         return torch.as_tensor(np.asarray(a), dtype=core.dtype)
     plant = None
     if rig is not None:
-        from marl_viv.config import load_rig_config
-        from marl_viv.rig.plant import RigPlant
-
         rig_cfg = load_rig_config(rig, rig_overrides)
         plant = RigPlant(rig_cfg, run=out_dir, plant_cfg=effective_plant_cfg(cfg, rig_cfg), seed=cfg.seed,
                          episode_steps=(steps or cfg.train.eval_steps) + 1)
@@ -142,8 +137,6 @@ def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig
     if lines is not None:
         write_record(out_dir, lines)
     if record or rig is not None:
-        from marl_viv.config import to_yaml
-
         atomic_write_text(out_dir / "config.yaml", to_yaml(cfg))
         if rig is not None:
             atomic_write_text(out_dir / "rig.yaml", to_yaml(rig_cfg))

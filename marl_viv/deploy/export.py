@@ -13,19 +13,22 @@ scaling, input and output names, the resolved config and its SHA-256, and the ch
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import argparse
 import hashlib
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
+from marl_viv import run_dir
 from marl_viv.cli import cpu_threads
+from marl_viv.config import load_config, to_yaml
+from marl_viv.envs.core import AGENT_NAMES
 from marl_viv.errors import ConfigError
-from marl_viv.run_dir import read_json
+from marl_viv.run_dir import atomic_write_text, read_json
+from marl_viv.training.runner import load_run
 
 if TYPE_CHECKING:
     from marl_viv.config import Cfg
@@ -76,8 +79,6 @@ class JointPolicy(nn.Module):
 
 def joint_policy(cfg, trainer) -> tuple[JointPolicy, list[dict]]:
     """The exportable module of a loaded trainer, and per agent the columns its commands depend on."""
-    from marl_viv.envs.core import AGENT_NAMES
-
     t, nb = cfg.obs.history, cfg.obs.include_neighbour
     actuated = 2 if cfg.env.actuation == "fully_actuated" else 1
     agents = list(AGENT_NAMES[:actuated])
@@ -96,8 +97,6 @@ def joint_policy(cfg, trainer) -> tuple[JointPolicy, list[dict]]:
 
 def sidecar(cfg, run: Path, ckpt: Path, fmt: str, file: Path, reads: list[dict]) -> dict:
     """The JSON that travels with an exported policy (see the module docstring)."""
-    from marl_viv.config import to_yaml
-
     t = cfg.obs.history
     text = to_yaml(cfg)
     return {
@@ -119,10 +118,6 @@ def sidecar(cfg, run: Path, ckpt: Path, fmt: str, file: Path, reads: list[dict])
 
 def export_run(run: Path, fmt: str = "onnx", out: Path | None = None) -> Path:
     """Write the policy file and its sidecar; returns the policy file's path."""
-    from marl_viv import run_dir
-    from marl_viv.training.runner import load_run
-    from marl_viv.run_dir import atomic_write_text
-
     if fmt not in FORMATS:
         raise ConfigError(f"--format {fmt!r}: choose onnx (onnxruntime) or torchscript (torch.jit).")
     cfg, tr = load_run(run)
@@ -200,8 +195,6 @@ def load_policy(path: str | Path) -> tuple:
 def config_of(meta: dict) -> Cfg:
     """The resolved config stored in a sidecar (its hash checked)."""
     import yaml
-
-    from marl_viv.config import load_config
 
     text = meta["config"]
     if hashlib.sha256(text.encode()).hexdigest() != meta.get("config_sha256"):

@@ -44,15 +44,13 @@ episode began from a reset of the plant (``restarted``) or ran on from the previ
 from __future__ import annotations
 
 import time
-
 from dataclasses import dataclass
 
 import torch
 
-from marl_viv.config import RANDOMISED_FIELDS, Cfg
+from marl_viv.config import RANDOMISED_FIELDS, Cfg, twin_plant
 from marl_viv.errors import ActionError, ConfigError
-from marl_viv.plant import SurrogatePlant
-from marl_viv.plant import rng
+from marl_viv.plant import SurrogatePlant, rng
 
 ARRANGEMENT_OFFSET = {"inline": 0.0, "staggered": 1.0}
 
@@ -61,8 +59,6 @@ def effective_plant_cfg(cfg: Cfg, rig=None) -> "PlantCfg":  # noqa: F821 (config
     """The plant a task runs: ``cfg.plant`` with the offset of ``env.arrangement`` (as :class:`TandemCore` sets it),
     and a twin's ``plant:`` overrides when ``rig`` (a RigCfg) has them (what the emulator of that rig runs)."""
     import dataclasses
-
-    from marl_viv.config import twin_plant
 
     env = cfg.env
     offset = cfg.plant.offset_over_d if env.arrangement == "custom" else ARRANGEMENT_OFFSET[env.arrangement]

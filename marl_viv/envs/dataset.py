@@ -28,7 +28,9 @@ import numpy as np
 
 import marl_viv
 from marl_viv.config import Cfg, PlantCfg, load_config, load_rig_config, to_yaml
+from marl_viv.envs.core import effective_plant_cfg
 from marl_viv.errors import ConfigError
+from marl_viv.rig.steplog import read_jsonl
 from marl_viv.run_dir import read_json
 
 ENV_ID = "marl_viv/TandemVIV-v0"
@@ -66,7 +68,6 @@ def read_source(run: Path) -> Source:
     _require(run / "episodes", "there is no step log to convert",
              "Only rig runs, probes and evaluate --record / --rig deployments log their steps; a surrogate training "
              "does not (record a deployment of it: python -m marl_viv.evaluate --policy FILE --record).")
-    from marl_viv.envs.core import effective_plant_cfg
 
     if (run / "probe.json").exists():
         info = _json(run / "probe.json")
@@ -100,8 +101,6 @@ def read_source(run: Path) -> Source:
 def read_log(run: Path) -> tuple[list[dict], list[dict]]:
     """(every step line of the run in step order, the episodes: ``{"index", "kind", "orphaned", "lines",
     "last_reward"}``), from ``RUN/episodes/*.jsonl`` (a torn last line is ignored, as on --resume)."""
-    from marl_viv.rig.steplog import read_jsonl
-
     stream, episodes = {}, []
     files = sorted((p for p in (Path(run) / "episodes").glob("*.jsonl") if p.stem.isdigit()), key=lambda p: int(p.stem))
     for p in files:

@@ -23,10 +23,18 @@ from pathlib import Path
 
 import torch
 
-from marl_viv.experiments import bench_report
 from marl_viv.cli import cpu_threads
+from marl_viv.config import ALGO_PRESETS, PlantCfg, load_config
+from marl_viv.envs.rollout import deploy, policy_for_core
 from marl_viv.errors import ConfigError
-
+from marl_viv.experiments import bench_identify as bi
+from marl_viv.experiments import bench_report
+from marl_viv.experiments import bench_robustness as br
+from marl_viv.experiments import bench_transfer as bt
+from marl_viv.experiments import bench_underactuated as bu
+from marl_viv.plant import SurrogatePlant, aot, simd
+from marl_viv.training.jobs import load_rig
+from marl_viv.training.runner import Plan, drive, make_trainer
 
 # ppo settings for time to target, from sweeps (benchmarks/results/ppo_sweep: envs 64-512, rollouts
 # 8-32 steps, lr 2e-3 to 1e-2, init std 0.5-2, gamma 0.9-0.99, hidden 32/64, tanh/elu/relu, epochs 2-5,
@@ -51,9 +59,6 @@ def _rate(step, n_envs: int, min_seconds: float, min_steps: int = 3) -> float:
 def bench_plant(num_envs: list[int], seconds: float = 2.0, device: str = "cpu", compile_: bool = True,
                 kernel: str = "auto", baseline_plants: int = 32) -> list[dict]:
     """Measure batched vs serial single-env stepping. Returns one dict per batch size."""
-    from marl_viv.config import PlantCfg
-    from marl_viv.plant import SurrogatePlant
-
     cfg = PlantCfg(compile=compile_, kernel=kernel)
     results = []
     # baseline: single-env plants stepped one after another (its rate does not depend on how many there are,
@@ -93,9 +98,6 @@ def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: 
     evaluated every ``eval_every`` episodes (budget: episodes, default the paper's 200). Evaluation time is
     measured separately and not counted in ``wall_s``.
     """
-    from marl_viv.config import ALGO_PRESETS, load_config
-    from marl_viv.envs.rollout import deploy, policy_for_core
-
     cfg = load_config(files=[config], overrides=[f"train.algo={algo}", f"seed={seed}", f"train.device={device}",
                                                  f"env.device={device}", *overrides], base=ALGO_PRESETS[algo])
     res = {"algo": algo, "reached": False, "num_envs": cfg.env.num_envs}
@@ -107,8 +109,6 @@ def time_to_target(algo: str, target: float = 0.9, eval_every: int = 5, budget: 
         evals["s"] += time.perf_counter() - t0
         evals["last"] = out
         return out["delta_u"] >= target and out["delta_d"] >= target
-
-    from marl_viv.training.runner import Plan, drive, make_trainer
 
     t_build = time.perf_counter()
     tr = make_trainer(cfg)
@@ -158,8 +158,6 @@ def parse_seeds(text: str) -> list[int]:
 
 def main_underactuated(args) -> int:
     """``bench underactuated``: see marl_viv.experiments.bench_underactuated."""
-    from marl_viv.experiments import bench_underactuated as bu
-
     cases, seeds = bu.parse_cases(args.cases), parse_seeds(args.seeds)
     if args.jobs < 1:
         raise ConfigError(f"--jobs {args.jobs}: give at least 1 (trainings at the same time).")
@@ -192,8 +190,6 @@ def _report(res: dict, out: Path, as_json: bool, text: str) -> int:
 
 def transfer_rigs(text: str) -> list[str]:
     """The rigs of ``--rig A,B``: each a file of rigs/ that runs the device emulator (its truth is known)."""
-    from marl_viv.training.jobs import load_rig
-
     rigs = [r.strip() for r in text.split(",") if r.strip()]
     if not rigs:
         raise ConfigError("--rig '': name at least one emulator rig of rigs/, e.g. twin_stiff.")
@@ -207,8 +203,6 @@ def transfer_rigs(text: str) -> list[str]:
 
 def main_identify(args) -> int:
     """``bench identify``: see marl_viv.experiments.bench_identify."""
-    from marl_viv.experiments import bench_identify as bi
-
     if not 1 <= args.twins <= 1000:
         raise ConfigError(f"--twins {args.twins}: give 1 to 1000 random twins (seeds 0 to N-1).")
     for key, v, lo, hi in (("--time-scale", args.time_scale, 1.0, 20.0), ("--segment-s", args.segment_s, 1.0, 60.0),
@@ -226,8 +220,6 @@ def main_identify(args) -> int:
 
 def main_transfer(args) -> int:
     """``bench transfer``: see marl_viv.experiments.bench_transfer."""
-    from marl_viv.experiments import bench_transfer as bt
-
     rigs, seeds = transfer_rigs(args.rig), parse_seeds(args.seeds)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     bad = [v for v in variants if v not in bt.VARIANTS]
@@ -249,8 +241,6 @@ def main_transfer(args) -> int:
 
 def main_robustness(args) -> int:
     """``bench robustness``: see marl_viv.experiments.bench_robustness."""
-    from marl_viv.experiments import bench_robustness as br
-
     cpu_threads()
     out = _out_dir(args, "robustness")
     res = br.run(Path(args.run), args.values, log=(lambda *a: None) if args.json else print, law_file=args.law)
@@ -434,7 +424,6 @@ def main_plant(args) -> int:
                           f"(for example 1,64,1024,4096).") from None
     if not sizes or min(sizes) < 1:
         raise ConfigError(f"--num-envs {args.num_envs!r} must list batch sizes >= 1.")
-    from marl_viv.plant import aot, simd
 
     res = bench_plant(sizes, args.seconds, args.device, not args.eager, args.kernel)
     packages = [{"key": k, "seconds": round(s, 3), "how": how} for k, s, how in aot.EVENTS]

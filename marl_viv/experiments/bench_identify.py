@@ -16,6 +16,7 @@ import json
 import shutil
 from pathlib import Path
 
+from marl_viv.config import load_rig_config
 from marl_viv.experiments.bench_transfer import _cmd
 
 FN, DAMPING_LAG = ("fn_up_hz", "fn_down_hz"), ("zeta_up", "zeta_down", "motor_tau_s")
@@ -25,8 +26,6 @@ FN_TOL, DAMPING_LAG_TOL, RESPONSE_TOL = 0.02, 0.25, 0.10
 def identify_twin(out: Path, seed: int, scale: float, segment_s: float, decay_s: float, generations: int,
                   popsize: int) -> dict:
     """Probe and fit random twin ``seed`` (reused when its fit is on disk); the fit's report (FILE.json)."""
-    from marl_viv.config import load_rig_config
-
     rig = f"random:{seed}"
     probe, fitted = out / f"probe-random{seed}", out / f"identified-random{seed}.yaml"
     report = fitted.with_name(fitted.name + ".json")

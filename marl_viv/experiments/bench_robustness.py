@@ -14,7 +14,11 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+from marl_viv.classical import laws
+from marl_viv.config import load_config
+from marl_viv.envs.rollout import validate, validate_robust
 from marl_viv.errors import ConfigError
+from marl_viv.training.runner import load_run
 
 # relative factors of the run's plant value, or ("abs", values) where the nominal value is 0
 DEPARTURES = {"fn_up_hz": (0.9, 0.95, 1.05, 1.1), "fn_down_hz": (0.9, 0.95, 1.05, 1.1), "zeta_up": (0.5, 2.0),
@@ -27,8 +31,6 @@ STEPS = 1000
 
 def departures(plant, values: list[str]) -> list[tuple[str, float]]:
     """(key, value) pairs to deploy on: ``values`` (``plant.KEY=V1,V2``, absolute) or DEPARTURES of ``plant``."""
-    from marl_viv.config import load_config
-
     if not values:
         out = []
         for key, spec in DEPARTURES.items():
@@ -58,8 +60,6 @@ def best_law(cfg, law_file: str | None, log=print) -> dict:
     bench's ``baseline-<task>.json``: its ``best``), else searched on ``cfg`` by :mod:`marl_viv.baseline` (quick)."""
     import json
 
-    from marl_viv.classical import laws
-
     if law_file is None:
         log("searching the task's best classical law (marl_viv.baseline, quick budget) ...")
         return laws.best_laws(cfg, "quick", log=lambda *a: None)[0]
@@ -76,9 +76,6 @@ def best_law(cfg, law_file: str | None, log=print) -> dict:
 
 def robust_figures(cfg, act, law: dict) -> dict:
     """The robust score over R of ``act`` and of ``law`` (:func:`marl_viv.envs.rollout.validate_robust`), same run."""
-    from marl_viv.classical import laws
-    from marl_viv.envs.rollout import validate_robust
-
     fam, theta = laws.law_of(law)
     pol, ref = validate_robust(cfg, act, STEPS), validate_robust(cfg, laws.law_policy(fam, theta), STEPS)
     return {"robust_worst": pol["worst"], "robust_mean": pol["mean"], "robust_worst_condition": pol["worst_condition"],
@@ -90,9 +87,6 @@ def robust_figures(cfg, act, law: dict) -> dict:
 
 def run(run_dir: Path, values: list[str], log=print, law_file: str | None = None) -> dict:
     """Deploy ``run_dir``'s policy on its own plant and on each departure, and over R beside the best law."""
-    from marl_viv.envs.rollout import validate
-    from marl_viv.training.runner import load_run
-
     cfg, tr = load_run(Path(run_dir))
     act = tr.core_policy()
     todo = departures(cfg.plant, values)      # before any deployment: a bad --values or --law loses nothing

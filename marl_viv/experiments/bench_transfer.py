@@ -22,6 +22,10 @@ import shutil
 from pathlib import Path
 
 from marl_viv.cli import run_module
+from marl_viv.config import PlantCfg, load_rig_config
+from marl_viv.errors import ConfigError
+from marl_viv.run_dir import latest_checkpoint
+from marl_viv.training import curriculum
 
 VARIANTS = ("scratch", "nominal", "randomised", "identified", "tuned", "offline")
 DEFAULT_VARIANTS = ("scratch", "nominal", "randomised", "identified")
@@ -83,8 +87,6 @@ def _pretrain_curriculum(out: Path, task: str, variant: str, population: int) ->
     last stage trained as ``population`` candidates when more than one."""
     import yaml
 
-    from marl_viv.training import curriculum
-
     reset = "randomised" if variant == "randomised" else "never"
     shipped = TASKS[task]["pretrain"]
     if shipped is None:
@@ -122,8 +124,6 @@ def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: s
 
 def _pretrained(run: Path) -> dict:
     """A finished pre-training's newest checkpoint and cost."""
-    from marl_viv.run_dir import latest_checkpoint
-
     s = _done(run)
     return {"run": str(run), "checkpoint": str(latest_checkpoint(run, ".pt")), "env_steps": s["env_steps"],
             "wall_s": s["wall_s"], "delta_downstream": s["last_log"].get("VIV/delta_downstream")}
@@ -131,8 +131,6 @@ def _pretrained(run: Path) -> dict:
 
 def _last_stage(cur: str) -> str:
     """The name of the last stage of a curriculum (a file, or a shipped name)."""
-    from marl_viv.training import curriculum
-
     return curriculum.load(cur).stages[-1].name
 
 
@@ -162,8 +160,6 @@ def _pop(population: int) -> str:
 
 def identify_rig(out: Path, rig: str, scale: float) -> tuple[Path, dict]:
     """Probe the rig and fit the surrogate to it (once per rig); the plant file and the fit's report."""
-    from marl_viv.config import PlantCfg, load_rig_config
-
     probe, fitted = out / f"probe-{rig}", out / f"identified-{rig}.yaml"
     if not (fitted.with_name(fitted.name + ".json")).exists():
         shutil.rmtree(probe, ignore_errors=True)
@@ -268,8 +264,6 @@ def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target
     fits = {rig: identify_rig(out, rig, scale) for rig in rigs} if fitted else {}
     poor = {rig: rep.get("reasons") for rig, (_, rep) in fits.items() if rep.get("verdict") == "poor fit"}
     if poor and not accept_poor_fit:
-        from marl_viv.errors import ConfigError
-
         raise ConfigError(f"bench transfer: the fit of {', '.join(sorted(poor))} is poor ("
                           + "; ".join(f"{r}: {'; '.join(why or [])}" for r, why in poor.items())
                           + f"), and the {'/'.join(sorted(fitted))} variant would pre-train on it. The probes and "

@@ -17,8 +17,13 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
+from marl_viv.classical import laws
 from marl_viv.cli import run_module
 from marl_viv.errors import ConfigError
+from marl_viv.experiments.bench_robustness import robust_figures
+from marl_viv.run_dir import atomic_write_text
+from marl_viv.training.curriculum import resolve_task
+from marl_viv.training.runner import load_run
 
 CASES = {
     "main": {"args": ["--curriculum", "staggered_2stage"], "task": "staggered_2stage"},
@@ -35,16 +40,13 @@ ROBUST_MEAN_MIN = 90.0
 def baseline_score(task: str, out: Path, budget: str = "full", overrides=()) -> dict:
     """The best law of marl_viv.baseline for ``task`` with the trainings' ``overrides`` (cached in
     ``out/baseline-<task>.json``)."""
-    from marl_viv.classical import laws
-    from marl_viv.training.curriculum import resolve_task
-
     path = out / f"baseline-{task}.json"
     if path.exists():
         return json.loads(path.read_text())
     cfg, _ = resolve_task(task, overrides)
     t0 = time.time()
-    laws = laws.best_laws(cfg, budget, log=lambda *a: None)
-    res = {"task": task, "best": laws[0], "laws": laws, "wall_s": round(time.time() - t0, 2)}
+    found = laws.best_laws(cfg, budget, log=lambda *a: None)
+    res = {"task": task, "best": found[0], "laws": found, "wall_s": round(time.time() - t0, 2)}
     path.write_text(json.dumps(res, indent=2))
     return res
 
@@ -82,8 +84,6 @@ def train_one(case: str, seed: int, out: Path, extra=()) -> dict:
 def run(cases: list[str], seeds: list[int], out: Path, jobs: int = 1, ratio: float = 0.95, budget: str = "full",
         extra=(), log=print) -> dict:
     """Every (case, seed), ``jobs`` at a time; scores against each case's baseline; the passes per case."""
-    from marl_viv.training.curriculum import resolve_task
-
     out.mkdir(parents=True, exist_ok=True)
     base = {}
     for case in cases:
@@ -127,10 +127,6 @@ def run(cases: list[str], seeds: list[int], out: Path, jobs: int = 1, ratio: flo
 def robust_of(r: dict, out: Path, law: dict) -> dict:
     """The robust figures over R of a finished (case, seed) run and of the case's best law (cached in the run's
     ``robust.json``, so a rerun bench reuses them)."""
-    from marl_viv.experiments.bench_robustness import robust_figures
-    from marl_viv.run_dir import atomic_write_text
-    from marl_viv.training.runner import load_run
-
     run = out / f"{r['case']}-s{r['seed']}"
     path = run / "robust.json"
     if path.exists():

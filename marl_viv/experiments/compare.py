@@ -16,18 +16,18 @@ import statistics
 import time
 from pathlib import Path
 
+from marl_viv.classical import laws
 from marl_viv.cli import cpu_threads
 from marl_viv.config import ALGO_PRESETS, load_config
+from marl_viv.envs.rollout import deploy, policy_for_core
 from marl_viv.errors import ConfigError
+from marl_viv.training.runner import Plan, drive, make_trainer
 
 ALGOS = ("sb3_ppo", "ppo", "mappo", "ippo")
 
 
 def train_one(algo: str, seed: int, budget: int, overrides, target: float = 0.9) -> dict:
     """Train one (algo, seed) for ``budget`` env-steps; return its curve, time to target and evaluation."""
-    from marl_viv.envs.rollout import deploy, policy_for_core
-    from marl_viv.training.runner import Plan, drive, make_trainer
-
     cfg = load_config(files=["fully_actuated"], overrides=[f"train.algo={algo}", f"seed={seed}",
                                                            "env.num_envs=64", *overrides], base=ALGO_PRESETS[algo])
     curve, reach = [], {}
@@ -159,7 +159,6 @@ def main(argv: list[str] | None = None) -> int:
                   f"wall {r['wall_s']:.0f} s", flush=True)
             results.append(r)
     (out / "compare.json").write_text(json.dumps(results, indent=1, default=float))
-    from marl_viv.classical import laws
 
     task = load_config(files=["fully_actuated"], overrides=overrides)
     classical = laws.best_laws(task, "quick" if args.quick else "full", log=lambda *a: None)[0]

@@ -19,15 +19,17 @@ import argparse
 import dataclasses
 import json
 import os
-import re
 import platform
+import re
 import statistics
 import sys
 import time
 from pathlib import Path
 
+from marl_viv.classical import laws
 from marl_viv.cli import run_module
 from marl_viv.errors import ConfigError
+from marl_viv.training.curriculum import resolve_task, source_path
 
 STUDIES = ("sensitivity", "fully_actuated", "underactuated_inline", "staggered")
 CONVERGED = 0.5   # (Delta_u + Delta_d) / 2 over the last 20 % of training below this: "did not converge"
@@ -111,8 +113,6 @@ def trials(study: str, seeds: list[int], quick: bool, out: Path) -> list[Trial]:
 
 def _quick_curriculum(out: Path, name: str = "staggered_2stage") -> Path:
     """A shipped curriculum with one episode per env and stage (for --quick)."""
-    from marl_viv.training.curriculum import source_path
-
     text = re.sub(r"advance: \{episodes: \d+\}", "advance: {episodes: 1}", source_path(name).read_text())
     path = Path(out) / f"{name}_quick.yaml"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -456,25 +456,22 @@ BASELINE_TASKS = {"fully_actuated": ["fully_actuated"], "staggered": ["staggered
 
 def baseline_lines(study: str, out: Path, quick: bool) -> list[str]:
     """Table rows of the best classical laws (marl_viv.baseline) for a study's tasks, cached in OUT/baselines/."""
-    from marl_viv.classical import laws
-    from marl_viv.training.curriculum import resolve_task
-
     lines = []
     for task in BASELINE_TASKS.get(study, []):
         path = out / "baselines" / f"{task}{'-quick' if quick else ''}.json"
         if path.exists():
-            laws = json.loads(path.read_text())
+            found = json.loads(path.read_text())
         else:
             cfg, _ = resolve_task(task, ["train.eval_steps=20"] if quick else [])
-            laws = laws.best_laws(cfg, "quick" if quick else "full", log=lambda *a: None)
+            found = laws.best_laws(cfg, "quick" if quick else "full", log=lambda *a: None)
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps(laws, indent=1))
-        b = laws[0]
+            path.write_text(json.dumps(found, indent=1))
+        b = found[0]
         f, m, sat = (b[k] for k in ("dominant_freq_hz", "mean_rpm", "saturated"))
         lines.append(f"| best classical law, {task} | search ({b['family']}) | - | - | - | "
                      f"{100 * b['delta_u']:.1f} % | "
                      f"{100 * b['delta_d']:.1f} % | {f[0]:.2f} / {f[1]:.2f} | - | {m[0]:+.0f} / {m[1]:+.0f} | "
-                     f"{sat[0]:.2f} / {sat[1]:.2f} | {sum(r['wall_s'] for r in laws):.0f} | score {b['score']:.1f}: "
+                     f"{sat[0]:.2f} / {sat[1]:.2f} | {sum(r['wall_s'] for r in found):.0f} | score {b['score']:.1f}: "
                      f"{b['law']} |")
     return lines
 

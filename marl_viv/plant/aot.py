@@ -28,6 +28,7 @@ from typing import Callable, Sequence
 import torch
 
 from marl_viv.errors import MarlVivError
+from marl_viv.progress import announce
 
 _LOADED: dict[str, Callable] = {}
 # (the key, seconds spent building or loading it, "compiled" or "loaded"), in order: read by the bench
@@ -159,8 +160,6 @@ def load(name: str, fn: Callable, example: Sequence[torch.Tensor], batch_dims: S
                 except Exception:          # a damaged package (e.g. a full disk once): build it again
                     path.unlink()
             if runner is None:
-                from marl_viv.progress import announce
-
                 how = "compiled"
                 announce(f"compiling the plant's '{name}' graph ahead of time for this machine, dtype and torch "
                          f"version (once: it is cached in {cache_dir()}; about 15 s to 2 min) ...")

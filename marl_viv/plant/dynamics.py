@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import collections
 import math
-
 from typing import Sequence
 
 import torch

@@ -20,7 +20,9 @@ import time
 import torch
 
 from marl_viv.errors import MarlVivError
+from marl_viv.plant import aot
 from marl_viv.plant import dynamics as dyn
+from marl_viv.progress import announce
 
 _EXT = {}
 # explicit ISA flags, not -march=native: a cache directory shared by machines of different AVX-512 generations
@@ -212,8 +214,6 @@ def load() -> object:
     """The compiled extension (built on first use per machine, then loaded). Raises MarlVivError on failure."""
     from torch.utils.cpp_extension import load_inline
 
-    from marl_viv.plant import aot
-
     src = _source()
     key = "simd_" + hashlib.sha256((src + torch.__version__ + " ".join(_CFLAGS)).encode()).hexdigest()[:16]
     if key in _EXT:
@@ -222,8 +222,6 @@ def load() -> object:
     t0 = time.perf_counter()
     fresh = not (build / f"{key}.so").exists()
     if fresh:
-        from marl_viv.progress import announce
-
         announce(f"building the plant's AVX-512 control-step kernel for this machine and torch {torch.__version__} "
                  f"(once: it is cached in {build}; about 25 s to 1 min) ...")
     try:
@@ -238,8 +236,6 @@ def load() -> object:
             f"instead (or plant.compile=false for eager torch); the kernel needs gcc and glibc's libmvec.") from exc
     EVENTS.append((key, time.perf_counter() - t0))
     if fresh:
-        from marl_viv.progress import announce
-
         announce(f"kernel built in {time.perf_counter() - t0:.0f} s")
     _EXT[key] = ext
     return ext

@@ -18,10 +18,10 @@ from typing import Mapping, NamedTuple, Sequence
 
 import torch
 
-from marl_viv.config import PlantCfg, check_value
+from marl_viv.config import PlantCfg, check_value, suggest
 from marl_viv.errors import ActionError, ConfigError
+from marl_viv.plant import aot, rng, simd
 from marl_viv.plant import dynamics as dyn
-from marl_viv.plant import rng
 
 _STREAM_SNAPSHOT = 7
 _BANKS: dict[tuple, dict] = {}  # process-wide reset banks, keyed by everything that shapes a developed state
@@ -72,7 +72,6 @@ def _step_function(compile_: bool, dtype: torch.dtype, device: torch.device, chu
         return dyn.substeps_chunk
     if device.type != "cpu":
         return _jit("chunk", dyn.substeps_chunk)
-    from marl_viv.plant import aot
 
     n_ex = 8
     example = (torch.zeros(dyn.NUM_STATE, n_ex, dtype=dtype, device=device),
@@ -108,7 +107,6 @@ def _sensor_function(compile_: bool, dtype: torch.dtype, device: torch.device):
         return sensor_model
     if device.type != "cpu":
         return _jit("sensor", sensor_model)
-    from marl_viv.plant import aot
 
     n_ex = 8
     example = (torch.zeros(dyn.NUM_STATE, n_ex, dtype=dtype, device=device),
@@ -132,8 +130,6 @@ def _lazy(make, *args):
 
 def _simd_kernel(cfg: PlantCfg, dtype: torch.dtype, device: torch.device):
     """The AVX-512 control-step kernel (plant.simd) if cfg asks for it (or 'auto' and it applies), else None."""
-    from marl_viv.plant import simd
-
     if cfg.kernel == "simd" and not cfg.compile:
         raise ConfigError("plant.kernel='simd' with plant.compile=false asks for the compiled kernel and for eager "
                           "torch at once. Allowed: plant.compile=true with kernel auto, simd or package; or "
@@ -258,8 +254,6 @@ class SurrogatePlant:
         meta = {f.name: f.metadata for f in dataclasses.fields(PlantCfg)}
         for name, value in values.items():
             if name not in dyn.PHYSICAL_FIELDS:
-                from marl_viv.config import suggest
-
                 raise ConfigError(f"'{name}' is not a per-env plant parameter. Allowed: the numeric PlantCfg fields "
                                   f"({', '.join(dyn.PHYSICAL_FIELDS[:6])}, ...).{suggest('plant.' + name)}")
             v = torch.as_tensor(value, dtype=self.dtype, device=self.device).flatten()

@@ -21,14 +21,16 @@ import time
 from pathlib import Path
 
 from marl_viv.cli import run_cli
+from marl_viv.config import PlantCfg, load_rig_config, twin_plant, twin_yaml
+from marl_viv.errors import ConfigError
+from marl_viv.rig.plant import RigPlant
+from marl_viv.rig.probe import duration_s, probe
+from marl_viv.run_dir import atomic_write_text
 
 
 def bench(rig_name: str, seconds: float, overrides: list[str], run_dir: str | None, pings: int = 50) -> dict:
     """Run the rig's 10 Hz loop with the motors off for ``seconds`` and measure its timing; returns the table."""
     import torch
-
-    from marl_viv.config import PlantCfg, load_rig_config, twin_plant
-    from marl_viv.rig.plant import RigPlant
 
     torch.set_num_threads(1)
     rig = load_rig_config(rig_name, overrides)
@@ -59,7 +61,6 @@ def bench(rig_name: str, seconds: float, overrides: list[str], run_dir: str | No
            "deadline_misses": t["deadline_misses"], "overruns": summary["overruns"], "aborts": summary["aborts"],
            "frames": summary["frames"], "steps_executed": summary["steps_executed"],
            "steps_logged": summary["steps_logged"], "steps_lost": summary["steps_lost"], "run_dir": str(run)}
-    from marl_viv.run_dir import atomic_write_text
 
     atomic_write_text(run / "bench.json", json.dumps(out, indent=2, default=float))
     return out
@@ -93,7 +94,6 @@ def main(argv=None) -> int:
     b.add_argument("--run-dir", default=None, help="keep the table, step log and run_summary.json here")
     b.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     b.add_argument("overrides", nargs="*", help="rig KEY=VALUE overrides (e.g. time_scale=5)")
-    from marl_viv.rig.probe import duration_s
 
     p = sub.add_parser("probe", help=f"the identification protocol: an uncontrolled segment, steps, sines and "
                                      f"constant rotation each way on each motor, a still-water free decay (about "
@@ -115,10 +115,6 @@ def main(argv=None) -> int:
     t.add_argument("--out", default=None, help="the rig YAML to write (default: print it)")
     args = ap.parse_args(argv)
     if args.cmd == "twin":
-        from marl_viv.config import load_rig_config, twin_yaml
-        from marl_viv.errors import ConfigError
-        from marl_viv.run_dir import atomic_write_text
-
         if args.seed < 0:
             raise ConfigError(f"--seed {args.seed}: a random twin's seed is a whole number >= 0.")
         text = twin_yaml(args.seed)
@@ -131,8 +127,6 @@ def main(argv=None) -> int:
         return 0
     rig_o = [o.removeprefix("rig.") for o in args.overrides]
     if args.cmd == "probe":
-        from marl_viv.rig.probe import probe
-
         res = probe(args.rig, rig_o, args.run_dir, args.segment_s, args.decay_s)
         n_abort = sum(len(s["aborts"]) for s in res["segments"])
         print(json.dumps(res) if args.json else

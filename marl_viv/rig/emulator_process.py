@@ -41,6 +41,12 @@ import time
 import tty
 from pathlib import Path
 
+from marl_viv.config import PlantCfg
+from marl_viv.plant.surrogate import SurrogatePlant
+from marl_viv.rig import codec as C
+from marl_viv.rig.codec import StreamDecoder
+from marl_viv.rig.firmware import Firmware
+
 TICK_S = 0.005
 
 
@@ -95,10 +101,6 @@ class Emulator:
     def __init__(self, spec: dict):
         import torch
 
-        from marl_viv.config import PlantCfg
-        from marl_viv.plant.surrogate import SurrogatePlant
-        from marl_viv.rig.codec import StreamDecoder
-
         torch.set_num_threads(1)
         self.spec = spec
         rig = spec.get("rig", {})
@@ -143,8 +145,6 @@ class Emulator:
 
     # ------------------------------------------------------------------------------------------------ setup
     def _boot(self):
-        from marl_viv.rig.firmware import Firmware
-
         self.boots += 1
         fw = Firmware(device_id=self.device_id, y_hard_um=self.y_hard_um, pwm_max=self.pwm_max,
                       boot_id=self.rng.getrandbits(32), proto=(self.proto_major, 0), rng=self.rng)
@@ -219,8 +219,6 @@ class Emulator:
     # ------------------------------------------------------------------------------------------------ physics
     def tick(self) -> None:
         """One 5 ms sensor tick: plant substep with the driven PWM, sensor faults, firmware checks, TLM."""
-        from marl_viv.rig import codec as C
-
         fw = self.fw
         u, d = fw.outputs
         self._action[0, 0], self._action[0, 1] = u, d

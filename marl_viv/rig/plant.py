@@ -28,19 +28,19 @@ from pathlib import Path
 import torch
 
 from marl_viv.config import PlantCfg, RigCfg
-from marl_viv.errors import ActionError, ConfigError
-from marl_viv.plant.surrogate import PlantStep
+from marl_viv.errors import ActionError, ConfigError, DiskError, LinkDown, RigLost
+from marl_viv.plant.surrogate import PlantStep, SurrogatePlant
 from marl_viv.rig import codec as C
-from marl_viv.rig.emulator import EmulatorProcess
-from marl_viv.errors import DiskError, LinkDown, RigLost
 from marl_viv.rig.checks import TelemetryChecks
+from marl_viv.rig.emulator import EmulatorProcess
 from marl_viv.rig.hold import HoldLoop
 from marl_viv.rig.link import Clock, RigLink, SerialTransport
 from marl_viv.rig.pacer import Pacer
 from marl_viv.rig.recorder import EpisodeRecorder
 from marl_viv.rig.safety import HostWatchdog, LoopState, Safety
-from marl_viv.rig.steplog import StepLog
+from marl_viv.rig.steplog import StepLog, read_jsonl
 from marl_viv.rig.timing import pct, timing_table
+from marl_viv.run_dir import atomic_write_text
 
 RECENT_TICKS = 1000   # ticks kept in RigPlant.recent: more than any observation history or RMS window
 COUNTERS = ("steps_executed", "steps_held", "steps_logged", "steps_lost", "steps_orphaned", "host_watchdog_stops",
@@ -144,8 +144,6 @@ class RigPlant:
     # ------------------------------------------------------------------------------------------------ setup
     def _last_logged_step(self) -> int:
         """The highest step number in this run's step logs (-1 for a new run)."""
-        from marl_viv.rig.steplog import read_jsonl
-
         for p in sorted((self.run / "episodes").glob("*.jsonl"), reverse=True):
             steps = [r["step"] for r in read_jsonl(p) if "step" in r]
             if steps:
@@ -167,7 +165,6 @@ class RigPlant:
             raise ConfigError(f"rig.baseline_rms = {b}: a physical rig needs its measured uncontrolled RMS of Y/D "
                               f"(upstream, downstream) to report Delta. Measure it with the motors off and set "
                               f"baseline_rms in rigs/<rig>.yaml.")
-        from marl_viv.plant.surrogate import SurrogatePlant
 
         return SurrogatePlant(self.plant_cfg, num_envs=1).baseline_rms().to(self.dtype)
 
@@ -438,8 +435,6 @@ class RigPlant:
         self.link.close()
         self._shutdown_threads()
         if self.run is not None:
-            from marl_viv.run_dir import atomic_write_text
-
             prev = self.run / "run_summary.json"
             if prev.exists():   # a resumed run adds to the counters of the processes before it
                 summary["previous_processes"] = json.loads(prev.read_text()).get("previous_processes", []) + [

@@ -20,6 +20,12 @@ from pathlib import Path
 
 import torch
 
+from marl_viv.cli import StopFlag
+from marl_viv.config import PlantCfg, load_rig_config, twin_plant
+from marl_viv.errors import ConfigError
+from marl_viv.rig.plant import RigPlant
+from marl_viv.run_dir import atomic_write_text
+
 AMPLITUDES = (0.5, 1.0)                 # steps
 SINE_AMPLITUDES = (0.25, 0.5)           # sines: at full command, 1.35 Hz drives a cylinder past the soft limit
 FREQUENCIES_HZ = (0.5, 1.35, 2.3)
@@ -98,15 +104,8 @@ def probe(rig_name: str, overrides: list[str], run_dir: str | Path, segment_s: f
           decay_s: float = DECAY_S) -> dict:
     """Run the protocol on the rig ``rig_name``; writes RUN/probe.json and the step logs. Returns probe.json's
     content."""
-    import sys
-
     import dataclasses
-
-    from marl_viv.config import PlantCfg, load_rig_config, twin_plant
-    from marl_viv.errors import ConfigError
-    from marl_viv.rig.plant import RigPlant
-    from marl_viv.run_dir import atomic_write_text
-    from marl_viv.cli import StopFlag
+    import sys
 
     if segment_s < 1.0:
         raise ConfigError(f"--segment-s {segment_s}: a segment must last at least 1 s (10 ticks) to show a response; "

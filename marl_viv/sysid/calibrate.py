@@ -16,6 +16,7 @@ import torch
 
 from marl_viv.cli import cpu_threads
 from marl_viv.config import load_config
+from marl_viv.plant import SurrogatePlant
 
 # The paper's uncontrolled targets (Sababha & Daqaq; docs/model.md, Calibration), for the plot: (U, A/D).
 PAPER_UPSTREAM = [(5.5, 0.65), (7.0, 0.60)]
@@ -36,8 +37,6 @@ def sweep(plant_cfg, u_levels, seconds_per_level: float = 80.0, settle_s: float 
     Returns:
         ``{"u_reduced": [...], "amplitude": tensor (levels, envs, 2)}`` with A/D of (upstream, downstream).
     """
-    from marl_viv.plant import SurrogatePlant
-
     n = len(offsets)
     plant = SurrogatePlant(plant_cfg, num_envs=n, device=device,
                            per_env={"offset_over_d": list(offsets), "u_reduced": [float(u_levels[0])] * n})

@@ -24,8 +24,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from marl_viv.config import PlantCfg
+from marl_viv.config import PlantCfg, load_config
 from marl_viv.errors import ConfigError
+from marl_viv.plant.surrogate import SurrogatePlant
+from marl_viv.rig.steplog import read_jsonl
 from marl_viv.run_dir import read_json
 
 # the fitted parameters and their search ranges: (low, high) as factors of the search centre (log-uniform), or as
@@ -68,8 +70,6 @@ class ProbeLog:
 
 def read_probe(run: Path) -> ProbeLog:
     """The ProbeLog of a probe run directory (probe.json and its step logs)."""
-    from marl_viv.rig.steplog import read_jsonl
-
     path = Path(run) / "probe.json"
     if not path.exists():
         raise ConfigError(f"{str(run)!r} has no probe.json: pass a directory written by python -m marl_viv.rig probe "
@@ -321,8 +321,6 @@ def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0,
     """Run the probe's commands on ``starts`` plants per row of ``values`` (M, len(PARAMS)), from developed
     uncontrolled starts (start r draws with seed ``seed + r``). Returns y, rpm: Shape (M * starts, S, 2), the starts
     of a row next to each other."""
-    from marl_viv.plant.surrogate import SurrogatePlant
-
     values = np.repeat(values, starts, axis=0)
     m = values.shape[0]
     per_env = {k: torch.as_tensor(values[:, i]) for i, k in enumerate(PARAMS)}
@@ -657,8 +655,6 @@ def verdict(res: dict, log: ProbeLog, base: PlantCfg, held: set = frozenset()) -
 
 def _base_plant(overrides: list[str]) -> PlantCfg:
     """The nominal plant with the user's ``plant.KEY=VALUE`` overrides, checked by the typed config."""
-    from marl_viv.config import load_config
-
     bad = [o for o in overrides if not o.startswith("plant.")]
     if bad:
         raise ConfigError(f"identify override {bad[0]!r}: only plant keys are held in a fit. Give plant.KEY=VALUE "

@@ -19,7 +19,7 @@ import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from marl_viv.config import ALGO_PRESETS, Cfg, load_config, resolve_config_path, shipped_dir
+from marl_viv.config import ALGO_PRESETS, RIG_DIR, Cfg, load_config, random_twin_seed, resolve_config_path, shipped_dir
 from marl_viv.errors import ConfigError
 
 CURRICULA_DIR = shipped_dir("curricula")
@@ -165,7 +165,6 @@ def _stage_rig(st: dict, population: int, where: str) -> str | None:
         raise ConfigError(f"{where}: population = {population} on the rig {rig!r}; candidates are selected on the "
                           f"surrogate only (each would cost its own channel time). Put the population in a "
                           f"surrogate stage before the rig stage.")
-    from marl_viv.config import RIG_DIR, random_twin_seed, resolve_config_path
 
     try:
         if random_twin_seed(rig) is None:

@@ -18,10 +18,13 @@ from pathlib import Path
 import torch
 
 from marl_viv.classical.laws import imitate_into
-from marl_viv.training.curriculum import Curriculum, RuleState
-from marl_viv.run_dir import checkpoints, store_checkpoint
 from marl_viv.cli import NoStop
-from marl_viv.training.runner import Plan, drive, checkpoint_suffix, hyperparameter_text, make_trainer
+from marl_viv.envs.rollout import validate, validate_robust
+from marl_viv.run_dir import checkpoints, store_checkpoint
+from marl_viv.training.curriculum import Curriculum, RuleState
+from marl_viv.training.rig_session import unverified
+from marl_viv.training.rig_stage import train_rig_stage
+from marl_viv.training.runner import Plan, checkpoint_suffix, drive, hyperparameter_text, make_trainer
 
 ALL_PARTS = ("actor", "critic", "optimizer")
 
@@ -112,8 +115,6 @@ def checkpoint_info(path: Path) -> dict:
 
 def resume_point(run: Path, suffix: str) -> tuple:
     """(stage index to run, rule state dict or None, checkpoint path or None, stage ends) of a run."""
-    from marl_viv.training.rig_session import unverified
-
     bad = unverified(run)              # a rig stage's checkpoint whose file no longer matches its manifest entry
     ckpts = [c for c in checkpoints(run, suffix) if c.name not in bad]
     if not ckpts:
@@ -157,8 +158,6 @@ def _population_stage(cur, si, cfg, run, prev, ckpt, stop, stage_ends):
         (the selected trainer, or None if a signal stopped the stage; env-steps of the candidates not selected).
     """
     from torch.utils.tensorboard import SummaryWriter
-
-    from marl_viv.envs.rollout import validate, validate_robust
 
     stage = cur.stages[si]
     found = []
@@ -217,8 +216,6 @@ def _rig_stage(cur, si, cfg, run, start, stop, stage_ends, rule, rig, resumed: b
     Returns:
         (trainer or None, the rig session's summary: its exit code and any error).
     """
-    from marl_viv.training.rig_stage import train_rig_stage
-
     plan = StagePlan(cur, si, rule, cfg.env.num_envs, stage_ends)
     print(f"stage {si + 1}/{len(cur.stages)} {cur.stages[si].name}: on the rig {cur.stages[si].rig} "
           f"({rig[0].port})", flush=True)

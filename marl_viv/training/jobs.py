@@ -14,12 +14,24 @@ from pathlib import Path
 
 from marl_viv import run_dir
 from marl_viv.classical.laws import imitate_into
-from marl_viv.cli import check_device, cpu_threads
-from marl_viv.config import ALGO_PRESETS, Cfg, RigCfg, load_config, to_yaml
+from marl_viv.cli import StopFlag, check_device, cpu_threads
+from marl_viv.config import (
+    ALGO_PRESETS,
+    RIG_DIR,
+    Cfg,
+    RigCfg,
+    load_config,
+    load_rig_config,
+    random_twin_seed,
+    resolve_config_path,
+    to_yaml,
+)
+from marl_viv.envs.core import effective_plant_cfg
 from marl_viv.errors import ConfigError
-from marl_viv.cli import StopFlag
+from marl_viv.training import curriculum
+from marl_viv.training.curriculum_run import run_curriculum
+from marl_viv.training.rig_stage import train_rig
 from marl_viv.training.runner import checkpoint_suffix, train_plain
-
 
 RIG_EVAL = "skipped: a rig run is evaluated on the rig (deploy the checkpoint), not on the surrogate"
 
@@ -32,8 +44,6 @@ def split_rig_overrides(overrides) -> tuple[list[str], list[str]]:
 
 def resolve_rig(args, cfg: Cfg, run: Path | None) -> RigCfg | None:
     """The RigCfg of --rig (or of a resumed rig run), checked against the task config; None for the surrogate."""
-    from marl_viv.config import load_rig_config
-
     _, rig_o = split_rig_overrides(args.overrides)
     if args.resume and run is not None and (run / "rig.yaml").exists():
         rig = load_rig_config(run / "rig.yaml", rig_o)
@@ -66,8 +76,6 @@ def resolve_rig(args, cfg: Cfg, run: Path | None) -> RigCfg | None:
 
 def load_rig(name, rig_o: list[str], where: str) -> RigCfg:
     """A rig file (a name in rigs/ or a path) with ``rig.KEY=VALUE`` overrides (given without the prefix)."""
-    from marl_viv.config import RIG_DIR, load_rig_config, random_twin_seed, resolve_config_path
-
     if not Path(str(name)).exists() and random_twin_seed(name) is None:
         try:
             resolve_config_path(str(name), RIG_DIR)
@@ -90,9 +98,6 @@ def stage_rigs(cur, cfgs: list, args, run: Path | None) -> list:
     checked before anything runs. ``--rig NAME`` replaces the rig of every ``rig:`` stage; a resumed run reads the
     rig files it wrote (``stage-<i>-<name>.rig.yaml``); ``rig.KEY=VALUE`` overrides apply to every rig stage."""
     import dataclasses
-
-    from marl_viv.config import load_rig_config
-    from marl_viv.envs.core import effective_plant_cfg
 
     _, rig_o = split_rig_overrides(args.overrides)
     on_rig = [i for i, st in enumerate(cur.stages) if st.rig is not None]
@@ -186,8 +191,6 @@ def finish(run: Path, summary: dict, stop: "StopFlag", evaluate, code: int = 0) 
 
 def _load_curriculum(args):
     """(curriculum, algo, overrides, seed, run or None) of a new or resumed curriculum run."""
-    from marl_viv.training import curriculum
-
     if args.resume is None:
         cur = curriculum.load(args.curriculum)
         return cur, args.algo or cur.algo, list(args.overrides), args.seed, None
@@ -211,9 +214,6 @@ def _start_stage(cur, stage: str | None) -> int:
 
 def curriculum_job(args, argv, evaluate=None) -> int:
     """Train a named curriculum (see marl_viv.training.curriculum)."""
-    from marl_viv.training import curriculum
-    from marl_viv.training.curriculum_run import run_curriculum
-
     cur, algo, overrides, seed, run = _load_curriculum(args)
     cfgs = curriculum.stage_configs(cur, algo, split_rig_overrides(overrides)[0], seed)
     rigs = stage_rigs(cur, cfgs, args, run)
@@ -250,8 +250,6 @@ def curriculum_job(args, argv, evaluate=None) -> int:
 
 def rig_job(args, argv, cfg: Cfg, run: Path, resume: bool, rig) -> int:
     """Train on a rig (a RigPlant over the serial link); evaluation happens on the rig, not here."""
-    from marl_viv.training.rig_stage import train_rig
-
     stop = StopFlag()
     try:
         summary, code = train_rig(cfg, rig, run, resume, stop)

@@ -17,8 +17,9 @@ import time
 from pathlib import Path
 
 from marl_viv.errors import ConfigError
-from marl_viv.run_dir import read_manifest, sha256
 from marl_viv.rig.steplog import read_jsonl, repair
+from marl_viv.run_dir import read_manifest, sha256
+
 
 class RunLock:
     """An exclusive flock on RUN/.lock; ConfigError if another process holds it."""

@@ -16,11 +16,14 @@ import json
 import time
 from pathlib import Path
 
+from marl_viv.classical.laws import imitate_into
 from marl_viv.config import PlantCfg
-from marl_viv.envs.core import effective_plant_cfg
+from marl_viv.envs.core import TandemCore, effective_plant_cfg
+from marl_viv.envs.rollout import deploy
 from marl_viv.errors import DiskError, RigLost
 from marl_viv.rig.plant import RigPlant
-from marl_viv.run_dir import store_checkpoint
+from marl_viv.rig.timing import timing_table
+from marl_viv.run_dir import atomic_write_text, store_checkpoint
 from marl_viv.training.rig_session import RunLock, orphaned_steps, prepare_resume
 from marl_viv.training.runner import Plan, drive, hyperparameter_text, make_trainer
 
@@ -80,8 +83,6 @@ def rig_score(cfg, act, plant, steps: int) -> dict:
     """Deploy ``act`` on the rig as a deployment does, from the developed uncontrolled flow: the motors off for
     KEEP_BETTER_SETTLE_S (a hold, logged as such), then ``steps`` deterministic steps, scored 100 (w_u Delta_u +
     w_d Delta_d) with the config's weights against the rig's own uncontrolled RMS."""
-    from marl_viv.envs.rollout import deploy
-
     plant.idle()
     time.sleep(KEEP_BETTER_SETTLE_S / plant.cfg.time_scale)
     plant.resume()
@@ -124,8 +125,6 @@ def keep_better(tr, cfg, run, plant, snap: Path) -> dict:
 def _session(cfg, rig_cfg, run: Path, resume: bool, stop, plant_cfg: PlantCfg, body) -> tuple:
     """The rig session around ``body(trainer, plant, checkpoint entry)``: the run lock, the resume repair, the
     plant, signals, the exit code of a lost link or disk, the shutdown and ``run_summary.json``."""
-    from marl_viv.envs.core import TandemCore
-
     lock = RunLock(run)
     ck, orphans = prepare_resume(run) if resume else (None, [])
     try:
@@ -159,7 +158,6 @@ def _session(cfg, rig_cfg, run: Path, resume: bool, stop, plant_cfg: PlantCfg, b
         code = 128 + stop.signum
     rig_summary["steps_orphaned"] = orphaned_steps(run)
     rig_summary["orphaned_episodes_at_resume"] = orphans
-    from marl_viv.run_dir import atomic_write_text
 
     atomic_write_text(run / "run_summary.json", json.dumps(rig_summary, indent=2, default=float))
     summary = {"rig": rig_cfg.port, "wall_s": round(time.time() - t0, 2), "exit_code": code,
@@ -198,8 +196,6 @@ def _board(run, plant, update: int) -> None:
     """TensorBoard Rig/* after each update (the counters of docs/rig.md and the recent timing)."""
     from torch.utils.tensorboard import SummaryWriter
 
-    from marl_viv.rig.timing import timing_table
-
     w = _WRITERS.get(str(run))
     if w is None:
         w = _WRITERS[str(run)] = SummaryWriter(str(Path(run) / "rig"))
@@ -228,7 +224,6 @@ def _train(tr, cfg, run, plant, ck, stop) -> None:
     else:
         tr.add_text("hyperparameters", hyperparameter_text(cfg))
         if cfg.train.imitate_dataset is not None:      # offline warm start from logged steps: no surrogate needed
-            from marl_viv.classical.laws import imitate_into
 
             imitate_into(tr, cfg)
     tr.after_update = lambda t: _checkpoint(t, run, plant, t.suffix)

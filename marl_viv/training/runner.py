@@ -22,7 +22,10 @@ from typing import Callable, Protocol
 
 from marl_viv import run_dir
 from marl_viv.cli import NoStop
+from marl_viv.config import load_config
+from marl_viv.errors import ConfigError
 from marl_viv.progress import StageProgress
+from marl_viv.run_dir import latest_checkpoint
 
 
 class Trainer(Protocol):
@@ -75,10 +78,10 @@ class Trainer(Protocol):
 def make_trainer(cfg, run: Path | None = None, core=None) -> Trainer:
     """The trainer of ``cfg.train.algo`` (the only place that branches on the algorithm to build one)."""
     if cfg.train.algo == "sb3_ppo":
-        from marl_viv.algo.sb3_trainer import SB3Trainer
+        from marl_viv.algo.sb3_trainer import SB3Trainer     # lazy: SB3 loads only for an sb3_ppo run
 
         return SB3Trainer(cfg, run, core=core)
-    from marl_viv.algo.rsl_trainer import RslTrainer
+    from marl_viv.algo.rsl_trainer import RslTrainer        # lazy: rsl-rl and tensordict (~3 s) only when one is made
 
     return RslTrainer(cfg, run, core=core)
 
@@ -246,9 +249,6 @@ def load_run(run: Path) -> tuple:
     """(cfg, trainer with the newest checkpoint loaded) of a run directory."""
     import copy
 
-    from marl_viv.config import load_config
-    from marl_viv.errors import ConfigError
-
     if not (run / "config.yaml").exists():
         raise ConfigError(f"{str(run)!r} is not a run directory (no config.yaml). Pass the directory that "
                           f"python -m marl_viv.train created (see its --run-dir).")
@@ -265,8 +265,6 @@ def load_run(run: Path) -> tuple:
 def train_plain(cfg, run: Path, resume: bool, stop, fresh=None) -> dict:
     """``python -m marl_viv.train`` on the surrogate: one run of ``train.iterations`` (or ``train.episodes``);
     ``fresh(trainer, cfg)`` runs first on a run that does not resume (the imitation of train.imitate_law)."""
-    from marl_viv.run_dir import latest_checkpoint
-
     tr = make_trainer(cfg, run)
     if resume:
         tr.restore_counters(tr.load(latest_checkpoint(run, tr.suffix)))
