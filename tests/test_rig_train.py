@@ -97,7 +97,9 @@ def test_signal_stops_the_motors_and_exits(tmp_path, sig, code):
         assert proc.returncode == code, out[-3000:]
         rig = json.loads((run / "run_summary.json").read_text())
         assert rig["interrupted"] and rig["motors_stopped_at_close"] and rig["steps_lost"] == 0
-        assert rig["aborts"].get("interrupted", 0) >= 1
+        # the signal ends the episode at the next tick ("interrupted"); when another abort (a host_wdt on a slow
+        # machine) got that tick first, the trainer stops on the flag before another tick: the episode ended anyway
+        assert rig["aborts"].get("interrupted", 0) >= 1 or step_lines(run)[-1].get("abort"), rig["aborts"]
         assert emu.control("stats")["outputs"] == [0.0, 0.0]
         assert json.loads((run / "summary.json").read_text())["interrupted"]
     finally:
