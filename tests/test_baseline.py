@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from marl_viv.baseline import main as baseline_main     # the entry point of python -m marl_viv.baseline
 from marl_viv.classical import laws
 from marl_viv.training.curriculum import resolve_task
 from marl_viv.config import load_config
@@ -82,7 +83,7 @@ def test_cli_json_schema_and_curriculum_last_stage(capsys):
     assert "both_weighted" in what
     with pytest.raises(ConfigError, match="Curricula .*staggered_2stage"):
         resolve_task("staggerd_2stage")
-    code = laws.main(["--config", "underactuated_inline_asym", "--budget", "quick", "--json",
+    code = baseline_main(["--config", "underactuated_inline_asym", "--budget", "quick", "--json",
                           "train.eval_steps=300"])
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and out["w_u"] == 0.2 and out["env_steps"] > 0
