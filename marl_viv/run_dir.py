@@ -214,7 +214,7 @@ SUMMARY = {
     "interrupted": "a signal stopped the run",
     "exit_code": "the process's exit code (0; 130/143 after a signal; 75: the rig did not come back)",
     "last_log": "the scalars of the last update",
-    "stage_ends": "one record per finished stage of a curriculum ([] for a plain or rig run)",
+    "stage_ends": "one record per finished stage (a plain or rig run is a one-stage curriculum)",
     "eval": "the deployment's metrics (python -m marl_viv.evaluate), a reason why there is none, or null",
 }
 SUMMARY_OPTIONAL = {

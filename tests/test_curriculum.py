@@ -3,6 +3,7 @@
 import copy
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -74,6 +75,85 @@ def test_a_stage_that_changes_the_observation_size_is_refused(tmp_path):
     bad.write_text("base: fully_actuated\nstages:\n  - name: a\n    advance: {episodes: 1}\n    carry: [brain]\n")
     with pytest.raises(ConfigError, match="carry \\['brain'\\]"):
         curriculum.load(str(bad))
+
+
+@pytest.mark.parametrize("advance, why", [("{budget: 0}", "budget = 0; give a whole number"),
+                                          ("{budget: 2, episodes: 3}", "must give one of"),
+                                          ("{episodes: 1.5}", "episodes = 1.5; give a whole number")])
+def test_a_bad_advance_rule_is_refused(tmp_path, advance, why):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"base: fully_actuated\nstages:\n  - name: a\n    advance: {advance}\n")
+    with pytest.raises(ConfigError, match=re.escape(why)):
+        curriculum.load(str(bad))
+
+
+def test_a_budget_rule_counts_the_trainers_units_from_the_stage_start(tmp_path):
+    """{budget: N}: N updates from the count the stage starts at (a warm start keeps the count), and the schedules
+    see the fraction of those N, as a plain run's do."""
+    from marl_viv.training.curriculum_run import run_curriculum
+
+    path = tmp_path / "b.yaml"
+    path.write_text("base: fully_actuated\noverrides: {env.num_envs: 4, train.num_steps_per_env: 16, "
+                    "train.hidden: '[32,32]', env.episode_steps: 32}\nstages:\n"
+                    "  - {name: a, advance: {episodes: 1}}\n  - {name: b, advance: {budget: 3}}\n")
+    cur = curriculum.load(str(path))
+    seen = []
+
+    def on_start(si, tr):
+        if si == 1:
+            orig = tr.iterate
+
+            def iterate():
+                seen.append((tr.iteration, round(tr.progress, 6)))
+                return orig()
+            tr.iterate = iterate
+    out = run_curriculum(cur, curriculum.stage_configs(cur, "ppo"), tmp_path / "run", False, on_stage_start=on_start)
+    assert [e["iteration"] for e in out["stage_ends"]] == [2, 5]
+    assert seen == [(2, 0.0), (3, round(1 / 3, 6)), (4, round(2 / 3, 6))]
+    assert out["stage_ends"][1]["reason"] == "budget 3 reached"
+
+
+@pytest.mark.parametrize("start_wins", [True, False])
+def test_keep_better_ends_a_surrogate_stage_with_the_better_of_its_start_and_its_end(tmp_path, monkeypatch,
+                                                                                      start_wins):
+    """keep_better on the surrogate: the stage's start and end are validated by its select; the winner is the
+    trainer going on and the stage's last checkpoint, and the verdict is in the stage's end record."""
+    from marl_viv.training import curriculum_run
+
+    path = tmp_path / "k.yaml"
+    path.write_text(f"base: fully_actuated\noverrides: {TINY}\nstages:\n"
+                    "  - {name: a, advance: {budget: 2}, keep_better: true, select: robust}\n")
+    cur = curriculum.load(str(path))
+    real, seen = curriculum_run.judge, []
+
+    def judge(stage, cfg, act, board, step, what):        # the real validation, with the order of merit set
+        val = real(stage, cfg, act, board, step, what)
+        seen.append((what.rsplit(", ", 1)[1], val["key"] == val["robust_mean"]))
+        val["key"] = val["robust_mean"] = {"fine-tuned": 1.0, "its start": 2.0 if start_wins else 0.0}[seen[-1][0]]
+        return val
+    monkeypatch.setattr(curriculum_run, "judge", judge)
+    run = tmp_path / "run"
+    out = curriculum_run.run_curriculum(cur, curriculum.stage_configs(cur, "ppo"), run, False)
+    assert seen == [("fine-tuned", True), ("its start", True)]     # select: robust judges by the mean over R
+    verdict = out["stage_ends"][0]["keep_better"]
+    assert (verdict["start"]["robust_mean"], verdict["fine_tuned"]["robust_mean"]) == (2.0 if start_wins else 0.0, 1.0)
+    assert (verdict["by"], verdict["kept"]) == ("robust", "start" if start_wins else "fine-tuned")
+    assert {"score", "delta_u", "delta_d", "robust_worst"} <= set(verdict["start"])
+    snap = torch.load(run / "checkpoints" / "stage-0-start.pt", weights_only=False)["algs"][0]["actor_state_dict"]
+    last = torch.load(run / "checkpoints" / "ckpt-2.pt", weights_only=False)
+    got = last["algs"][0]["actor_state_dict"]
+    assert all(torch.equal(snap[k], got[k]) for k in snap) == start_wins and last["iter"] == 2
+    assert last["infos"]["keep_better"] == verdict
+
+
+def test_keep_better_and_select_are_refused_where_they_mean_nothing(tmp_path):
+    for stage, why in (("{name: a, advance: {episodes: 1}, population: 2, keep_better: true}", "not for a population"),
+                       ("{name: a, advance: {episodes: 1}, select: robust}", "has neither"),
+                       ("{name: a, advance: {episodes: 1}, rig: emulator, select: robust}", "deploying both on the")):
+        bad = tmp_path / "bad.yaml"
+        bad.write_text(f"base: fully_actuated\nstages:\n  - {stage}\n")
+        with pytest.raises(ConfigError, match=why):
+            curriculum.load(str(bad))
 
 
 @pytest.mark.parametrize("algo", ["ppo", "mappo"])

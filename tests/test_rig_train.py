@@ -60,7 +60,8 @@ def test_train_on_the_emulator_through_the_cli(tmp_path, algo, budget):
     summary = json.loads((run / "summary.json").read_text())
     rig = json.loads((run / "run_summary.json").read_text())
     assert summary["iterations"] == 2 and summary["exit_code"] == 0 and summary["kind"] == "rig"
-    assert set(run_dir.SUMMARY) <= set(summary) and summary["stage_ends"] == []       # the one summary schema
+    assert set(run_dir.SUMMARY) <= set(summary) and summary["rig_summary"] == "run_summary.json"  # one schema
+    assert [(e["stage"], e["reason"]) for e in summary["stage_ends"]] == [("train", "budget 2 reached")]
     assert rig["steps_lost"] == 0 and rig["steps_executed"] == rig["steps_logged"] > 128
     assert rig["checkpoints_written"] == 2 and [e["update"] for e in read_manifest(run)] == [1, 2]
     assert rig["motors_stopped_at_close"] and rig["steps_held"] >= 1

@@ -77,34 +77,41 @@ def train_three(tmp_path: Path, algo: str, more: tuple[str, ...] = ()) -> Path:
     return run
 
 
+# How far 3 updates may land from the reference: the summed |difference| of the tensors' sums, relative to the summed
+# |sum|. Measured against the reference (recorded on an Intel CPU with AVX-512, whose plant runs the hand-written
+# kernel) on an AMD EPYC without AVX-512 (whose plant runs the compiled graphs): 1.4e-6 (sb3_ppo) to 3.0e-5
+# (ppo_curriculum); the same 3 updates with the learning rate 1 % higher: 2.9e-3 (ppo), 2.8e-3 (mappo, ippo),
+# 3.7e-4 (sb3_ppo). Per tensor a sum near zero moves by percents on another CPU, so no per-tensor tolerance holds.
+REL_L1 = 2e-4
+
+
+def distance(got: dict, ref: dict) -> float:
+    """sum_k |got_k - ref_k| / sum_k |ref_k| over the parameter tensors' sums."""
+    return sum(abs(got[k]["sum"] - ref[k]["sum"]) for k in ref) / sum(abs(v["sum"]) for v in ref.values())
+
+
 @pytest.mark.parametrize("algo", ["ppo", "mappo", "ippo", "sb3_ppo", "ppo_curriculum"])
 def test_three_iterations_match_the_reference_within_float32_rounding(tmp_path, algo):
-    """Each parameter tensor's shape and sum as recorded. Not bit for bit: float32 kernels round differently on
-    another CPU (seen: the 7th significant digit after 3 updates), so the sums are compared to 1e-5 relative, far
-    below what any change of the algorithm, its settings or its seed moves them (percents)."""
+    """Each parameter tensor's shape as recorded, and the sums within REL_L1 of the reference. Not bit for bit:
+    float32 kernels round differently on another CPU (and the plant runs another kernel without AVX-512), and
+    3 updates of a chaotic plant grow that, far less than any change of the algorithm, its settings or its seed."""
     ref = json.loads(REF.read_text())[algo]
     got = parameters(train_three(tmp_path, algo), algo)
     assert sorted(got) == sorted(ref)
     assert all(got[k]["shape"] == ref[k]["shape"] for k in ref)
-    differ = {k: (got[k]["sum"], ref[k]["sum"]) for k in ref
-              if got[k]["sum"] != pytest.approx(ref[k]["sum"], rel=1e-5, abs=1e-5)}
-    assert not differ, differ
-
-
-def _moved(got: dict, ref: dict) -> list[str]:
-    return [k for k in ref if got[k]["sum"] != pytest.approx(ref[k]["sum"], rel=1e-5, abs=1e-5)]
+    assert distance(got, ref) <= REL_L1, distance(got, ref)
 
 
 def test_two_runs_in_one_process_are_bit_identical_and_a_one_percent_change_leaves_the_tolerance(tmp_path):
     """Determinism holds bit for bit on one machine; the cross-CPU tolerance still sees a real change: the
-    learning rate 1 % higher moves every parameter tensor's sum out of it."""
+    learning rate 1 % higher lands ten times the tolerance away."""
     ref = json.loads(REF.read_text())["ppo"]
     a = parameters(train_three(tmp_path / "a", "ppo"), "ppo")
     b = parameters(train_three(tmp_path / "b", "ppo"), "ppo")
     assert {k: v["sha256"] for k, v in a.items()} == {k: v["sha256"] for k, v in b.items()}
-    assert not _moved(a, ref)
+    assert distance(a, ref) <= REL_L1
     c = parameters(train_three(tmp_path / "c", "ppo", ("train.learning_rate=0.00101",)), "ppo")
-    assert len(_moved(c, ref)) == len(ref), sorted(set(ref) - set(_moved(c, ref)))
+    assert distance(c, ref) > 10 * REL_L1, distance(c, ref)
 
 
 def record() -> None:

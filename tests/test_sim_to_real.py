@@ -238,7 +238,7 @@ def test_a_warm_started_rig_stage_judges_both_policies_on_the_rig(tmp_path):
     res = train("--curriculum", str(tmp_path / "judged.yaml"), "--run-dir", str(run), "--seed", "3",
                 "rig.time_scale=10")
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    assert (run / "checkpoints" / "rig-stage-1-start.pt").exists()
+    assert (run / "checkpoints" / "stage-1-start.pt").exists()
     summary = json.loads((run / "summary.json").read_text())
     verdict = summary["stage_ends"][-1]["keep_better"]
     better = "start" if verdict["start"]["score"] > verdict["fine_tuned"]["score"] else "fine-tuned"

@@ -53,7 +53,9 @@ def test_two_iterations_through_the_cli(tmp_path, algo, budget):
     ev = json.loads((run / "eval.json").read_text())
     assert set(run_dir.SUMMARY) <= set(summary) and summary["kind"] == "plain"       # the one summary schema
     assert summary["episodes"] >= 2 and summary["iterations"] == (2 if algo != "sb3_ppo" else summary["iterations"])
-    assert summary["stage_ends"] == [] and summary["eval"]["delta_u"] == ev["delta_u"]
+    end, = summary["stage_ends"]                      # a plain run is a one-stage curriculum, ended by its budget
+    assert (end["stage"], end["reason"]) == ("train", "budget 2 reached") and end["iteration"] == summary["iterations"]
+    assert summary["eval"]["delta_u"] == ev["delta_u"]
     assert summary["algo"] == algo and -5 < ev["delta_u"] <= 1 and len(ev["dominant_freq_hz"]) == 2
     hist = ev["command_hist"]            # per motor, fractions of the tail's commands in 10 bins over [-1, 1]
     assert len(hist) == 2 and all(len(h) == 10 and abs(sum(h) - 1) < 1e-9 for h in hist)
@@ -76,6 +78,28 @@ def test_resume_continues_the_iteration_count(tmp_path):
     assert "[3/4]" in res.stdout and "[1/4]" not in res.stdout
     assert json.loads((run / "summary.json").read_text())["iterations"] == 4
     assert sorted(_scalars(run)["Loss/surrogate"]) == [0, 1, 2, 3]     # one continuous TensorBoard timeline
+
+
+def test_a_plain_run_is_a_one_stage_curriculum_that_resumes_and_warm_starts(tmp_path):
+    """A plain run's checkpoints record its one stage; a checkpoint written before plain runs were curricula (no
+    stage record) still resumes; --init warm-starts a plain run (it was ignored before), a bad one is refused."""
+    run, _ = _train(tmp_path, "p", "train.iterations=2", "--no-eval")
+    ck = torch.load(run / "checkpoints" / "ckpt-2.pt", weights_only=False)
+    rec = ck["infos"]["curriculum"]
+    assert (rec["stage_index"], rec["stage_name"], rec["rule_state"]["reason"]) == (0, "train", "budget 2 reached")
+    del ck["infos"]["curriculum"]                           # the older format
+    torch.save(ck, run / "checkpoints" / "ckpt-2.pt")
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--resume", str(run), "train.iterations=3",
+                          "--no-eval"], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert json.loads((run / "summary.json").read_text())["iterations"] == 3 and "[3/3]" in res.stdout
+    warm, _ = _train(tmp_path, "w", "train.iterations=1", "--no-eval", "--init", str(run / "checkpoints" / "ckpt-3.pt"))
+    assert [p.name for p in (warm / "checkpoints").glob("ckpt-*.pt")] == ["ckpt-4.pt"]   # the count goes on
+    res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--config", "fully_actuated", "--run-dir",
+                          str(tmp_path / "bad"), "--init", str(run / "config.yaml")], capture_output=True, text=True,
+                         timeout=120, cwd=tmp_path)
+    assert res.returncode == 2 and "is not a marl_viv rsl-rl checkpoint" in res.stderr
+    assert "Traceback" not in res.stderr and not (tmp_path / "bad").exists()
 
 
 def test_sigint_leaves_a_usable_checkpoint(tmp_path):

@@ -1,8 +1,9 @@
 """Curricula: named, ordered stages of any config overrides, with advance rules and warm starts (docs/curricula.md).
 
 A curriculum is ``curricula/NAME.yaml``: ``description``, ``base`` (a file of configs/), ``algo``, ``overrides``
-for every stage, and ``stages``, each with ``name``, ``overrides``, ``advance`` (``{episodes: N}`` per env, or
-``{metric, threshold, patience, max_episodes}``) and ``carry`` (any of ``actor``, ``critic``, ``optimizer``). A
+for every stage, and ``stages``, each with ``name``, ``overrides``, ``advance`` (``{episodes: N}`` per env,
+``{budget: N}`` in the trainer's own unit, or ``{metric, threshold, patience, max_episodes}``) and ``carry`` (any
+of ``actor``, ``critic``, ``optimizer``). A plain or rig run is a one-stage curriculum with a budget rule. A
 stage may also have ``population: K`` with ``select: nominal | robust`` (K candidates from the same warm start, the
 best by a validation deployment goes on) or ``rig: NAME`` (the stage trains on that rig, one env that is never
 reset, ``RIG_STAGE_DEFAULTS``; warm-started, it ends with the better policy, ``keep_better``). Each stage builds
@@ -33,10 +34,13 @@ METRICS = ("delta_upstream", "delta_downstream", "delta_min", "score", "rms_upst
 
 @dataclass
 class AdvanceRule:
-    """When a stage ends: after ``episodes`` per env, or when ``metric`` >= ``threshold`` for ``patience``
+    """When a stage ends: after ``episodes`` per env; after ``budget`` of the trainer's budget units (PPO
+    iterations for ppo, mappo and ippo, episodes per env for sb3_ppo: the rule of a plain or rig run, whose budget
+    is ``train.iterations`` or ``train.episodes``); or when ``metric`` >= ``threshold`` for ``patience``
     consecutive iterations (at most ``max_episodes`` per env)."""
 
     episodes: int | None = None
+    budget: int | None = None
     metric: str | None = None
     threshold: float = 0.9
     patience: int = 3
@@ -44,6 +48,8 @@ class AdvanceRule:
 
     def describe(self) -> str:
         """The rule in words."""
+        if self.budget is not None:
+            return f"after {self.budget} budget units (iterations; episodes per env for sb3_ppo)"
         if self.metric is None:
             return f"after {self.episodes} episodes per env"
         return (f"when {self.metric} >= {self.threshold} for {self.patience} iterations "
@@ -59,8 +65,9 @@ class Stage:
     carry: list = field(default_factory=lambda: list(CARRY_PARTS))
     population: int = 1       # candidates trained from the same start with different seeds; the best one goes on
     rig: str | None = None    # a rig (rigs/NAME.yaml or a path) to train this stage on instead of the surrogate
-    select: str = "nominal"   # how a population is judged: nominal (the task's plant) or robust (mean over R)
-    keep_better: bool = True  # a warm-started rig stage ends with the better of its start and its fine-tuned policy
+    select: str = "nominal"   # how a population (or keep_better) judges: nominal (the task's plant) or robust (R)
+    keep_better: bool = False  # the stage ends with the better of its start and its trained policy (a rig stage:
+    #                            when warm-started; load() makes it default on for a rig stage)
 
 
 @dataclass
@@ -99,48 +106,67 @@ def load(name: str, display_name: str | None = None) -> Curriculum:
     _no_unknown(raw, allowed, where)
     if not raw.get("stages"):
         raise ConfigError(f"{where} has no stages: give a list of stages with name, overrides, advance.")
-    stages = []
-    for i, st in enumerate(raw["stages"]):
-        swhere = f"{where}, stage {i + 1}"
-        _no_unknown(st, {"name", "overrides", "advance", "carry", "population", "rig", "select", "keep_better"},
-                    swhere)
-        population = st.get("population", 1)
-        if not isinstance(population, int) or isinstance(population, bool) or not 1 <= population <= 16:
-            raise ConfigError(f"{swhere}: population = {population!r}; give the number of candidates to train and "
-                              f"select from, an integer from 1 (no selection) to 16.")
-        select = st.get("select", "nominal")
-        if select not in SELECT:
-            raise ConfigError(f"{swhere}: select = {select!r}; choose from {', '.join(SELECT)} (nominal: the "
-                              f"validation score on the task's plant; robust: the mean score over the robustness "
-                              f"set R of marl_viv.envs.rollout.ROBUST_SET).")
-        if select != "nominal" and population == 1:
-            raise ConfigError(f"{swhere}: select = {select!r} judges the candidates of a population, but the stage "
-                              f"has population 1. Give population: 2 or more, or drop select.")
-        rig = _stage_rig(st, population, swhere)
-        keep = st.get("keep_better", True)
-        if not isinstance(keep, bool) or ("keep_better" in st and rig is None):
-            raise ConfigError(f"{swhere}: keep_better = {keep!r}; it is true or false, and only for a stage with "
-                              f"rig: (whether the stage ends with the better of its starting and its fine-tuned "
-                              f"policy, each deployed on the rig). Drop it, or give the stage a rig.")
-        adv = st.get("advance") or {}
-        _no_unknown(adv, {"episodes", "metric", "threshold", "patience", "max_episodes"}, swhere + " advance")
-        rule = AdvanceRule(**adv)
-        if (rule.episodes is None) == (rule.metric is None):
-            raise ConfigError(f"{swhere}: advance must give either 'episodes: N' or 'metric: NAME' (with "
-                              f"threshold, patience, max_episodes), got {adv!r}.")
-        if rule.metric is not None and rule.metric not in METRICS:
-            raise ConfigError(f"{swhere}: advance metric {rule.metric!r} is unknown; use one of {', '.join(METRICS)}.")
-        carry = list(st.get("carry", CARRY_PARTS))
-        bad = [c for c in carry if c not in CARRY_PARTS]
-        if bad:
-            raise ConfigError(f"{swhere}: carry {bad} is not allowed; choose from {', '.join(CARRY_PARTS)}.")
-        stages.append(Stage(st.get("name") or f"stage{i + 1}", dict(st.get("overrides") or {}), rule, carry,
-                            population, rig, select, keep))
+    stages = [_stage(st, i, where) for i, st in enumerate(raw["stages"])]
     names = [s.name for s in stages]
     if len(set(names)) != len(names):
         raise ConfigError(f"{where}: stage names must be unique, got {names}.")
     return Curriculum(display_name or path.stem, raw.get("description", ""), raw.get("base", "fully_actuated"),
                       raw.get("algo", "ppo"), dict(raw.get("overrides") or {}), stages)
+
+
+def _stage(st: dict, i: int, where: str) -> Stage:
+    """Stage ``i`` of a curriculum file, checked (every bad key or value is a ConfigError naming it)."""
+    swhere = f"{where}, stage {i + 1}"
+    _no_unknown(st, {"name", "overrides", "advance", "carry", "population", "rig", "select", "keep_better"},
+                swhere)
+    population = st.get("population", 1)
+    if not isinstance(population, int) or isinstance(population, bool) or not 1 <= population <= 16:
+        raise ConfigError(f"{swhere}: population = {population!r}; give the number of candidates to train and "
+                          f"select from, an integer from 1 (no selection) to 16.")
+    select = st.get("select", "nominal")
+    if select not in SELECT:
+        raise ConfigError(f"{swhere}: select = {select!r}; choose from {', '.join(SELECT)} (nominal: the "
+                          f"validation score on the task's plant; robust: the mean score over the robustness "
+                          f"set R of marl_viv.envs.rollout.ROBUST_SET).")
+    rig = _stage_rig(st, population, swhere)
+    keep = st.get("keep_better", rig is not None)
+    if not isinstance(keep, bool) or (keep and population > 1):
+        raise ConfigError(f"{swhere}: keep_better = {keep!r}; it is true or false (whether the stage ends with "
+                          f"the better of its starting and its trained policy, by validation on the surrogate or "
+                          f"by a deployment on a stage's rig), and not for a population (which selects its "
+                          f"best candidate itself). Give true or false, or drop it.")
+    if select != "nominal" and rig is not None:
+        raise ConfigError(f"{swhere}: select = {select!r} on the rig {rig!r}: a rig stage judges its start and "
+                          f"end by deploying both on the rig, not by validation on the surrogate. Drop select.")
+    if select != "nominal" and population == 1 and not keep:
+        raise ConfigError(f"{swhere}: select = {select!r} judges the candidates of a population or the start "
+                          f"and end of a keep_better stage, but the stage has neither. Give population: 2 or "
+                          f"more or keep_better: true, or drop select.")
+    rule = _advance(st.get("advance") or {}, swhere)
+    carry = list(st.get("carry", CARRY_PARTS))
+    bad = [c for c in carry if c not in CARRY_PARTS]
+    if bad:
+        raise ConfigError(f"{swhere}: carry {bad} is not allowed; choose from {', '.join(CARRY_PARTS)}.")
+    return Stage(st.get("name") or f"stage{i + 1}", dict(st.get("overrides") or {}), rule, carry,
+                 population, rig, select, keep)
+
+
+def _advance(adv: dict, swhere: str) -> AdvanceRule:
+    """A stage's ``advance:`` rule, checked."""
+    _no_unknown(adv, {"episodes", "budget", "metric", "threshold", "patience", "max_episodes"},
+                swhere + " advance")
+    rule = AdvanceRule(**adv)
+    if sum(x is not None for x in (rule.episodes, rule.budget, rule.metric)) != 1:
+        raise ConfigError(f"{swhere}: advance must give one of 'episodes: N' (per env), 'budget: N' (iterations; "
+                          f"episodes per env for sb3_ppo) or 'metric: NAME' (with threshold, patience, "
+                          f"max_episodes), got {adv!r}.")
+    for key in ("episodes", "budget"):
+        n = getattr(rule, key)
+        if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n < 1):
+            raise ConfigError(f"{swhere}: advance {key} = {n!r}; give a whole number of at least 1.")
+    if rule.metric is not None and rule.metric not in METRICS:
+        raise ConfigError(f"{swhere}: advance metric {rule.metric!r} is unknown; use one of {', '.join(METRICS)}.")
+    return rule
 
 
 def _read_yaml(path: Path, omegaconf) -> dict:
@@ -253,12 +279,23 @@ class RuleState:
         self.episodes = int(s.get("episodes", 0))        # total finished episodes in this stage (all envs)
         self.streak = int(s.get("streak", 0))
         self.reason = s.get("reason")
+        self.start = s.get("start")                      # the trainer's count when the stage began (a budget rule)
 
-    def update(self, new_episodes: int, log: dict) -> bool:
-        """Account one iteration; True when the stage is complete."""
+    def done_units(self, count: int) -> int:
+        """Budget units done in this stage at the trainer's ``count``."""
+        return count - (self.start or 0)
+
+    def update(self, new_episodes: int, log: dict, count: int = 0) -> bool:
+        """Account one iteration (``count``: the trainer's budget count after it); True when the stage is
+        complete."""
         self.episodes += new_episodes
         per_env = self.episodes / self.num_envs
         r = self.rule
+        if r.budget is not None:
+            if self.done_units(count) >= r.budget:
+                self.reason = f"budget {r.budget} reached"
+                return True
+            return False
         if r.metric is None:
             if per_env >= r.episodes:
                 self.reason = f"{r.episodes} episodes per env"
@@ -277,7 +314,7 @@ class RuleState:
 
     def as_dict(self) -> dict:
         """The rule's state, for a checkpoint."""
-        return {"episodes": self.episodes, "streak": self.streak, "reason": self.reason}
+        return {"episodes": self.episodes, "streak": self.streak, "reason": self.reason, "start": self.start}
 
 
 def resolve_task(name: str, overrides=()) -> tuple[Cfg, str]:

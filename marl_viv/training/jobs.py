@@ -1,9 +1,11 @@
 """What ``python -m marl_viv.train`` runs, once its arguments are parsed: a plain run, a curriculum or a rig run.
 
-Everything is validated before a file is written (a user mistake leaves no half-made run directory). Each job builds
-its trainer with :func:`marl_viv.training.runner.make_trainer` and trains it through the one loop of
-:class:`~marl_viv.training.runner.Runner`; the plain job and the curriculum then deploy the final policy on the
-surrogate with the ``evaluate`` function the entry point hands in (evaluation is the layer above training).
+Everything is validated before a file is written (a user mistake leaves no half-made run directory). Every job is
+a curriculum (a plain or rig run is a one-stage one, :func:`one_stage`) run by
+:func:`marl_viv.training.curriculum_run.run_curriculum`, so every run kind trains through the one loop of
+:class:`~marl_viv.training.runner.Runner`, writes one checkpoint format and one summary; a surrogate run then
+deploys the final policy with the ``evaluate`` function the entry point hands in (evaluation is the layer above
+training).
 """
 
 from __future__ import annotations
@@ -13,7 +15,6 @@ import sys
 from pathlib import Path
 
 from marl_viv import run_dir
-from marl_viv.classical.laws import imitate_into
 from marl_viv.cli import StopFlag, check_device, cpu_threads
 from marl_viv.config import (
     ALGO_PRESETS,
@@ -30,8 +31,7 @@ from marl_viv.envs.core import effective_plant_cfg
 from marl_viv.errors import ConfigError
 from marl_viv.training import curriculum
 from marl_viv.training.curriculum_run import run_curriculum
-from marl_viv.training.rig_stage import train_rig
-from marl_viv.training.runner import checkpoint_suffix, train_plain
+from marl_viv.training.runner import checkpoint_suffix
 
 RIG_EVAL = "skipped: a rig run is evaluated on the rig (deploy the checkpoint), not on the surrogate"
 
@@ -248,23 +248,21 @@ def curriculum_job(args, argv, evaluate=None) -> int:
     return finish(run, summary, stop, None if no_eval else evaluate, code=summary["exit_code"])
 
 
-def rig_job(args, argv, cfg: Cfg, run: Path, resume: bool, rig) -> int:
-    """Train on a rig (a RigPlant over the serial link); evaluation happens on the rig, not here."""
-    stop = StopFlag()
-    try:
-        summary, code = train_rig(cfg, rig, run, resume, stop)
-    finally:
-        stop.restore()
-    summary.update({"kind": "rig", "algo": cfg.train.algo, "config": str(args.config),
-                    "interrupted": stop.signum is not None, "eval": RIG_EVAL})
-    run_dir.write_summary(run, summary)
-    return code
+def one_stage(cfg: Cfg, config: str, rig: RigCfg | None, rig_name: str) -> curriculum.Curriculum:
+    """A plain or rig run as the one-stage curriculum it is: one stage of the run's own config whose advance rule
+    is the run's budget (``train.iterations``; ``train.episodes`` for sb3_ppo), on the rig if one is given."""
+    total = cfg.train.episodes if checkpoint_suffix(cfg.train.algo) == ".zip" else cfg.train.iterations
+    stage = curriculum.Stage("train", {}, curriculum.AdvanceRule(budget=total),
+                             rig=None if rig is None else rig_name, keep_better=rig is not None)
+    return curriculum.Curriculum(f"{Path(config).stem} (one stage)", "", config, cfg.train.algo, {}, [stage])
 
 
 def plain_job(args, argv, evaluate=None) -> int:
-    """One run of a config on the surrogate (or, with --rig, on a rig)."""
+    """One run of a config on the surrogate (or, with --rig, on a rig): a one-stage curriculum (:func:`one_stage`)."""
     cfg, run, resume = resolve(args)
     rig = resolve_rig(args, cfg, run)
+    if args.init is not None:
+        check_checkpoint(Path(args.init), cfg.train.algo)
     cpu_threads(cfg.train.device, cfg.train.threads)
     check_device(cfg.env.device, "env.device")
     if not resume:
@@ -273,15 +271,21 @@ def plain_job(args, argv, evaluate=None) -> int:
         if rig is not None:
             run_dir.atomic_write_text(run / "rig.yaml", to_yaml(rig))
     print(f"run directory: {run}", flush=True)
-    if rig is not None:
-        return rig_job(args, argv, cfg, run, resume, rig)
+    cur = one_stage(cfg, str(args.config), rig, str(args.rig) if not resume else "rig.yaml")
+    rigs = [None if rig is None else (rig, effective_plant_cfg(cfg, rig))]
     stop = StopFlag()
     try:
-        summary = train_plain(cfg, run, resume, stop, fresh=imitate_into)
+        summary = run_curriculum(cur, [cfg], run, resume, stop, init=args.init, rigs=rigs)
     finally:
         stop.restore()
-    summary.update({"kind": "plain", "algo": cfg.train.algo, "config": str(args.config)})
-    return finish(run, summary, stop, None if args.no_eval else evaluate)
+    for key in ("curriculum", "final_stage"):
+        summary.pop(key)
+    summary.update({"kind": "plain" if rig is None else "rig", "algo": cfg.train.algo, "config": str(args.config)})
+    if rig is not None:
+        summary.update(interrupted=stop.signum is not None, eval=RIG_EVAL)
+        run_dir.write_summary(run, summary)
+        return summary["exit_code"]
+    return finish(run, summary, stop, None if args.no_eval else evaluate, code=summary["exit_code"])
 
 
-__all__ = ["plain_job", "curriculum_job", "rig_job", "resolve", "resolve_rig", "check_checkpoint", "finish"]
+__all__ = ["plain_job", "curriculum_job", "one_stage", "resolve", "resolve_rig", "check_checkpoint", "finish"]

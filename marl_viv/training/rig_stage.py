@@ -1,4 +1,5 @@
-"""Training on a rig (``python -m marl_viv.train --rig NAME``): the trainers of marl_viv.algo over a RigPlant.
+"""Training on a rig (a ``rig:`` stage, or ``python -m marl_viv.train --rig NAME``, a one-stage curriculum): the
+trainers of marl_viv.algo over a RigPlant.
 
 What differs from the surrogate: one env; the plant never resets; every PPO update runs inside
 :meth:`RigPlant.hold` (the rig keeps its 10 Hz loop with the safe action, those ticks are logged as ``hold`` and
@@ -16,28 +17,20 @@ import json
 import time
 from pathlib import Path
 
-from marl_viv.classical.laws import imitate_into
 from marl_viv.config import PlantCfg
-from marl_viv.envs.core import TandemCore, effective_plant_cfg
+from marl_viv.envs.core import TandemCore
 from marl_viv.envs.rollout import deploy
 from marl_viv.errors import DiskError, RigLost
 from marl_viv.rig.plant import RigPlant
 from marl_viv.rig.timing import timing_table
 from marl_viv.run_dir import atomic_write_text, store_checkpoint
 from marl_viv.training.rig_session import RunLock, orphaned_steps, prepare_resume
-from marl_viv.training.runner import Plan, drive, hyperparameter_text, make_trainer
-
-
-def train_rig(cfg, rig_cfg, run: Path, resume: bool, stop) -> tuple[dict, int]:
-    """Train ``cfg.train.algo`` on the rig. Returns (summary, exit code)."""
-    _, summary, code = _session(cfg, rig_cfg, run, resume, stop, effective_plant_cfg(cfg, rig_cfg),
-                                lambda tr, plant, ck: _train(tr, cfg, run, plant, ck, stop))
-    return summary, code
+from marl_viv.training.runner import drive, make_trainer
 
 
 def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: PlantCfg, resumed: bool,
                     judge: bool = False) -> tuple:
-    """One curriculum stage on a rig: the same session as :func:`train_rig`, with the stage's plan.
+    """One curriculum stage on a rig (a rig run is a one-stage curriculum: marl_viv.training.jobs.one_stage).
 
     Args:
         cfg: the stage's config (one env, never reset); rig_cfg: its rig; run: the curriculum's run directory (the
@@ -49,16 +42,17 @@ def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: Plant
             surrogate stages' plant keys are the model, not the rig).
         resumed: the curriculum was resumed into this stage: repair the step logs and mark the orphans first.
         judge: the no-harm rule (a warm-started stage with ``keep_better``): the stage's starting policy is kept
-            (``RUN/checkpoints/rig-stage-<i>-start``), and at the stage's end it and the fine-tuned policy are each
+            (``RUN/checkpoints/stage-<i>-start``), and at the stage's end it and the fine-tuned policy are each
             deployed on the rig (:func:`keep_better`); the better one is the stage's last checkpoint.
 
     Returns:
-        (the trainer, or None if the rig never came up; the session summary; the exit code, as train_rig's).
+        (the trainer, or None if the rig never came up; the session summary; the exit code, as in this module's
+        docstring).
     """
     def body(tr, plant, ck):
         start(tr)
         mark = [tr.episodes]
-        snap = run / "checkpoints" / f"rig-stage-{plan.si}-start{tr.suffix}"
+        snap = start_snapshot(run, plan.si, tr.suffix)
         if judge and not snap.exists():       # before the first rig update (a resume inside the stage has it)
             snap.parent.mkdir(parents=True, exist_ok=True)
             tr.save(snap)
@@ -74,6 +68,11 @@ def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: Plant
             if plan.stage_ends and plan.stage_ends[-1].get("index") == plan.si:
                 plan.stage_ends[-1]["keep_better"] = verdict
     return _session(cfg, rig_cfg, run, resumed, stop, plant_cfg, body)
+
+
+def start_snapshot(run: Path, si: int, suffix: str) -> Path:
+    """Where a judged stage (``keep_better``) keeps the policy it started from (it exists only for a judged stage)."""
+    return run / "checkpoints" / f"stage-{si}-start{suffix}"
 
 
 KEEP_BETTER_SETTLE_S = 60.0      # physical seconds with the motors off before each judging deployment
@@ -216,19 +215,4 @@ def _board(run, plant, update: int) -> None:
     w.flush()
 
 
-def _train(tr, cfg, run, plant, ck, stop) -> None:
-    """The Runner's loop over the rig: a crash-safe checkpoint after every update, inside the hold."""
-    if ck is not None:
-        tr.restore_counters(tr.load(ck["path"]))
-        tr.episodes = int(ck["episodes"])        # the manifest's count (a rig checkpoint is named by update)
-    else:
-        tr.add_text("hyperparameters", hyperparameter_text(cfg))
-        if cfg.train.imitate_dataset is not None:      # offline warm start from logged steps: no surrogate needed
-
-            imitate_into(tr, cfg)
-    tr.after_update = lambda t: _checkpoint(t, run, plant, t.suffix)
-    total = cfg.train.episodes if tr.unit == "episode" else cfg.train.iterations
-    drive(tr, Plan(total), run, stop, progress="echo")
-
-
-__all__ = ["train_rig", "train_rig_stage", "effective_plant_cfg"]
+__all__ = ["train_rig_stage", "keep_better", "rig_score", "start_snapshot"]

@@ -25,7 +25,6 @@ from marl_viv.cli import NoStop
 from marl_viv.config import load_config
 from marl_viv.errors import ConfigError
 from marl_viv.progress import StageProgress
-from marl_viv.run_dir import latest_checkpoint
 
 
 class Trainer(Protocol):
@@ -126,7 +125,7 @@ class Plan:
 
     def begin(self, tr: Trainer) -> None:
         """Called once before the first update (``tr`` may be a resumed trainer)."""
-        self.start, self.t0 = tr.count, time.time()
+        self.start, self.t0 = self.position(tr), time.time()
 
     def finished(self, tr: Trainer) -> bool:
         """True when the budget is spent (checked before each update)."""
@@ -157,10 +156,10 @@ class Plan:
 
     def status(self, tr: Trainer) -> str:
         """One plain progress line."""
-        log = tr.last_log
+        log, pos = tr.last_log, self.position(tr)
         elapsed = time.time() - self.t0
-        eta = elapsed / max(tr.count - self.start, 1) * (self.total - tr.count)
-        return (f"[{tr.count}/{self.total}] episodes {tr.episodes}  reward {log.get('VIV/reward', float('nan')):8.2f}  "
+        eta = elapsed / max(pos - self.start, 1) * (self.total - pos)
+        return (f"[{pos}/{self.total}] episodes {tr.episodes}  reward {log.get('VIV/reward', float('nan')):8.2f}  "
                 f"Delta_u {_pct(log, 'VIV/delta_upstream')}  Delta_d {_pct(log, 'VIV/delta_downstream')}  "
                 f"{log.get('steps_per_s', tr.env_steps / max(elapsed, 1e-9)):8.0f} steps/s  ETA {eta:5.0f}s")
 
@@ -262,23 +261,5 @@ def load_run(run: Path) -> tuple:
     return cfg, tr
 
 
-def train_plain(cfg, run: Path, resume: bool, stop, fresh=None) -> dict:
-    """``python -m marl_viv.train`` on the surrogate: one run of ``train.iterations`` (or ``train.episodes``);
-    ``fresh(trainer, cfg)`` runs first on a run that does not resume (the imitation of train.imitate_law)."""
-    tr = make_trainer(cfg, run)
-    if resume:
-        tr.restore_counters(tr.load(latest_checkpoint(run, tr.suffix)))
-    else:
-        tr.add_text("hyperparameters", hyperparameter_text(cfg))
-        if fresh is not None:
-            fresh(tr, cfg)
-    t0 = time.time()
-    total = cfg.train.episodes if tr.unit == "episode" else cfg.train.iterations
-    drive(tr, Plan(total), run, stop, save_interval=cfg.train.save_interval, final_checkpoint=True)
-    tr.close()
-    return {"iterations": tr.iteration, "episodes": tr.episodes, "env_steps": tr.env_steps,
-            "wall_s": round(time.time() - t0, 2), "last_log": tr.last_log}
-
-
-__all__ = ["Trainer", "Runner", "Plan", "drive", "make_trainer", "train_plain", "hyperparameter_text",
+__all__ = ["Trainer", "Runner", "Plan", "drive", "make_trainer", "hyperparameter_text",
            "checkpoint_suffix", "load_run"]
