@@ -96,17 +96,21 @@ def test_damaged_package_is_rebuilt_and_unwritable_cache_is_a_clear_error(tmp_pa
 def test_gpu_compile_path_traces_whole_and_matches_the_packages_on_cpu():
     """A GPU plant runs dynamics.substeps_chunk and the sensor through ``torch.compile(dynamic=True,
     fullgraph=True)`` (surrogate._jit), not through these packages. No GPU here: the same wrapper on the CPU checks
-    what does not depend on the device: the graphs trace whole (no graph break), one graph serves two batch sizes,
-    and its steps equal the packaged graphs' from the same state."""
+    what does not depend on the device: the graphs trace whole (no graph break: fullgraph raises), dynamic graphs
+    take two batch sizes, and their steps equal the packaged graphs' from the same state.
+    Traced with the aot_eager backend: dynamo and AOTAutograd as on a GPU, without inductor's CPU code generation
+    (minutes here, and not the Triton code a GPU runs)."""
+    import torch._dynamo
     from marl_viv.plant import dynamics as dyn
     from marl_viv.plant import surrogate
 
+    torch._dynamo.utils.counters.clear()
     g = torch.Generator().manual_seed(0)
     for n in (21, 5):
         ref = SurrogatePlant(PlantCfg(kernel="package"), num_envs=n, seed=5)
         jit = SurrogatePlant(PlantCfg(kernel="package"), num_envs=n, seed=5)
-        jit._fn = surrogate._jit("chunk", dyn.substeps_chunk)
-        jit._sensor_fn = surrogate._jit("sensor", surrogate.sensor_model)
+        jit._fn = surrogate._jit("chunk", dyn.substeps_chunk, backend="aot_eager")
+        jit._sensor_fn = surrogate._jit("sensor", surrogate.sensor_model, backend="aot_eager")
         for _ in range(10):
             a = torch.where(torch.rand(n, 2, generator=g) < 0.5, -1.0, 1.0)
             jit.load_state_dict(ref.state_dict())
@@ -114,6 +118,8 @@ def test_gpu_compile_path_traces_whole_and_matches_the_packages_on_cpu():
             torch.testing.assert_close(jit.x, ref.x, rtol=1e-5, atol=1e-6)
             torch.testing.assert_close(got.y_over_d, want.y_over_d, rtol=0, atol=1e-6)
             torch.testing.assert_close(got.rpm, want.rpm, rtol=0, atol=1e-3)
+    made = torch._dynamo.utils.counters["aot_autograd"]
+    assert made["ok"] == made["total"] >= 2 and not torch._dynamo.utils.counters["graph_break"]
 
 
 def test_a_first_build_says_what_it_builds_and_a_cached_one_is_silent(tmp_path):

@@ -46,18 +46,20 @@ class PlantStep(NamedTuple):
     abort_reason: list | None = None
 
 
-_JIT: dict[str, object] = {}
+_JIT: dict[tuple, object] = {}
 
 
-def _jit(name: str, fn):
+def _jit(name: str, fn, backend: str = "inductor"):
     """torch.compile, one dynamic-shape graph, for non-CPU devices (the plant's path before the packages).
 
     Why not the packages there: AOTInductor's CUDA packages need the CUDA toolkit's compiler to build, and no GPU
     was available to verify them; torch.compile needs only triton. (Untested on a GPU for the same reason.)
+    ``backend``: torch.compile's; the CPU test of this path traces with "aot_eager" (inductor's CPU code is not
+    what a GPU runs, and takes minutes to build).
     """
-    if name not in _JIT:
-        _JIT[name] = torch.compile(fn, dynamic=True, fullgraph=True)
-    return _JIT[name]
+    if (name, backend) not in _JIT:
+        _JIT[name, backend] = torch.compile(fn, dynamic=True, fullgraph=True, backend=backend)
+    return _JIT[name, backend]
 
 
 def _step_function(compile_: bool, dtype: torch.dtype, device: torch.device, chunk: int, dt: float):

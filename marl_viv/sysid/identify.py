@@ -524,18 +524,17 @@ RESPONSE_WINDOWS, RESPONSE_STARTS = 8, 25     # the expected response: 8 stretch
 
 def _expected(values: np.ndarray, log: ProbeLog, plant: PlantCfg, first_window: int, seed: int) -> torch.Tensor:
     """The expected statistics of the probe on ``plant`` with PARAMS set to ``values`` (len(PARAMS),): the mean over
-    RESPONSE_WINDOWS stretches of developed flow (warm-ups of warmup_s + 60 s k, k from ``first_window``), each
-    sampled by RESPONSE_STARTS starts over its 60 s. Shape (F,).
+    RESPONSE_WINDOWS consecutive stretches of START_SPAN_S of developed flow after a warm-up of warmup_s + START_SPAN_S
+    ``first_window``, sampled by RESPONSE_STARTS starts per stretch (one bank over all the stretches: its snapshots
+    are those of a bank per stretch, as the warm-up is deterministic). Shape (F,).
 
     One stretch is not enough: a bank's starts come from one minute of one trajectory, and the downstream amplitude
     of a driven segment varies by 30 to 50 % from start to start, so 16 starts of one bank differ from 16 starts of
     another by up to 25 % on the true plant itself."""
-    acc = []
-    for w in range(first_window, first_window + RESPONSE_WINDOWS):
-        p = dataclasses.replace(plant, bank_extra_s=START_SPAN_S, bank_snapshots=RESPONSE_STARTS,
-                                warmup_s=plant.warmup_s + START_SPAN_S * w)
-        acc.append(start_statistics(values[None], log, p, RESPONSE_STARTS, seed + w).mean(1)[0])
-    return torch.stack(acc).mean(0)
+    n = RESPONSE_STARTS * RESPONSE_WINDOWS
+    p = dataclasses.replace(plant, bank_extra_s=START_SPAN_S * RESPONSE_WINDOWS, bank_snapshots=n,
+                            warmup_s=plant.warmup_s + START_SPAN_S * first_window)
+    return start_statistics(values[None], log, p, n, seed).mean(1)[0]
 
 
 def segment_label(seg: dict) -> str:
