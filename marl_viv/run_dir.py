@@ -137,6 +137,21 @@ def read_manifest(run: Path) -> list[dict]:
         return []
 
 
+def start_snapshot(run: Path, si: int, suffix: str) -> Path:
+    """Where a judged stage (``keep_better``) keeps the policy it started from (it exists only for a judged stage)."""
+    return Path(run) / "checkpoints" / f"stage-{si}-start{suffix}"
+
+
+def store_start(trainer, run: Path, si: int) -> Path:
+    """Keep stage ``si``'s starting policy (:func:`start_snapshot`) as :func:`store_checkpoint` writes a checkpoint
+    (the trainer's atomic save, the folder fsynced); outside retention, never a resume point."""
+    path = start_snapshot(run, si, trainer.suffix)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    trainer.save(path)
+    fsync_dir(path.parent)
+    return path
+
+
 def store_checkpoint(trainer, run: Path, extra: dict | None = None, keep: int = 0, protect: bool = False,
                      number: int | None = None, record: dict | None = None) -> Path:
     """The one checkpoint writer of every run kind: ``RUN/checkpoints/ckpt-<number><suffix>`` (``number``: the

@@ -19,10 +19,10 @@ import torch
 from marl_viv.classical.laws import imitate_into
 from marl_viv.cli import NoStop
 from marl_viv.envs.rollout import validate, validate_robust
-from marl_viv.run_dir import checkpoints, store_checkpoint
+from marl_viv.run_dir import checkpoints, start_snapshot, store_checkpoint, store_start
 from marl_viv.training.curriculum import Curriculum, RuleState
 from marl_viv.training.rig_session import unverified
-from marl_viv.training.rig_stage import start_snapshot, train_rig_stage
+from marl_viv.training.rig_stage import train_rig_stage
 from marl_viv.training.runner import Plan, checkpoint_suffix, drive, hyperparameter_text, make_trainer
 
 ALL_PARTS = ("actor", "critic", "optimizer")
@@ -340,8 +340,7 @@ def _surrogate_stage(cur, si, cfg, run, prev, ckpt, rule_state, stop, stage_ends
     stage = cur.stages[si]
     snap = start_snapshot(run, si, tr.suffix)
     if stage.keep_better and rule_state is None:      # the stage's start, judged against its end
-        snap.parent.mkdir(parents=True, exist_ok=True)
-        tr.save(snap)
+        store_start(tr, run, si)
     rule = RuleState(stage.advance, cfg.env.num_envs, rule_state)
     plan = StagePlan(cur, si, rule, cfg.env.num_envs, stage_ends)
     done = drive(tr, plan, run, stop, save_interval=cfg.train.save_interval)

@@ -23,7 +23,7 @@ from marl_viv.envs.rollout import deploy
 from marl_viv.errors import DiskError, RigLost
 from marl_viv.rig.plant import RigPlant
 from marl_viv.rig.timing import timing_table
-from marl_viv.run_dir import atomic_write_text, store_checkpoint
+from marl_viv.run_dir import atomic_write_text, start_snapshot, store_checkpoint, store_start
 from marl_viv.training.rig_session import RunLock, orphaned_steps, prepare_resume
 from marl_viv.training.runner import drive, make_trainer
 
@@ -54,8 +54,7 @@ def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: Plant
         mark = [tr.episodes]
         snap = start_snapshot(run, plan.si, tr.suffix)
         if judge and not snap.exists():       # before the first rig update (a resume inside the stage has it)
-            snap.parent.mkdir(parents=True, exist_ok=True)
-            tr.save(snap)
+            store_start(tr, run, plan.si)
 
         def after_update(t):
             new, mark[0] = t.episodes - mark[0], t.episodes
@@ -68,11 +67,6 @@ def train_rig_stage(cfg, rig_cfg, run: Path, stop, plan, start, plant_cfg: Plant
             if plan.stage_ends and plan.stage_ends[-1].get("index") == plan.si:
                 plan.stage_ends[-1]["keep_better"] = verdict
     return _session(cfg, rig_cfg, run, resumed, stop, plant_cfg, body)
-
-
-def start_snapshot(run: Path, si: int, suffix: str) -> Path:
-    """Where a judged stage (``keep_better``) keeps the policy it started from (it exists only for a judged stage)."""
-    return run / "checkpoints" / f"stage-{si}-start{suffix}"
 
 
 KEEP_BETTER_SETTLE_S = 60.0      # physical seconds with the motors off before each judging deployment
@@ -215,4 +209,4 @@ def _board(run, plant, update: int) -> None:
     w.flush()
 
 
-__all__ = ["train_rig_stage", "keep_better", "rig_score", "start_snapshot"]
+__all__ = ["train_rig_stage", "keep_better", "rig_score"]
