@@ -43,7 +43,7 @@ def test_a_bad_twin_through_the_cli_writes_nothing(tmp_path):
 def test_the_emulator_runs_the_twin_and_the_rig_reports_the_twin_baseline(tmp_path):
     from marl_viv.plant.surrogate import SurrogatePlant
     from marl_viv.rig.plant import RigPlant
-    from marl_viv.training.rig_stage import effective_plant_cfg
+    from marl_viv.envs.core import effective_plant_cfg
 
     cfg = load_config(files=["underactuated_inline_asym"], overrides=["env.num_envs=1", "env.reset_plant=never"])
     rig = load_rig_config("twin_stiff", ["time_scale=10"])

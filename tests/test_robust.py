@@ -217,14 +217,18 @@ stages:
     assert {"Validation/robust_worst", "Validation/robust_mean", "Validation/score"} <= set(acc.Tags()["scalars"])
 
 
-def test_select_robust_needs_a_population(tmp_path):
+def test_select_robust_needs_a_population_or_keep_better(tmp_path):
     from marl_viv.training import curriculum
 
     cur = tmp_path / "c.yaml"
     cur.write_text("base: underactuated_staggered\nstages:\n  - name: a\n    overrides: {}\n"
                    "    advance: {episodes: 1}\n    select: robust\n")
-    with pytest.raises(ConfigError, match="population 1"):
+    with pytest.raises(ConfigError, match="judges the candidates of a population or the start and end of a "
+                                          "keep_better stage, but the stage has neither"):
         curriculum.load(str(cur))
+    ok = tmp_path / "ok.yaml"
+    ok.write_text(cur.read_text() + "    keep_better: true\n")
+    assert curriculum.load(str(ok)).stages[0].select == "robust"
     cur.write_text(cur.read_text().replace("select: robust", "select: best\n    population: 2"))
     with pytest.raises(ConfigError, match="select = 'best'; choose from nominal, robust"):
         curriculum.load(str(cur))
