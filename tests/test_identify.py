@@ -114,8 +114,8 @@ def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     true = {**{k: getattr(PlantCfg(), k) for k in PARAMS}, "fn_up_hz": 1.40, "fn_down_hz": 1.27, "zeta_up": 0.0015,
             "zeta_down": 0.002, "motor_tau_s": 0.09, "magnus_k": 1.6}
     # a third of the CLI's default budget (120 x 32) on 5 s segments (the CLI's default: 10 s): enough from the
-    # closed-form centres, at a third of the CI time of 10 s segments (measured on an AMD EPYC: f_n 0.0 %, damping
-    # 0.1 / 0.9 %, lag 1.3 %, Magnus 3.8 % off)
+    # closed-form centres (measured on an AMD EPYC: f_n 0.0 %, damping 0.1 / 0.9 %, lag 1.3 %, Magnus 3.8 % off;
+    # the fit took 369 s beside another job, where 10 s segments took 530 s alone)
     res = fit(_synthetic(true, seed=5, segment_s=5.0), generations=40, popsize=16, seed=0)   # its own noise seed
     rel = {k: res["values"][k] / true[k] - 1 for k in PARAMS if true[k]}
     assert abs(rel["fn_up_hz"]) < 0.03 and abs(rel["fn_down_hz"]) < 0.03, rel
