@@ -2,8 +2,8 @@
 
 For each case and seed it runs the shipped command as a user would (a subprocess of ``python -m marl_viv.train``):
 ``main`` is ``--curriculum staggered_2stage --seed S`` (the Quick start job), ``inline`` is ``--curriculum
-inline_asym --seed S``, and the opt-in ``main_robust`` / ``inline_robust`` train the same recipes across plants
-with an asymmetric critic. It reads the run's deterministic deployment (``eval.json``) and its last steady training
+inline_asym --seed S``; the opt-in ``main_robust`` / ``inline_robust`` train the same recipes across plants
+with an asymmetric critic, ``main_law`` / ``inline_law`` fine-tune a clone of the task's best law across plants. It reads the run's deterministic deployment (``eval.json``) and its last steady training
 episodes (``summary.json``), and sets the deployment's score ``w_u Delta_u + w_d Delta_d`` beside the best law that
 :mod:`marl_viv.baseline` finds for the task. A seed passes when its score is at least ``--ratio`` (0.95) of the
 law's, Delta_d >= 0.85, and over the robustness set R its worst score is >= 84 and its mean >= 90
@@ -31,6 +31,9 @@ CASES = {
     # trained across plants with a critic that sees the plant (docs/curricula.md); scored against the same laws
     "main_robust": {"args": ["--curriculum", "staggered_robust"], "task": "staggered_2stage"},
     "inline_robust": {"args": ["--curriculum", "inline_robust"], "task": "inline_asym"},
+    # from the task's best law, cloned, then fine-tuned across plants; the better of the two by the mean over R
+    "main_law": {"args": ["--curriculum", "staggered_law_robust"], "task": "staggered_2stage"},
+    "inline_law": {"args": ["--curriculum", "inline_law_robust"], "task": "inline_asym"},
 }
 DELTA_D_MIN = 0.85
 ROBUST_WORST_MIN = 84.0     # over the robustness set R: 0.9 x the best law's nominal 93.6

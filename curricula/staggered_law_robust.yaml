@@ -1,0 +1,29 @@
+description: >
+  The main task (staggered, underactuated, weights 0.2 / 0.8, 60 s episodes) from its best classical law: the
+  law of curricula/laws/staggered_2stage.json is behaviour-cloned into the actor on randomised plants (train.imitate_law), then PPO fine-tunes
+  it across plants (env.randomise's default ranges, a pool of 512 sets) with a critic that also sees the plant's
+  parameters (obs.critic_params), a small learning rate and noise (1e-4, std 0.15), the critic alone for the first
+  30 updates; 150 updates (0.6 million env-steps). The stage ends with the better of the clone and the fine-tuned
+  policy by the mean score over the robustness set R (keep_better, select: robust). Opt-in: measured on one seed
+  so far (benchmarks/results/underactuated.md).
+base: underactuated_staggered
+algo: ppo
+overrides:
+  env.num_envs: 64
+  env.uncontrolled_fraction: 0.25
+  env.randomise.redraw: episode
+  env.randomised_pool: 512
+  obs.critic_params: true
+  train.noise_tau_s: 1.0
+  train.imitate_law: staggered_2stage
+  train.squash_mean: true
+  train.critic_warmup: 30
+  train.init_std: 0.15
+  train.learning_rate: 0.0001
+  reward.w_rate: 0.05
+stages:
+  - name: finetune
+    overrides: {reward.w_u: 0.2, reward.w_d: 0.8, env.episode_steps: 600}
+    advance: {budget: 150}
+    keep_better: true
+    select: robust
