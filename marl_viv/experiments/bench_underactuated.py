@@ -2,12 +2,13 @@
 
 For each case and seed it runs the shipped command as a user would (a subprocess of ``python -m marl_viv.train``):
 ``main`` is ``--curriculum staggered_2stage --seed S`` (the Quick start job), ``inline`` is ``--curriculum
-inline_asym --seed S``; the opt-in ``main_robust`` / ``inline_robust`` train the same recipes across plants
-with an asymmetric critic, ``main_law`` / ``inline_law`` fine-tune a clone of the task's best law across plants. It reads the run's deterministic deployment (``eval.json``) and its last steady training
-episodes (``summary.json``), and sets the deployment's score ``w_u Delta_u + w_d Delta_d`` beside the best law that
-:mod:`marl_viv.baseline` finds for the task. A seed passes when its score is at least ``--ratio`` (0.95) of the
-law's, Delta_d >= 0.85, and over the robustness set R its worst score is >= 84 and its mean >= 90
-(``passed_nominal`` counts the nominal criteria alone). A finished run in ``--out`` is reused.
+inline_asym --seed S``; the opt-in ``main_robust`` / ``inline_robust`` train the same recipes across plants with
+an asymmetric critic, ``main_law`` / ``inline_law`` fine-tune a clone of the task's best law across plants. It
+reads the run's deterministic deployment (``eval.json``) and its last steady training episodes (``summary.json``),
+and sets the deployment's score ``w_u Delta_u + w_d Delta_d`` beside the best law that :mod:`marl_viv.baseline`
+finds for the task. A seed passes when its score is at least ``--ratio`` (0.95) of the law's, Delta_d >= 0.85,
+and over the robustness set R its worst score is >= 84 and its mean >= 90 (``passed_nominal`` counts the nominal
+criteria alone). A finished run in ``--out`` is reused.
 """
 
 from __future__ import annotations
