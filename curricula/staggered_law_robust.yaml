@@ -4,8 +4,8 @@ description: >
   it across plants (env.randomise's default ranges, a pool of 512 sets) with a critic that also sees the plant's
   parameters (obs.critic_params), a small learning rate and noise (1e-4, std 0.15), the critic alone for the first
   30 updates; 150 updates (0.6 million env-steps). The stage ends with the better of the clone and the fine-tuned
-  policy by the mean score over the robustness set R (keep_better, select: robust). Opt-in: measured on one seed
-  so far (benchmarks/results/underactuated.md).
+  policy by the mean score over the robustness set R (keep_better, select: robust). Opt-in: not yet measured by
+  the benchmark (python -m marl_viv.bench underactuated --cases inline_law,main_law).
 base: underactuated_staggered
 algo: ppo
 overrides:
