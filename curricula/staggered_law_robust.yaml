@@ -1,11 +1,13 @@
 description: >
-  The main task (staggered, underactuated, weights 0.2 / 0.8, 60 s episodes) from its best classical law: the
-  law of curricula/laws/staggered_2stage.json is behaviour-cloned into the actor on randomised plants (train.imitate_law), then PPO fine-tunes
-  it across plants (env.randomise's default ranges, a pool of 512 sets) with a critic that also sees the plant's
-  parameters (obs.critic_params), a small learning rate and noise (1e-4, std 0.15), the critic alone for the first
-  30 updates; 150 updates (0.6 million env-steps). The stage ends with the better of the clone and the fine-tuned
-  policy by the mean score over the robustness set R (keep_better, select: robust). Opt-in: not yet measured by
-  the benchmark (python -m marl_viv.bench underactuated --cases inline_law,main_law).
+  The main task (staggered, underactuated, weights 0.2 / 0.8, 60 s episodes) from its robust classical law: the law of curricula/laws/staggered_2stage_robust.json
+  (python -m marl_viv.baseline --robust: the open-loop law with the best worst quarter over 32 randomised plants)
+  is behaviour-cloned into an actor that also sees a clock at the law's frequency (obs.clock_hz), so the clone
+  carries the law itself onto any plant; then PPO fine-tunes it across plants (env.randomise's default ranges, a
+  pool of 512 sets) with a critic that also sees the plant's parameters (obs.critic_params), a small learning
+  rate and noise (1e-4, std 0.15), a long horizon (gamma 0.998, lambda 0.98), the critic alone for the first 30
+  updates; 150 updates (0.6 million env-steps). The stage ends with the better of the clone and the fine-tuned
+  policy by the mean score over the robustness set R (keep_better, select: robust). Measured by python -m
+  marl_viv.bench underactuated --cases main_law,inline_law (benchmarks/results/underactuated.md).
 base: underactuated_staggered
 algo: ppo
 overrides:
@@ -15,11 +17,14 @@ overrides:
   env.randomised_pool: 512
   obs.critic_params: true
   train.noise_tau_s: 1.0
-  train.imitate_law: staggered_2stage
+  train.imitate_law: staggered_2stage_robust
+  obs.clock_hz: 0.5046
   train.squash_mean: true
   train.critic_warmup: 30
   train.init_std: 0.15
   train.learning_rate: 0.0001
+  train.gamma: 0.998
+  train.lam: 0.98
   reward.w_rate: 0.05
 stages:
   - name: finetune

@@ -1,7 +1,9 @@
 """``python -m marl_viv.baseline --config NAME``: search the best classical law of a config or a curriculum's last
 stage (:mod:`marl_viv.classical.laws`: an open-loop family and a delayed-feedback family, grid then CMA-ES) and
 print each family's best with Delta_u, Delta_d and the score ``w_u Delta_u + w_d Delta_d``, deployed from the same
-start as every trained policy.
+start as every trained policy, and its worst and mean score over the robustness set R. ``--robust`` then refines
+each open-loop winner for the plants a policy trains across (the mean of its worst quarter over 32 plant sets drawn
+from ``env.randomise``'s ranges) and ranks by that: a law that survives a channel's departures.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget", choices=("full", "quick"), default="full",
                     help="full: 25 CMA-ES generations of 24 from the 2 best grid laws per family; quick: 6 x 12 from 1")
     ap.add_argument("--seed", type=int, default=0, help="seed of the search (the deployment start is fixed)")
+    ap.add_argument("--robust", action="store_true",
+                    help="refine each open-loop winner for the worst quarter of 32 randomised plants; rank by it")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE config overrides")
     args = ap.parse_args(argv)
@@ -31,17 +35,19 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     log = (lambda *a: None) if args.json else print
     log(f"searching control laws for {what} (w_u = {cfg.reward.w_u}, w_d = {cfg.reward.w_d})")
-    laws = best_laws(cfg, args.budget, args.seed, log=log)
+    laws = best_laws(cfg, args.budget, args.seed, log=log, robust=args.robust)
     out = {"config": args.config, "task": what, "w_u": cfg.reward.w_u, "w_d": cfg.reward.w_d,
+           "objective": "robust" if args.robust else "nominal",
            "best": laws[0], "laws": laws, "env_steps": int(sum(r["env_steps"] for r in laws)),
            "wall_s": round(time.time() - t0, 2)}
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"{'family':<18} {'Delta_u':>8} {'Delta_d':>8} {'score':>6}  law")
+    print(f"{'family':<18} {'Delta_u':>8} {'Delta_d':>8} {'score':>6} {'R worst':>8} {'R mean':>7}  law")
     for r in laws:
         fam = r["family"] + (f"/{r['wave']}" if r["wave"] else "")
-        print(f"{fam:<18} {100 * r['delta_u']:7.1f}% {100 * r['delta_d']:7.1f}% {r['score']:6.1f}  {r['law']}")
+        print(f"{fam:<18} {100 * r['delta_u']:7.1f}% {100 * r['delta_d']:7.1f}% {r['score']:6.1f} "
+              f"{r['robust_worst']:8.1f} {r['robust_mean']:7.1f}  {r['law']}")
     print(f"search: {out['env_steps']:,} env-steps in {out['wall_s']:.0f} s")
     return 0
 

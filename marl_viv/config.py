@@ -252,6 +252,12 @@ class ObsCfg:
     """Asymmetric actor-critic: the global state (the critic's input) also holds the plant's parameters that
     env.randomise draws, as log factors of the task's values (0 = nominal; a rig, whose values are unknown, gives
     0). The actor, and so the exported policy, never sees them."""
+    clock_hz: float = knob(0.0, 0.0, 10.0)
+    """A clock in the observation (actor and critic): sin and cos of 2 pi f t appended after the four blocks, t the
+    time since the core's first reset [s], running on across episodes. 0 = off (the paper's observation). Set it
+    to the frequency of an open-loop law that ``train.imitate_law`` clones: the actor can then carry the law
+    exactly (a function of the clock) and add feedback on top; without it a clone must infer the law's phase from
+    the histories, which breaks on plants that respond differently."""
 
 
 @dataclass
@@ -678,11 +684,35 @@ def check_imitation(cfg: Cfg) -> None:
             raise ConfigError(f"train.imitate_law = {spec!r}: {path} is not a law of marl_viv.baseline (it needs "
                               f"'family', 'wave' and 'params', under 'best' or at the top). Give the output of "
                               f"'python -m marl_viv.baseline --config TASK --json' saved to a .json file.")
+        check_clock(cfg, law, f"train.imitate_law = {spec!r}")
     if path is not None and not path.exists():
         avail = sorted(p.stem for p in LAWS_DIR.glob("*.json"))
         raise ConfigError(f"train.imitate_law = {spec!r} is neither a JSON file nor a law of curricula/laws/ "
                           f"(available: {', '.join(avail) or 'none'}), nor 'search'. Give one of those, or the "
                           f"output of 'python -m marl_viv.baseline --config TASK --json' saved as a .json file.")
+
+
+CLOCK_TOLERANCE = 0.002     # obs.clock_hz vs the cloned law's frequency: at 0.6 Hz, 0.07 cycles of drift in 60 s
+
+
+def check_clock(cfg: Cfg, law: dict, where: str) -> None:
+    """With ``obs.clock_hz`` on, the law ``where`` names (marl_viv.baseline's form) is open-loop at that frequency
+    (ConfigError otherwise): the clock exists to carry that law."""
+    hz = cfg.obs.clock_hz
+    if hz <= 0:
+        return
+    try:
+        law_hz = float(law["params"]["freq_hz_0"]) if law.get("family") == "open_loop" else None
+    except (KeyError, TypeError, ValueError):
+        law_hz = None
+    if law_hz is not None and abs(law_hz / hz - 1) <= CLOCK_TOLERANCE:
+        return
+    what = f"an open-loop law at {law_hz:.4g} Hz" if law_hz is not None else "not an open-loop law"
+    fix = (f"set obs.clock_hz={law_hz:.4g}, or obs.clock_hz=0" if law_hz is not None
+           else "clone an open-loop law, or set obs.clock_hz=0")
+    raise ConfigError(f"obs.clock_hz = {hz:g} with {where}, {what}: the clock is there to carry an open-loop law, "
+                      f"so it runs at that law's first frequency (within {CLOCK_TOLERANCE:.1%}). Allowed: 0 (off) "
+                      f"or the law's frequency. Likely fix: {fix}.")
 
 
 def check_randomise(cfg: Cfg) -> None:

@@ -24,10 +24,10 @@ from typing import Callable
 import numpy as np
 import torch
 
-from marl_viv.config import Cfg, law_path
-from marl_viv.envs.core import TandemCore
+from marl_viv.config import Cfg, check_clock, law_path
+from marl_viv.envs.core import TandemCore, parameter_pool
 from marl_viv.envs.dataset import imitation_pairs
-from marl_viv.envs.rollout import deploy, validate
+from marl_viv.envs.rollout import deploy, validate, validate_batch, validate_robust
 from marl_viv.errors import ConfigError
 
 TAIL_S = 40.0
@@ -184,13 +184,14 @@ def score_of(delta: np.ndarray, cfg: Cfg) -> np.ndarray:
 
 
 def law_policy(family, theta: np.ndarray) -> Callable:
-    """A ``core -> actions`` function that runs one law in every env of a core, its clock counting control steps
-    from the first call (a fresh function per deployment)."""
-    th = torch.as_tensor(np.asarray(theta, dtype=np.float64)[None])
+    """A ``core -> actions`` function that runs one law in every env of a core (``theta`` (n_params,)), or law i in
+    env i (``theta`` (num_envs, n_params)), its clock counting control steps from the first call (a fresh function
+    per deployment)."""
+    th = torch.as_tensor(np.atleast_2d(np.asarray(theta, dtype=np.float64)))
     k = [0]
 
     def act(core):
-        a = family.actions(th.expand(core.num_envs, -1), k[0], core)
+        a = family.actions(th.expand(core.num_envs, -1) if th.shape[0] == 1 else th, k[0], core)
         k[0] += 1
         return a.to(core.dtype)
     return act
@@ -227,7 +228,9 @@ def resolve_law(cfg: Cfg, spec: str, log=print) -> dict:
     path = law_path(spec)
     if path is None:
         log("imitation: searching the task's best classical law (marl_viv.baseline, quick budget) ...")
-        return best_laws(cfg, "quick", log=lambda *a: None)[0]
+        found = best_laws(cfg, "quick", log=lambda *a: None)[0]
+        check_clock(cfg, found, f"train.imitate_law = {spec!r} (the law found: {found['law']})")
+        return found
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as err:
@@ -235,6 +238,7 @@ def resolve_law(cfg: Cfg, spec: str, log=print) -> dict:
                           f"'python -m marl_viv.baseline --config TASK --json' saved to a file.") from None
     found = data.get("best", data) if isinstance(data, dict) else data
     check_law(cfg, found, f"train.imitate_law = {spec!r}")
+    check_clock(cfg, found, f"train.imitate_law = {spec!r}")
     return found
 
 
@@ -250,8 +254,9 @@ def check_law(cfg: Cfg, found: dict, where: str) -> None:
 
 def imitation_data(cfg: Cfg, law: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """Observations and the law's commands from IMITATION_ROLLOUTS batched rollouts of the law, each from developed
-    uncontrolled starts (the law's clock shifted by 7 steps per rollout), on randomised plants when the config
-    trains across plants. Returns (obs (M, 4T) float32, commands (M, actuated motors) float32)."""
+    uncontrolled starts (the law's clock shifted by 7 steps per rollout; with ``obs.clock_hz`` it is the core's
+    clock), on randomised plants when the config trains across plants. Returns (obs (M, obs_dim) float32,
+    commands (M, actuated motors) float32)."""
     fam, theta = law_of(law)
     ecfg = copy.deepcopy(cfg)
     ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.device = IMITATION_ENVS, IMITATION_STEPS + 1, "cpu"
@@ -262,7 +267,7 @@ def imitation_data(cfg: Cfg, law: dict) -> tuple[torch.Tensor, torch.Tensor]:
     for r in range(IMITATION_ROLLOUTS):
         core.reset(seed=int(cfg.seed) + 7919 * (r + 1))
         act = law_policy(fam, theta)
-        for _ in range(7 * r):
+        for _ in range(0 if cfg.obs.clock_hz > 0 else 7 * r):     # with the clock, the law runs on the core's
             act(core)
         for k in range(IMITATION_STEPS):
             a = act(core).clamp(-1.0, 1.0)
@@ -360,22 +365,99 @@ def search(cfg: Cfg, family, generations: int = 25, popsize: int = 24, starts: i
             "wall_s": time.time() - t0}
 
 
-def best_laws(cfg: Cfg, budget: str = "full", seed: int = 0, log=print) -> list[dict]:
-    """Search both families; every best law re-run by the deployment protocol. Sorted by deployed score."""
+# ------------------------------------------------------------------------------------------------ robust search
+ROBUST_SETS = 32          # plant sets of a robust search, drawn from env.randomise's ranges by the search's seed
+ROBUST_SHARE = 0.25       # the robust objective: the mean score over each law's worst quarter of those sets
+
+
+def robust_objective(scores: np.ndarray) -> np.ndarray:
+    """Scores (M, P) of M laws on P plant sets -> (M,): the mean over each law's worst ROBUST_SHARE of the sets (a
+    conditional value at risk: a law that fails on a few plants loses, unlike under the mean)."""
+    q = max(1, int(round(ROBUST_SHARE * scores.shape[1])))
+    return np.sort(scores, axis=1)[:, :q].mean(1)
+
+
+def plant_sets(cfg: Cfg, seed: int) -> dict[str, torch.Tensor]:
+    """ROBUST_SETS parameter sets uniform in ``env.randomise``'s ranges (the plants a policy trains across), drawn
+    from ``seed`` alone: ``{plant field: Shape (ROBUST_SETS,)}``."""
+    pcfg = copy.deepcopy(cfg)
+    pcfg.env.randomised_pool, pcfg.seed = ROBUST_SETS, seed
+    return parameter_pool(pcfg)
+
+
+def scores_on_plants(cfg: Cfg, family, thetas: np.ndarray, steps: int, seed: int, sets: dict) -> np.ndarray:
+    """Scores (M, P) of M laws, each run on every one of the P plant sets ``sets`` from developed uncontrolled
+    states (set j's start from stream ``seed + j`` for every law), in one batch of M x P envs."""
+    m, p = thetas.shape[0], len(next(iter(sets.values())))
+    per_env = {k: v.repeat(m) for k, v in sets.items()}                  # env i * P + j: law i on set j
+    seeds = torch.full((m * p,), seed) + torch.arange(p).repeat(m)
+    _, score = validate_batch(cfg, law_policy(family, np.repeat(thetas, p, axis=0)), steps, seeds, per_env)
+    return score.view(m, p).numpy()
+
+
+def robust_search(cfg: Cfg, family, theta: np.ndarray, generations: int, popsize: int, seed: int = 0,
+                  finalists: int = 6, log=print) -> dict:
+    """CMA-ES from ``theta`` (a nominal search's winner) for :func:`robust_objective` over :func:`plant_sets`,
+    each generation from fresh starts; the ``finalists`` best laws seen are re-scored on a second draw of sets and
+    starts, and the best wins (what it scores there is its ``search_score``)."""
+    import cma
+
+    steps, t0 = cfg.train.eval_steps, time.time()
+    lo, hi = family.bounds(cfg.obs.history)
+    span = hi - lo
+    sets = plant_sets(cfg, seed)
+    seen_th, seen_s = [theta[None]], [robust_objective(scores_on_plants(cfg, family, theta[None], steps, seed, sets))]
+    es = cma.CMAEvolutionStrategy(np.clip((theta - lo) / span, 0, 1), 0.04,
+                                  {"bounds": [0, 1], "popsize": popsize, "seed": seed + 1, "verbose": -9})
+    for g in range(generations):
+        xs = np.array(es.ask())
+        th = lo + xs * span
+        s = robust_objective(scores_on_plants(cfg, family, th, steps, seed + 1000 * (g + 1), sets))
+        es.tell(list(xs), list(-s))
+        seen_th.append(th)
+        seen_s.append(s)
+    all_th, all_s = np.concatenate(seen_th), np.concatenate(seen_s)
+    top = all_th[np.argsort(-all_s)[:finalists]]
+    again = robust_objective(scores_on_plants(cfg, family, top, steps, seed + 7, plant_sets(cfg, seed + 1)))
+    i = int(np.argmax(again))
+    env_steps = (1 + generations * popsize + top.shape[0]) * ROBUST_SETS * steps
+    label = f"{family.name}" + (f"/{family.wave}" if hasattr(family, "wave") else "")
+    log(f"  {label}: robust CMA-ES over {ROBUST_SETS} plant sets: the worst quarter's mean {all_s[0]:.1f} -> "
+        f"{again[i]:.1f} (re-scored on other sets)")
+    return {"family": family, "theta": top[i], "search_score": float(again[i]), "env_steps": int(env_steps),
+            "wall_s": time.time() - t0}
+
+
+def best_laws(cfg: Cfg, budget: str = "full", seed: int = 0, log=print, robust: bool = False) -> list[dict]:
+    """Search both families; every best law re-run by the deployment protocol and scored over the robustness set
+    R. Sorted by deployed score; with ``robust``, each open-loop family's winner is then refined by
+    :func:`robust_search` and the laws are sorted by the robust objective (``search_score``)."""
     motors = 2 if cfg.env.actuation == "fully_actuated" else 1
     gens, pop, starts = {"full": (25, 24, 2), "quick": (6, 12, 1)}[budget]
     found = []
     for fam in [OpenLoopFamily(motors, w) for w in WAVES] + [FeedbackFamily(motors)]:
-        found.append(search(cfg, fam, gens, pop, starts, seed=seed, log=log))
+        f = search(cfg, fam, gens, pop, starts, seed=seed, log=log)
+        if robust and fam.name == "open_loop":
+            r = robust_search(cfg, fam, f["theta"], gens, pop, seed=seed, log=log)
+            r["env_steps"] += f["env_steps"]
+            r["wall_s"] += f["wall_s"]
+            f = r
+        elif robust:
+            continue                    # a feedback law's gains are tuned to one plant's phase: no robust refinement
+        found.append(f)
     out = []
     for f in found:
         dep = deploy_law(cfg, f["family"], f["theta"])
         delta = np.array([dep["delta_u"], dep["delta_d"]])
+        rob = validate_robust(cfg, law_policy(f["family"], f["theta"]), cfg.train.eval_steps)
         out.append({"family": f["family"].name, "wave": getattr(f["family"], "wave", None),
                     "law": f["family"].describe(f["theta"]),
                     "params": dict(zip(f["family"].labels(), np.round(f["theta"], 4).tolist())),
                     "delta_u": float(delta[0]), "delta_d": float(delta[1]),
                     "score": float(score_of(delta[None], cfg)[0]), "search_score": f["search_score"],
+                    "objective": "robust" if robust else "nominal",
+                    "robust_worst": rob["worst"], "robust_worst_condition": rob["worst_condition"],
+                    "robust_mean": rob["mean"],
                     "dominant_freq_hz": dep["dominant_freq_hz"], "mean_rpm": dep["mean_rpm"],
                     "saturated": dep["saturated"], "env_steps": f["env_steps"], "wall_s": round(f["wall_s"], 2)})
-    return sorted(out, key=lambda r: -r["score"])
+    return sorted(out, key=lambda r: -(r["search_score"] if robust else r["score"]))

@@ -4,11 +4,13 @@
     python -m marl_viv.export RUN --format torchscript --out policy.pt         # policy.pt + policy.pt.json
 
 The file holds the deterministic policy of the run's newest checkpoint as one graph on the joint observation
-(float32, Shape (N, 4T)) with the observation normaliser and the action clipping inside; its output is the PWM
-command of every actuated motor, Shape (N, 1) or (N, 2). For ``mappo`` and ``ippo`` agent i's command depends on its
-own local-observation columns only. The JSON sidecar (``FILE.json``) holds the observation layout, agents, action
-scaling, input and output names, the resolved config and its SHA-256, and the checkpoint it came from.
-``python -m marl_viv.evaluate --policy FILE`` deploys from the file and its sidecar alone (``--rig NAME`` on a rig).
+(float32, Shape (N, 4T), or (N, 4T + 2) with ``obs.clock_hz``) with the observation normaliser and the action
+clipping inside; its output is the PWM command of every actuated motor, Shape (N, 1) or (N, 2). For ``mappo``
+and ``ippo`` agent i's command depends on its own local-observation columns only. The JSON sidecar
+(``FILE.json``) holds the observation layout, agents, action scaling, input and output names, the resolved
+config and its SHA-256, and the checkpoint it came from. ``python -m marl_viv.evaluate --policy FILE`` deploys
+from the file and its sidecar alone (``--rig NAME`` on a rig). With the clock, the caller feeds sin and cos of
+2 pi f k dt, k counting its commands from 0 (the sidecar's ``clock`` block).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from torch import nn
 from marl_viv import run_dir
 from marl_viv.cli import cpu_threads
 from marl_viv.config import load_config, to_yaml
-from marl_viv.envs.core import AGENT_NAMES
+from marl_viv.envs.core import AGENT_NAMES, local_columns, obs_blocks
 from marl_viv.errors import ConfigError
 from marl_viv.run_dir import atomic_write_text, read_json
 from marl_viv.training.runner import load_run
@@ -34,14 +36,6 @@ if TYPE_CHECKING:
     from marl_viv.config import Cfg
 
 FORMATS = {"onnx": ".onnx", "torchscript": ".pt"}
-BLOCKS = ("Y_u/D", "Y_d/D", "a_u", "a_d")
-
-
-def local_columns(agent: int, history: int, include_neighbour: bool) -> list[int]:
-    """Columns of the joint observation that make agent ``agent``'s local observation (TandemCore's order)."""
-    t = history
-    blocks = [agent, 2 + agent] + ([1 - agent] if include_neighbour else [])
-    return [b * t + k for b in blocks for k in range(t)]
 
 
 class _SB3Mean(nn.Module):
@@ -79,11 +73,10 @@ class JointPolicy(nn.Module):
 
 def joint_policy(cfg, trainer) -> tuple[JointPolicy, list[dict]]:
     """The exportable module of a loaded trainer, and per agent the columns its commands depend on."""
-    t, nb = cfg.obs.history, cfg.obs.include_neighbour
     actuated = 2 if cfg.env.actuation == "fully_actuated" else 1
     agents = list(AGENT_NAMES[:actuated])
-    joint = list(range(4 * t))
-    local = [local_columns(i, t, nb) for i in range(actuated)]
+    joint = list(range(obs_blocks(cfg)[-1][2]))
+    local = [local_columns(i, cfg) for i in range(actuated)]
     algo = cfg.train.algo
     if algo == "sb3_ppo":
         heads, columns = [_SB3Mean(trainer.model.policy)], [joint]
@@ -103,9 +96,8 @@ def sidecar(cfg, run: Path, ckpt: Path, fmt: str, file: Path, reads: list[dict])
         "format": fmt, "file": file.name, "algo": cfg.train.algo, "actuation": cfg.env.actuation,
         "arrangement": cfg.env.arrangement, "agents": [r["agent"] for r in reads], "history": t,
         "control_period_s": cfg.plant.dt_s * cfg.plant.substeps,
-        "input": {"name": "obs", "dtype": "float32", "shape": ["N", 4 * t],
-                  "layout": [{"block": b, "columns": [k * t, (k + 1) * t], "order": "oldest first"}
-                             for k, b in enumerate(BLOCKS)]},
+        "input": {"name": "obs", "dtype": "float32", "shape": ["N", obs_blocks(cfg)[-1][2]],
+                  "layout": [_block(b, start, stop, cfg) for b, start, stop, _ in obs_blocks(cfg)]},
         "output": {"name": "actions", "dtype": "float32", "shape": ["N", len(reads)],
                    "meaning": "PWM command per actuated motor, clipped to [-1, 1] inside the graph"},
         "action_scaling": {"pwm_range": [-1.0, 1.0],
@@ -114,6 +106,13 @@ def sidecar(cfg, run: Path, ckpt: Path, fmt: str, file: Path, reads: list[dict])
         "agent_inputs": reads, "run": str(run), "checkpoint": ckpt.name,
         "config_sha256": hashlib.sha256(text.encode()).hexdigest(), "config": text,
     }
+
+
+def _block(name: str, start: int, stop: int, cfg) -> dict:
+    if name == "clock":
+        return {"block": name, "columns": [start, stop], "order": "sin, cos of 2 pi f k dt", "hz": cfg.obs.clock_hz,
+                "k": "control steps since the policy's first step (0 at the first command)"}
+    return {"block": name, "columns": [start, stop], "order": "oldest first"}
 
 
 def export_run(run: Path, fmt: str = "onnx", out: Path | None = None) -> Path:
@@ -125,7 +124,7 @@ def export_run(run: Path, fmt: str = "onnx", out: Path | None = None) -> Path:
     model, reads = joint_policy(cfg, tr)
     out = Path(out) if out else run / f"policy{FORMATS[fmt]}"
     out.parent.mkdir(parents=True, exist_ok=True)
-    example = torch.zeros(1, 4 * cfg.obs.history)
+    example = torch.zeros(1, obs_blocks(cfg)[-1][2])
     tmp = out.with_name(out.name + ".tmp")
     with torch.no_grad():
         if fmt == "torchscript":

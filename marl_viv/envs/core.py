@@ -15,8 +15,11 @@ block      indices             quantity                                        u
 3          ``[3T, 4T)``        a_d, downstream PWM command (0 if underactuated)  [-1, 1]
 =========  ==================  ==============================================  ============
 
-Local observation of agent i (multi-agent): its own Y_i/D and a_i blocks (``2T``), plus the neighbour's Y/D block
-when ``obs.include_neighbour`` (``3T``). The global state for a centralised critic is the joint observation.
+With ``obs.clock_hz`` = f > 0 two columns follow, ``[4T, 4T+2)``: sin and cos of 2 pi f t, t = k x 0.1 s and k
+the control steps since the core's first reset (running on across episodes), for a policy that carries an
+open-loop law. Local observation of agent i (multi-agent): its own Y_i/D and a_i blocks (``2T``), plus the
+neighbour's Y/D block when ``obs.include_neighbour`` (``3T``), plus the clock. The global state for a centralised
+critic is the joint observation. :func:`obs_blocks` gives the layout (the export's sidecar prints it).
 
 Reward: ``r = -w_u RMS_Nw(Y_u/D) - w_d RMS_Nw(Y_d/D) - w_rate sum_i (a_i,t - a_i,t-1)^2``, RMS over the last N_w
 measured samples (``reward.window``), the command-rate term over the actuated motors' clipped commands
@@ -68,6 +71,23 @@ AGENT_NAMES = ("cylinder_0", "cylinder_1")
 Y_BOUND = 10.0              # observation-space bound of Y/D [D]; the safety abort acts well before
 SATURATION = 0.99           # |a| at or above this counts as a saturated command
 _STREAM_POOL = 11
+BLOCKS = ("Y_u/D", "Y_d/D", "a_u", "a_d")
+
+
+def obs_blocks(cfg: Cfg) -> list[tuple[str, int, int, float]]:
+    """The joint observation's layout: (block, first column, end column, bound of its values)."""
+    t = cfg.obs.history
+    out = [(b, k * t, (k + 1) * t, Y_BOUND if k < 2 else 1.0) for k, b in enumerate(BLOCKS)]
+    if cfg.obs.clock_hz > 0:
+        out.append(("clock", 4 * t, 4 * t + 2, 1.0))
+    return out
+
+
+def local_columns(agent: int, cfg: Cfg) -> list[int]:
+    """Columns of the joint observation that make agent ``agent``'s local observation (TandemCore's order)."""
+    blocks = obs_blocks(cfg)
+    own = [agent, 2 + agent] + ([1 - agent] if cfg.obs.include_neighbour else []) + ([4] if len(blocks) > 4 else [])
+    return [c for b in own for c in range(blocks[b][1], blocks[b][2])]
 
 
 @dataclass
@@ -75,7 +95,7 @@ class CoreStep:
     """The result of :meth:`TandemCore.step` (before any auto-reset).
 
     Attributes:
-        obs: joint observation after the step. Shape (num_envs, 4T).
+        obs: joint observation after the step. Shape (num_envs, obs_dim).
         reward: team reward. Shape (num_envs,).
         terminated: safety abort. Shape (num_envs,), bool.
         truncated: time limit reached (and not terminated). Shape (num_envs,), bool.
@@ -108,6 +128,7 @@ class TandemCore:
         self.history = cfg.obs.history
         self.window = cfg.reward.window
         self.episode_steps = env.episode_steps
+        self.clock_hz = cfg.obs.clock_hz
         offset = cfg.plant.offset_over_d if env.arrangement == "custom" else ARRANGEMENT_OFFSET[env.arrangement]
         self.nominal = {"offset_over_d": offset}
         self.plant = plant or SurrogatePlant(cfg.plant, num_envs=self.num_envs, device=self.device,
@@ -117,6 +138,7 @@ class TandemCore:
         self.hist = torch.zeros(n, 4, t, dtype=self.dtype, device=self.device)   # channels x time, oldest first
         self.ywin = torch.zeros(n, self.window, 2, dtype=self.dtype, device=self.device)
         self.ep_len = torch.zeros(n, dtype=torch.long, device=self.device)
+        self.clock = torch.zeros(n, dtype=torch.long, device=self.device)   # control steps since the first reset
         self.ep_y = torch.zeros(n, self.episode_steps, 2, dtype=self.dtype, device=self.device)
         self.ep_rpm = torch.zeros_like(self.ep_y)
         self.ep_sat = torch.zeros(n, 2, dtype=self.dtype, device=self.device)
@@ -141,29 +163,37 @@ class TandemCore:
     # ---------------------------------------------------------------------------------------------- dimensions
     @property
     def obs_dim(self) -> int:
-        """Joint observation size 4T (also the global state size)."""
-        return 4 * self.history
+        """Joint observation size: 4T, + 2 with the clock."""
+        return obs_blocks(self.cfg)[-1][2]
 
     @property
     def local_obs_dim(self) -> int:
-        """Per-agent observation size: 2T, or 3T with the neighbour's displacement."""
-        return (3 if self.cfg.obs.include_neighbour else 2) * self.history
+        """Per-agent observation size: 2T, or 3T with the neighbour's displacement; + 2 with the clock."""
+        return len(local_columns(0, self.cfg))
 
     # ---------------------------------------------------------------------------------------------- observations
+    def clock_features(self) -> torch.Tensor:
+        """sin and cos of 2 pi f t (``obs.clock_hz`` = f, t = :attr:`clock` x the control period). Shape (N, 2)."""
+        phase = (2 * torch.pi * self.clock_hz * self.plant.control_dt) * self.clock.double()
+        return torch.stack((phase.sin(), phase.cos()), dim=1).to(self.dtype)
+
     def observation(self) -> torch.Tensor:
-        """Joint observation (blocks Y_u, Y_d, a_u, a_d; oldest first). Shape (num_envs, 4T)."""
-        return self.hist.reshape(self.num_envs, -1)
+        """Joint observation (blocks Y_u, Y_d, a_u, a_d, oldest first; then the clock). Shape (num_envs, obs_dim)."""
+        joint = self.hist.reshape(self.num_envs, -1)
+        return torch.cat((joint, self.clock_features()), dim=1) if self.clock_hz > 0 else joint
 
     def local_observation(self, agent: int) -> torch.Tensor:
-        """Local observation of agent 0 (upstream) or 1 (downstream). Shape (num_envs, 2T or 3T)."""
+        """Local observation of agent 0 (upstream) or 1 (downstream). Shape (num_envs, local_obs_dim)."""
         own = [self.hist[:, agent], self.hist[:, 2 + agent]]
         if self.cfg.obs.include_neighbour:
             own.append(self.hist[:, 1 - agent])
+        if self.clock_hz > 0:
+            own.append(self.clock_features())
         return torch.cat(own, dim=1)
 
     @property
     def state_dim(self) -> int:
-        """Global state size: 4T, plus one per randomised plant parameter with ``obs.critic_params``."""
+        """Global state size: obs_dim, plus one per randomised plant parameter with ``obs.critic_params``."""
         return self.obs_dim + (len(RANDOMISED_FIELDS) if self.cfg.obs.critic_params else 0)
 
     def state(self) -> torch.Tensor:
@@ -194,7 +224,7 @@ class TandemCore:
         ``env.reset_plant`` (with ``never`` the plant runs on, as the rig does: only the episode restarts).
 
         Returns:
-            joint observation. Shape (num_envs, 4T).
+            joint observation. Shape (num_envs, obs_dim).
         """
         if seed is None and self._started:
             self.reset_envs(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
@@ -213,6 +243,7 @@ class TandemCore:
             out = self.plant.step(zeros)
             self._push(out.y_over_d, zeros)
         self._clear_episode(ids)
+        self.clock.zero_()
         self.ep_restarted[:] = True
         return self.observation()
 
@@ -339,6 +370,7 @@ class TandemCore:
         self.ep_rpm[rows, k] = out.rpm.to(self.dtype)
         self.ep_sat += (a.abs() >= SATURATION).to(self.dtype)
         self.ep_len += 1
+        self.clock += 1
         terminated = (out.y_over_d.abs() > self.cfg.env.safety_limit).any(1)
         if self.cfg.reward.abort_penalty:
             # the rest of the episode at the limit: never better than continuing (every step's RMS < the limit)
@@ -361,7 +393,7 @@ class TandemCore:
 
     # ---------------------------------------------------------------------------------------------- checkpoints
     _STATE = ("hist", "ywin", "ep_len", "ep_y", "ep_rpm", "ep_sat", "ep_reward", "baseline", "last_action",
-              "ep_restarted", "draws")
+              "ep_restarted", "draws", "clock")
 
     def state_dict(self) -> dict:
         """The core's and its plant's state: a resumed run continues exactly where it stopped."""
@@ -374,7 +406,7 @@ class TandemCore:
         """Restore a state_dict (plant, histories, episode counters) exactly."""
         self.plant.load_state_dict(d["plant"])
         for k in self._STATE:
-            if k in d:                     # checkpoints from before ep_restarted / draws keep the fresh core's value
+            if k in d:                     # checkpoints from before ep_restarted / draws / clock keep the fresh core's
                 setattr(self, k, d[k].clone().to(self.device))
         self._started = bool(d["started"])
 

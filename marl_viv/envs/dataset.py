@@ -28,7 +28,7 @@ import numpy as np
 
 import marl_viv
 from marl_viv.config import Cfg, PlantCfg, load_config, load_rig_config, to_yaml
-from marl_viv.envs.core import effective_plant_cfg
+from marl_viv.envs.core import effective_plant_cfg, obs_blocks
 from marl_viv.errors import ConfigError
 from marl_viv.rig.steplog import read_jsonl
 from marl_viv.run_dir import read_json
@@ -211,6 +211,12 @@ def write_dataset(run: Path, out: Path | None = None, dataset_id: str | None = N
         raise ConfigError(f"--id {dataset_id!r} is not a Minari dataset id ({err}); use NAMESPACE/NAME-vN, for "
                           f"example marl_viv/rig_run-v0.") from None
     src = read_source(run)
+    if src.cfg.obs.clock_hz > 0:
+        raise ConfigError(f"{str(run)!r} ran with obs.clock_hz={src.cfg.obs.clock_hz:g}: its observations hold a "
+                          f"clock that the step log does not record, so they cannot be rebuilt exactly, and a "
+                          f"dataset is written only from runs without the clock (obs.clock_hz=0, the default). "
+                          f"Likely fix: record a deployment of a policy without the clock, or use the run's "
+                          f"checkpoints directly.")
     stream, episodes = read_log(run)
     bufs = episode_buffers(src, stream, episodes)
     if not bufs:
@@ -274,17 +280,18 @@ def open_dataset(spec: str, where: str = "train.imitate_dataset") -> "minari.Min
 
 
 def imitation_pairs(cfg: Cfg, spec: str) -> tuple:
-    """(observations (M, 4T) float32, actions (M, actuated) float32, dataset id) of every step of a dataset, for
+    """(observations (M, obs_dim) float32, actions (M, actuated) float32, dataset id) of every step of a dataset, for
     behaviour cloning into ``cfg``'s actor; ConfigError if its spaces are not ``cfg``'s task's."""
     import torch
 
     ds = open_dataset(spec)
-    want_obs, want_act = (4 * cfg.obs.history,), (2 if cfg.env.actuation == "fully_actuated" else 1,)
+    want_obs, want_act = (obs_blocks(cfg)[-1][2],), (2 if cfg.env.actuation == "fully_actuated" else 1,)
     got_obs, got_act = tuple(ds.observation_space.shape or ()), tuple(ds.action_space.shape or ())
     if got_obs != want_obs or got_act != want_act:
         raise ConfigError(f"train.imitate_dataset = {spec!r} has observations of shape {got_obs} and actions of shape "
                           f"{got_act}, but this task's actor takes {want_obs} and gives {want_act} (obs.history="
-                          f"{cfg.obs.history}, env.actuation={cfg.env.actuation!r}). Use a dataset of the same task.")
+                          f"{cfg.obs.history}, obs.clock_hz={cfg.obs.clock_hz:g}, env.actuation="
+                          f"{cfg.env.actuation!r}). Use a dataset of the same task.")
     try:
         xs, ys = [], []
         for ep in ds.iterate_episodes():

@@ -61,7 +61,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from marl_viv.envs.build import build_config
-from marl_viv.envs.core import Y_BOUND, TandemCore, episode_infos
+from marl_viv.envs.core import TandemCore, episode_infos, local_columns, obs_blocks
 from marl_viv.errors import ActionError
 
 
@@ -71,17 +71,18 @@ def parallel_env(**overrides) -> "TandemVIVParallelEnv":
 
 
 def local_space(core: TandemCore) -> spaces.Box:
-    """Box of a local observation: Y/D blocks bounded by Y_BOUND, command blocks by 1."""
-    t = core.history
-    high = np.concatenate([np.full(t, Y_BOUND), np.ones(t)] + ([np.full(t, Y_BOUND)]
-                                                                if core.cfg.obs.include_neighbour else []))
-    return spaces.Box(-high.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+    """Box of a local observation: Y/D blocks bounded by Y_BOUND, command blocks and the clock by 1."""
+    return _box(core, local_columns(0, core.cfg))
 
 
 def joint_space(core: TandemCore) -> spaces.Box:
-    """Box of the joint observation / global state (4T)."""
-    t = core.history
-    high = np.concatenate([np.full(2 * t, Y_BOUND), np.ones(2 * t)]).astype(np.float32)
+    """Box of the joint observation / global state (4T, + 2 with the clock)."""
+    return _box(core, list(range(core.obs_dim)))
+
+
+def _box(core: TandemCore, columns: list[int]) -> spaces.Box:
+    high = np.concatenate([np.full(stop - start, bound) for _, start, stop, bound in obs_blocks(core.cfg)])
+    high = high[columns].astype(np.float32)
     return spaces.Box(-high, high, dtype=np.float32)
 
 

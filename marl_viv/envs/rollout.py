@@ -84,12 +84,12 @@ def validate(cfg, act: Callable, steps: int, starts: int = 8, seed: int = VALIDA
         {"score": mean of 100 (w_u Delta_u + w_d Delta_d) over the starts (a start whose episode a safety limit
         ended scores -100), "delta_u", "delta_d": means, "scores": per start}.
     """
-    delta, score = _validate_batch(cfg, act, steps, torch.full((starts,), seed) + torch.arange(starts))
+    delta, score = validate_batch(cfg, act, steps, torch.full((starts,), seed) + torch.arange(starts))
     return {"score": float(score.mean()), "delta_u": float(delta[:, 0].mean()), "delta_d": float(delta[:, 1].mean()),
             "scores": [round(float(v), 2) for v in score]}
 
 
-def _validate_batch(cfg, act: Callable, steps: int, seeds: torch.Tensor, per_env: dict | None = None) -> tuple:
+def validate_batch(cfg, act: Callable, steps: int, seeds: torch.Tensor, per_env: dict | None = None) -> tuple:
     """One batch of deployments, env k from the developed state of stream ``seeds[k]`` on the task's plant with
     ``per_env`` parameters (``{plant field: (N,)}``). Returns (Delta (N, 2), score (N,), -100 where aborted)."""
     n = int(seeds.numel())
@@ -148,7 +148,7 @@ def validate_robust(cfg, act: Callable, steps: int, starts: int = 8, seed: int =
     for name in sorted({k for _, f in conditions for k in f}):
         factor = torch.tensor([f.get(name, 1.0) for _, f in conditions], dtype=torch.float64)
         per_env[name] = factor.repeat_interleave(starts) * float(getattr(cfg.plant, name))
-    delta, score = _validate_batch(cfg, act, steps, seeds, per_env)
+    delta, score = validate_batch(cfg, act, steps, seeds, per_env)
     delta, score = delta.view(c, starts, 2).mean(1), score.view(c, starts).mean(1)
     rows = [{"condition": name, "score": round(float(score[i]), 2), "delta_u": round(float(delta[i, 0]), 4),
              "delta_d": round(float(delta[i, 1]), 4)} for i, (name, _) in enumerate(conditions)]
@@ -162,5 +162,5 @@ def policy_for_core(cfg, trainer) -> Callable:
     return trainer.core_policy()
 
 
-__all__ = ["deploy", "validate", "validate_robust", "policy_for_core", "ROBUST_SET", "VALIDATION_SEED",
-           "TAIL_S"]
+__all__ = ["deploy", "validate", "validate_robust", "validate_batch", "policy_for_core", "ROBUST_SET",
+           "VALIDATION_SEED", "TAIL_S"]

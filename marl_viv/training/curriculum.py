@@ -27,7 +27,8 @@ CURRICULA_DIR = shipped_dir("curricula")
 CARRY_PARTS = ("actor", "critic", "optimizer")
 RIG_STAGE_DEFAULTS = ("env.num_envs=1", "env.reset_plant=never", "env.uncontrolled_fraction=0.0",
                       "env.randomise.redraw=never")
-SPACE_KEYS = ("env.actuation", "obs.history", "obs.include_neighbour", "obs.critic_params")   # change the spaces
+SPACE_KEYS = ("env.actuation", "obs.history", "obs.include_neighbour", "obs.critic_params",
+              "obs.clock_hz")   # change the spaces
 SELECT = ("nominal", "robust")
 METRICS = ("delta_upstream", "delta_downstream", "delta_min", "score", "rms_upstream", "rms_downstream", "reward")
 
