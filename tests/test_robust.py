@@ -253,7 +253,8 @@ def test_behaviour_cloning_of_the_shipped_law_deploys_like_the_law():
 def test_imitation_is_refused_where_it_cannot_apply(tmp_path):
     with pytest.raises(ConfigError, match="train.algo = 'mappo'.*--algo ppo"):
         load_config(overrides=["train.algo=mappo", "train.imitate_law=staggered_2stage"])
-    with pytest.raises(ConfigError, match="available: inline_asym, inline_asym_robust, staggered_2stage, staggered_2stage_robust"):
+    with pytest.raises(ConfigError, match="available: inline_asym, inline_asym_robust, staggered_2stage, "
+                                          "staggered_2stage_robust"):
         load_config(overrides=["train.imitate_law=staggerd"])
     bad = tmp_path / "law.json"
     bad.write_text('{"best": {"family": "open_loop"')
