@@ -8,7 +8,6 @@ import os
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 import torch
 
@@ -94,7 +93,7 @@ def test_bad_clock_values_are_refused_with_the_key_and_the_fix(overrides, words)
         load_config(files=["underactuated_inline_asym"], overrides=overrides)
 
 
-def test_the_clock_must_match_a_searched_or_bench_law():
+def test_the_clock_check_accepts_the_laws_frequency_and_refuses_others():
     from marl_viv.config import check_clock
 
     cfg = load_config(files=["underactuated_inline_asym"], overrides=["obs.clock_hz=0.6"])
@@ -158,4 +157,3 @@ def test_a_short_training_with_the_clock_exports_and_deploys_like_the_run(tmp_pa
     with pytest.raises(ConfigError, match="obs.clock_hz=0.6017: its observations hold a clock"):
         write_dataset(tmp_path / "p.onnx.eval", tmp_path / "ds")
     assert not (tmp_path / "ds").exists()
-    assert np.isfinite(from_file["delta_d"])

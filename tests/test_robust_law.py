@@ -64,6 +64,6 @@ def test_a_small_robust_search_through_the_cli(tmp_path, monkeypatch):
                                                                      "reward.w_d=0.8"])
     fam, theta = laws.law_of(out["best"])
     direct = validate_robust(cfg, laws.law_policy(fam, theta), 150)
-    # the JSON's parameters are rounded to 4 digits: the same law within that rounding
-    assert out["best"]["robust_mean"] == pytest.approx(direct["mean"], abs=0.5)
-    assert out["best"]["robust_worst_condition"] in [r["condition"] for r in direct["rows"]]
+    # the figures are those of the law as written in the JSON: exactly what deploying the file gives
+    assert (out["best"]["robust_mean"], out["best"]["robust_worst"]) == (direct["mean"], direct["worst"])
+    assert out["best"]["robust_worst_condition"] == direct["worst_condition"]

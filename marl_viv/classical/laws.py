@@ -447,6 +447,9 @@ def best_laws(cfg: Cfg, budget: str = "full", seed: int = 0, log=print, robust: 
         found.append(f)
     out = []
     for f in found:
+        # the law as written (params to 4 digits): the plant is chaotic, so a file's law deployed again must give
+        # the figures reported beside it, which the unrounded winner does not (72.7 against 72.2 over R, measured)
+        f["theta"] = np.round(f["theta"], 4)
         dep = deploy_law(cfg, f["family"], f["theta"])
         delta = np.array([dep["delta_u"], dep["delta_d"]])
         rob = validate_robust(cfg, law_policy(f["family"], f["theta"]), cfg.train.eval_steps)
