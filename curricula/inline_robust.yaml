@@ -1,5 +1,5 @@
 description: >
-  The inline asymmetric recipe (inline_asym: inline, underactuated, weights 0.2 / 0.8, 250 episodes per env on 64
+  The inline asymmetric recipe from scratch (inline_asym_scratch: inline, underactuated, weights 0.2 / 0.8, 250 episodes per env on 64
   envs, 4.1 million env-steps) trained across plants: every env draws new plant parameters at each episode start
   from env.randomise's default ranges (a pool of 512 sets), and an asymmetric critic that also sees those
   parameters (obs.critic_params) while the actor, and the exported policy, see only the paper's observation.

@@ -1,5 +1,5 @@
 description: >
-  The main job's curriculum (staggered_2stage: H/D = 1, U = 7, underactuated, weights 0.1 / 0.9 then 0.2 / 0.8)
+  The paper's curriculum from scratch (staggered_2stage_scratch: H/D = 1, U = 7, underactuated, weights 0.1 / 0.9 then 0.2 / 0.8)
   trained across plants: every env draws new plant parameters at each episode start from env.randomise's default
   ranges (f_n and flow speed x0.88-1.12, damping x0.4-2.5, motor lag x0.8-2.5, top speeds x0.75-1.05, Magnus slope
   and rotation forcing x0.75-1.25, sensor noise x1-4; a pool of 512 sets), and an asymmetric critic that also sees

@@ -109,8 +109,9 @@ def test_bench_underactuated_json_schema(tmp_path):
                                      for c in ("main",)}
     from marl_viv.training import curriculum
 
-    for r, name in zip(out["results"], ("staggered_2stage", "inline_asym")):   # every stage's episodes, 8 steps, 2 envs
-        assert r["env_steps"] == sum(st.advance.episodes for st in curriculum.load(name).stages) * 8 * 2
+    # every stage's budget: an iteration of 8 steps is an episode of 8 steps here, in each of 2 envs
+    (stage,) = curriculum.load("staggered_2stage").stages
+    assert out["results"][0]["env_steps"] == stage.advance.budget * 8 * 2
     assert (tmp_path / "b" / "main-s0" / "eval.json").exists()
     bad = subprocess.run([sys.executable, "-m", "marl_viv.bench", "underactuated", "--cases", "main,stagered"],
                          capture_output=True, text=True, timeout=120)
@@ -153,9 +154,11 @@ def test_bench_transfer_underactuated_rig_stage_is_the_main_jobs_task(tmp_path):
                       ("train", "hidden"), ("train", "activation")):
         assert getattr(getattr(cfg, part), key) == getattr(getattr(main, part), key), (part, key)
     assert (cfg.env.num_envs, cfg.train.init_std, cfg.train.std_cap_end) == (1, 0.1, 0.1)
-    # warm-started, it is refined at the main job's stage-2 learning rate, fixed (the preset's 1e-3 undid
-    # on-target policies on the twins); from scratch it keeps the preset's
-    assert (cfg.train.learning_rate, cfg.train.lr_schedule) == (3e-4, "fixed") == (main.train.learning_rate, "fixed")
+    # the pre-training's clock and plant-aware critic, without which its checkpoint could not warm-start the stage
+    assert (cfg.obs.clock_hz, cfg.obs.critic_params) == (main.obs.clock_hz, main.obs.critic_params) == (0.5046, True)
+    # warm-started, it is refined at the main job's learning rate, fixed (the preset's 1e-3 undid on-target
+    # policies on the twins); from scratch it keeps the preset's
+    assert (cfg.train.learning_rate, cfg.train.lr_schedule) == (1e-4, "fixed") == (main.train.learning_rate, "fixed")
     (cold,) = curriculum.stage_configs(curriculum.load(str(_curriculum(tmp_path / "cold.yaml", "twin_stiff", "never",
                                                                        0.889, 10, False, "underactuated"))), "ppo")
     assert (cold.train.learning_rate, cold.train.init_std) == (1e-3, 0.5)
@@ -165,27 +168,31 @@ def test_bench_transfer_underactuated_rig_stage_is_the_main_jobs_task(tmp_path):
 
 def test_bench_transfer_pretraining_population_is_the_shipped_curriculum_with_candidates(tmp_path):
     """--population K: the pre-training is the task's curriculum as shipped, its last stage trained as K candidates
-    (the rest unchanged, so K = 1 is the shipped file itself); the runs it warm-starts are named apart."""
+    (the rest unchanged, so K = 1 is the shipped file itself); the runs it warm-starts are named apart. The main
+    job's last stage is a keep_better stage, which cannot train candidates: K > 1 is refused before anything runs."""
     import yaml
 
+    from marl_viv.errors import ConfigError
     from marl_viv.training import curriculum
-    from marl_viv.experiments.bench_transfer import TASKS, _pop, _pretrain_curriculum
+    from marl_viv.experiments import bench_transfer as bt
 
-    assert TASKS["underactuated"]["population"] == 3 and TASKS["fully_actuated"]["population"] == 1
-    assert _pretrain_curriculum(tmp_path, "underactuated", "nominal", 1) == ("staggered_2stage", [])
-    path, extra = _pretrain_curriculum(tmp_path, "underactuated", "randomised", 3)
-    assert extra == ["env.reset_plant=randomised"]
-    shipped = yaml.safe_load(curriculum.source_path("staggered_2stage").read_text())
-    got = yaml.safe_load(Path(path).read_text())
-    assert got["stages"][-1].pop("population") == 3 and got == shipped
-    cur = curriculum.load(path)
-    assert [s.population for s in cur.stages] == [1, 3]
-    fa, _ = _pretrain_curriculum(tmp_path, "fully_actuated", "nominal", 2)
+    assert bt.TASKS["underactuated"]["population"] == 1 and bt.TASKS["fully_actuated"]["population"] == 1
+    assert bt._pretrain_curriculum(tmp_path, "underactuated", "nominal", 1) == ("staggered_2stage", [])
+    path, extra = bt._pretrain_curriculum(tmp_path, "underactuated", "randomised", 1)
+    assert (path, extra) == ("staggered_2stage", ["env.reset_plant=randomised"])
+    with pytest.raises(ConfigError, match=r"--population 3: .*staggered_2stage, whose last stage \(both_weighted\) "
+                                          r".*keep_better.*Give --population 1"):
+        bt.run(["twin_stiff"], [0], tmp_path / "refused", task="underactuated", variants=("nominal",), population=3)
+    assert not (tmp_path / "refused").exists()
+    bt.check_population("fully_actuated", 2)
+    fa, _ = bt._pretrain_curriculum(tmp_path, "fully_actuated", "nominal", 2)
     assert [s.population for s in curriculum.load(fa).stages] == [2]
-    assert (_pop(1), _pop(3)) == ("", "-p3")
+    got = yaml.safe_load(Path(fa).read_text())
+    assert got["stages"][-1].pop("population") == 2
+    assert got == yaml.safe_load((tmp_path / "pretrain-nominal.yaml").read_text())
+    assert (bt._pop(1), bt._pop(3)) == ("", "-p3")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pretrain-fully_actuated-nominal-p2.yaml",
-                                                           "pretrain-nominal.yaml",
-                                                           "pretrain-underactuated-randomised-p3.yaml"]
+                                                           "pretrain-nominal.yaml"]
 
 
 def test_bench_robustness_deploys_a_runs_policy_on_departed_plants(tmp_path):
@@ -249,7 +256,7 @@ def test_bench_transfer_tuned_is_the_nominal_pretraining_refit_on_the_identified
         (run / "checkpoints" / "ckpt-7.pt").write_bytes(b"")
         (run / "summary.json").write_text(json.dumps({"stage_ends": [{"stage": "x", "env_steps": counter}],
                                                       "env_steps": steps, "wall_s": 1.0, "last_log": {}}))
-    finished(tmp_path / "pretrain-nominal-p3-s4", 100, 40)     # 40 on the selected candidate's path, 60 unselected
+    finished(tmp_path / "pretrain-nominal-s4", 100, 40)      # 40 in its last stage
     calls = []
 
     def cmd(args, log):
@@ -258,14 +265,14 @@ def test_bench_transfer_tuned_is_the_nominal_pretraining_refit_on_the_identified
         return 0.0
     monkeypatch.setattr(bt, "_cmd", cmd)
     fit = tmp_path / "identified-twin_respring.yaml"
-    got = bt.tune(tmp_path, 4, fit, "twin_respring", "underactuated", 3)
+    got = bt.tune(tmp_path, 4, fit, "twin_respring", "underactuated", 1)
     (args,) = calls                                   # the nominal run was reused, not trained again
-    assert args[:2] == ["marl_viv.train", "--curriculum"] and args[2].endswith("pretrain-underactuated-tuned-p3.yaml")
+    assert args[:3] == ["marl_viv.train", "--curriculum", "staggered_2stage"]      # the shipped file itself
     assert args[args.index("--stage") + 1] == "both_weighted" == bt._last_stage("staggered_2stage")
-    assert args[args.index("--init") + 1] == str(tmp_path / "pretrain-nominal-p3-s4" / "checkpoints" / "ckpt-7.pt")
+    assert args[args.index("--init") + 1] == str(tmp_path / "pretrain-nominal-s4" / "checkpoints" / "ckpt-7.pt")
     assert args[args.index("--plant") + 1] == str(fit) and args[args.index("--seed") + 1] == "4"
-    assert got["run"].endswith("pretrain-tuned-twin_respring-p3-s4") and got["env_steps"] == 100 + 30
-    assert bt.tune(tmp_path, 4, fit, "twin_respring", "underactuated", 3) == got and len(calls) == 1   # reused
+    assert got["run"].endswith("pretrain-tuned-twin_respring-s4") and got["env_steps"] == 100 + 30
+    assert bt.tune(tmp_path, 4, fit, "twin_respring", "underactuated", 1) == got and len(calls) == 1   # reused
     assert bt._last_stage(bt._pretrain_curriculum(tmp_path, "fully_actuated", "tuned", 1)[0]) == "pretrain"
     rows = [{"rig": "r", "seed": s, "variant": v, "rig_episodes": e, "reached": e <= 10}
             for s in (0, 1) for v, e in (("nominal", 11), ("tuned", 3))]

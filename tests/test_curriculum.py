@@ -39,10 +39,14 @@ stages:
 
 
 def test_shipped_curricula_load_and_validate():
+    from marl_viv.classical import laws
+
     names = curriculum.available()
     for required in ("staggered_2stage", "inline_asym", "fully_actuated", "randomised_then_nominal"):
         assert required in names
-    cur = curriculum.load("staggered_2stage")
+    for required in ("staggered_2stage_scratch", "inline_asym_scratch"):
+        assert required in names
+    cur = curriculum.load("staggered_2stage_scratch")        # the paper's two-stage curriculum from scratch
     assert [s.name for s in cur.stages] == ["downstream_only", "both_weighted"]
     assert [s.advance.episodes for s in cur.stages] == [200, 85]
     cfgs = curriculum.stage_configs(cur, "ppo")
@@ -55,6 +59,24 @@ def test_shipped_curricula_load_and_validate():
     assert steps == 200 * 256 * 64 + 85 * 600 * 64 <= 10_000_000
     assert (cfgs[0].reward.w_u, cfgs[0].reward.w_d, cfgs[1].reward.w_u, cfgs[1].reward.w_d) == (0.1, 0.9, 0.2, 0.8)
     assert all(c.env.arrangement == "staggered" and c.env.actuation == "underactuated" for c in cfgs)
+    # the main job and the inline recipe: the task's robust law cloned with a clock at its frequency, fine-tuned
+    # across plants with a plant-aware critic, 150 updates of 64 x 64 steps (the budget: <= 20 million),
+    # the clone kept unless the fine-tuned policy scores better over R; the scratch recipe's final weights
+    scratch_last = cfgs[-1]
+    for name, law, stage, arrangement in (("staggered_2stage", "staggered_2stage_robust", "both_weighted",
+                                           "staggered"), ("inline_asym", "inline_asym_robust", "asym", "inline")):
+        cur = curriculum.load(name)
+        (st,) = cur.stages
+        (cfg,) = curriculum.stage_configs(cur, "ppo")
+        assert (st.name, st.advance.budget, st.keep_better, st.select) == (stage, 150, True, "robust")
+        assert (cfg.train.imitate_law, cfg.env.randomise.redraw, cfg.obs.critic_params) == (law, "episode", True)
+        assert cfg.obs.clock_hz == pytest.approx(laws.resolve_law(cfg, law)["params"]["freq_hz_0"], rel=2e-3)
+        assert 150 * cfg.train.num_steps_per_env * cfg.env.num_envs <= 20_000_000
+        assert (cfg.env.arrangement, cfg.env.actuation, cfg.reward.w_u, cfg.reward.w_d, cfg.reward.w_rate) == \
+            (arrangement, "underactuated", 0.2, 0.8, 0.05)
+    assert (cfg.env.episode_steps, scratch_last.env.episode_steps) == (256, 600)
+    (main_cfg,) = curriculum.stage_configs(curriculum.load("staggered_2stage"), "ppo")
+    assert main_cfg.env.episode_steps == 600 and main_cfg.env.uncontrolled_fraction == 0.25
     for name in names:
         curriculum.stage_configs(curriculum.load(name), "ppo")
 

@@ -102,13 +102,13 @@ def test_verdict_and_circular_phase_summaries():
 
 
 def test_the_inline_study_runs_the_shipped_recipe_beside_the_plain_configs(tmp_path):
-    """underactuated_inline has a row for curricula/inline_asym.yaml (the command the underactuated bench runs);
+    """underactuated_inline has a row for curricula/inline_asym_scratch.yaml (the bench's inline_scratch case);
     --quick gives it a one-episode-per-stage copy of the curriculum."""
     from marl_viv.training import curriculum
     from marl_viv.experiments.study import trials
 
     full = [t for t in trials("underactuated_inline", [0, 1], False, tmp_path) if t.row == "asym recipe ppo"]
-    assert [t.args for t in full] == [["--curriculum", "inline_asym"]] * 2 and full[0].name == "asym_recipe_ppo-fast-s0"
+    assert [t.args for t in full] == [["--curriculum", "inline_asym_scratch"]] * 2 and full[0].name == "asym_recipe_ppo-fast-s0"
     (quick,) = [t for t in trials("underactuated_inline", [0], True, tmp_path) if t.row == "asym recipe ppo"]
     cur = curriculum.load(quick.args[1])
     assert [st.advance.episodes for st in cur.stages] == [1] and quick.args[2:4] == ["env.num_envs=8",

@@ -281,8 +281,8 @@ def parser() -> argparse.ArgumentParser:
                                               "classical law, per seed")
     up.add_argument("--seeds", default="0,1,2,3,4", help="comma-separated seeds")
     up.add_argument("--cases", default="main,inline", help="comma-separated: main (staggered_2stage), inline "
-                    "(inline_asym), main_robust (staggered_robust), inline_robust, main_law "
-                    "(staggered_law_robust), inline_law")
+                    "(inline_asym), main_scratch (staggered_2stage_scratch), inline_scratch, main_robust "
+                    "(staggered_robust), inline_robust")
     up.add_argument("--jobs", type=int, default=1, help="trainings run at the same time (one CPU thread each)")
     up.add_argument("--out", default=None, help="folder of the runs, logs and baselines (default "
                                                 "runs/bench-underactuated-<time>)")

@@ -6,10 +6,13 @@ On emulated rigs (twins, ``random:SEED``) and per seed, ways into the same rig s
 nominal, a randomised, or the surrogate identified from a probe of the rig with its flow speed held), ``tuned`` (the
 nominal pre-training's last stage again on the identified surrogate) and ``offline`` (a fresh policy cloned on a
 Minari dataset of the nominal policy's zero-shot rig deployment). ``--task underactuated`` is the main job's task,
-pre-trained by ``--curriculum staggered_2stage`` with its last stage as ``--population`` candidates.
+pre-trained by ``--curriculum staggered_2stage`` (the robust law cloned and fine-tuned across plants; ``--population
+K`` trains its last stage as K candidates, for a curriculum whose last stage allows it). The rig stage takes the
+pre-training's observation and critic layout (``curriculum.SPACE_KEYS``: its clock and plant-aware critic), so the
+checkpoint warm-starts it.
 
-A warm-started rig stage caps its exploration at std 0.1 (the underactuated one also fine-tunes at learning rate
-3e-4) and ends with the better of its start and its fine-tuned policy (the no-harm rule, ``kept``). Each pre-trained
+A warm-started rig stage caps its exploration at std 0.1 (the underactuated one also fine-tunes at the main job's
+learning rate, 1e-4) and ends with the better of its start and its fine-tuned policy (the no-harm rule, ``kept``). Each pre-trained
 policy is deployed on the rig as it is (zero-shot) and again after its rig stage. An identified or tuned variant
 refuses a fit marked poor unless ``--accept-poor-fit``. A finished run in ``--out`` is reused.
 """
@@ -22,7 +25,7 @@ import shutil
 from pathlib import Path
 
 from marl_viv.cli import run_module
-from marl_viv.config import PlantCfg, load_rig_config
+from marl_viv.config import PlantCfg, load_config, load_rig_config
 from marl_viv.errors import ConfigError
 from marl_viv.run_dir import latest_checkpoint
 from marl_viv.training import curriculum
@@ -37,7 +40,8 @@ PRETRAIN = {"reward.w_u": 0.5, "reward.w_d": 0.5}
 # that curriculum as shipped). The underactuated target is 0.95 x the best classical law's score on the nominal
 # surrogate (93.6, python -m marl_viv.baseline --config staggered_2stage), the underactuated benchmark's pass mark.
 # "fine_tune": what a warm-started rig stage adds; "population": the candidates of the pre-training's last stage
-# (the best by the surrogate's validator goes on; see the module docstring).
+# (the best by the surrogate's validator goes on; see the module docstring): one for the main job, whose last stage
+# is judged by keep_better, which a population cannot be.
 TASKS = {
     "fully_actuated": {"base": "fully_actuated", "overrides": PRETRAIN, "metric": "delta_min", "target": 0.9,
                        "pretrain": None, "fine_tune": {}, "population": 1},
@@ -45,7 +49,7 @@ TASKS = {
                       "overrides": {"reward.w_u": 0.2, "reward.w_d": 0.8, "reward.w_rate": 0.05,
                                     "train.noise_tau_s": 1.0, "train.squash_mean": True},
                       "metric": "score", "target": 0.889, "pretrain": "staggered_2stage",
-                      "fine_tune": {"train.learning_rate": 3e-4, "train.lr_schedule": "fixed"}, "population": 3},
+                      "fine_tune": {"train.learning_rate": 1e-4, "train.lr_schedule": "fixed"}, "population": 1},
 }
 
 
@@ -65,13 +69,31 @@ def _curriculum(path: Path, rig: str | None, reset: str, target: float, episodes
     else:
         cap = ({"train.init_std": FINE_TUNE_STD, "train.std_cap_end": FINE_TUNE_STD, **spec["fine_tune"]}
                if fine_tune else {})
-        stage = {"name": "rig", "rig": rig, "overrides": {**spec["overrides"], "train.num_steps_per_env": 256, **cap},
+        stage = {"name": "rig", "rig": rig, "overrides": {**spec["overrides"], **_space_overrides(task),
+                                                         "train.num_steps_per_env": 256, **cap},
                  "advance": {"metric": spec["metric"], "threshold": target, "patience": 1, "max_episodes": episodes}}
     import yaml
 
     path.write_text(yaml.safe_dump({"description": "bench transfer", "base": spec["base"], "algo": "ppo",
                                     "stages": [stage]}, sort_keys=False))
     return path
+
+
+def _space_overrides(task: str) -> dict:
+    """The pre-training's values of the keys that shape the spaces (``curriculum.SPACE_KEYS``) where they differ
+    from ``task``'s base config: a rig stage needs them to warm-start from its checkpoint."""
+    shipped = TASKS[task]["pretrain"]
+    if shipped is None:
+        return {}
+    last = curriculum.stage_configs(curriculum.load(shipped), "ppo")[-1]
+    base = load_config(files=[TASKS[task]["base"]])
+    out = {}
+    for key in curriculum.SPACE_KEYS:
+        part, name = key.split(".")
+        value = getattr(getattr(last, part), name)
+        if value != getattr(getattr(base, part), name):
+            out[key] = value
+    return out
 
 
 def _done(run: Path) -> dict | None:
@@ -103,6 +125,20 @@ def _pretrain_curriculum(out: Path, task: str, variant: str, population: int) ->
     tmp.write_text(yaml.safe_dump(spec, sort_keys=False))
     os.replace(tmp, dest)
     return str(dest), extra
+
+
+def check_population(task: str, population: int) -> None:
+    """A ConfigError when ``task``'s pre-training cannot train its last stage as ``population`` candidates (a
+    keep_better stage ends with the better of its start and its end: one policy, not a population)."""
+    shipped = TASKS[task]["pretrain"]
+    if population == 1 or shipped is None:
+        return
+    last = curriculum.load(shipped).stages[-1]
+    if last.keep_better:
+        raise ConfigError(f"bench transfer --population {population}: the {task} task pre-trains with "
+                          f"--curriculum {shipped}, whose last stage ({last.name}) ends with the better of its start "
+                          f"and its fine-tuned policy (keep_better), which judges one policy and cannot train "
+                          f"candidates. Give --population 1 (the default for this task).")
 
 
 def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: str,
@@ -259,6 +295,7 @@ def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target
     on a fit that identify marked poor (else a ConfigError before any pre-training on it)."""
     target = TASKS[task]["target"] if target is None else target
     population = TASKS[task]["population"] if population is None else population
+    check_population(task, population)
     out.mkdir(parents=True, exist_ok=True)
     fitted = {"identified", "tuned"} & set(variants)
     fits = {rig: identify_rig(out, rig, scale) for rig in rigs} if fitted else {}

@@ -1,14 +1,15 @@
 """``python -m marl_viv.bench underactuated``: does learning reach what the best classical law reaches?
 
 For each case and seed it runs the shipped command as a user would (a subprocess of ``python -m marl_viv.train``):
-``main`` is ``--curriculum staggered_2stage --seed S`` (the Quick start job), ``inline`` is ``--curriculum
-inline_asym --seed S``; the opt-in ``main_robust`` / ``inline_robust`` train the same recipes across plants with
-an asymmetric critic, ``main_law`` / ``inline_law`` fine-tune a clone of the task's best law across plants. It
-reads the run's deterministic deployment (``eval.json``) and its last steady training episodes (``summary.json``),
-and sets the deployment's score ``w_u Delta_u + w_d Delta_d`` beside the best law that :mod:`marl_viv.baseline`
-finds for the task. A seed passes when its score is at least ``--ratio`` (0.95) of the law's, Delta_d >= 0.85,
-and over the robustness set R its worst score is >= 84 and its mean >= 90 (``passed_nominal`` counts the nominal
-criteria alone). A finished run in ``--out`` is reused.
+``main`` is ``--curriculum staggered_2stage --seed S`` (the Quick start job: the task's robust law cloned and
+fine-tuned across plants), ``inline`` is ``--curriculum inline_asym --seed S`` (likewise); the opt-in
+``main_scratch`` / ``inline_scratch`` train the paper's recipes from scratch on the nominal plant, ``main_robust`` /
+``inline_robust`` the same across plants with an asymmetric critic. It reads the run's deterministic deployment
+(``eval.json``) and its last steady training episodes (``summary.json``), and sets the deployment's score ``w_u
+Delta_u + w_d Delta_d`` beside the best law that :mod:`marl_viv.baseline` finds for the task. A seed passes when its
+score is at least ``--ratio`` (0.95) of the law's, Delta_d >= 0.85, and over the robustness set R its worst score is
+>= 84 and its mean >= 90 (``passed_nominal`` counts the nominal criteria alone). A finished run in ``--out`` is
+reused.
 """
 
 from __future__ import annotations
@@ -29,12 +30,12 @@ from marl_viv.training.runner import load_run
 CASES = {
     "main": {"args": ["--curriculum", "staggered_2stage"], "task": "staggered_2stage"},
     "inline": {"args": ["--curriculum", "inline_asym"], "task": "inline_asym"},
-    # trained across plants with a critic that sees the plant (docs/curricula.md); scored against the same laws
+    # the paper's recipes from scratch on the nominal plant (docs/curricula.md), scored against the same laws
+    "main_scratch": {"args": ["--curriculum", "staggered_2stage_scratch"], "task": "staggered_2stage"},
+    "inline_scratch": {"args": ["--curriculum", "inline_asym_scratch"], "task": "inline_asym"},
+    # the same trained across plants with a critic that sees the plant
     "main_robust": {"args": ["--curriculum", "staggered_robust"], "task": "staggered_2stage"},
     "inline_robust": {"args": ["--curriculum", "inline_robust"], "task": "inline_asym"},
-    # from the task's best law, cloned, then fine-tuned across plants; the better of the two by the mean over R
-    "main_law": {"args": ["--curriculum", "staggered_law_robust"], "task": "staggered_2stage"},
-    "inline_law": {"args": ["--curriculum", "inline_law_robust"], "task": "inline_asym"},
 }
 DELTA_D_MIN = 0.85
 ROBUST_WORST_MIN = 84.0     # over the robustness set R: 0.9 x the best law's nominal 93.6

@@ -3,7 +3,7 @@
     python -m marl_viv.study sensitivity            # lr x N_w table, fully actuated, the paper's sb3_ppo protocol
     python -m marl_viv.study fully_actuated         # sb3_ppo (paper) and ppo / mappo (batched)
     python -m marl_viv.study underactuated_inline   # equal vs asymmetric weights
-    python -m marl_viv.study staggered              # direct vs the staggered_2stage curriculum
+    python -m marl_viv.study staggered              # direct vs the paper's curriculum (staggered_2stage_scratch)
     python -m marl_viv.study all --quick            # tiny budgets: the pipeline and its files, not the science
 
 Each trial (config x algorithm x overrides x seed) is one ``python -m marl_viv.train`` run in
@@ -84,8 +84,9 @@ def trials(study: str, seeds: list[int], quick: bool, out: Path) -> list[Trial]:
             for algo, proto in (("sb3_ppo", "paper"), ("ppo", "fast")):
                 rows.append((f"{weights} {algo}", proto, ["--config", f"underactuated_inline_{weights}", "--algo",
                                                           algo, *_budget(algo, quick)], refs[weights]))
-        # the shipped recipe for the asymmetric case (curricula/inline_asym.yaml), as the underactuated bench runs it
-        cur = "inline_asym" if not quick else str(_quick_curriculum(out, "inline_asym"))
+        # the shipped recipe from scratch for the asymmetric case (curricula/inline_asym_scratch.yaml, the bench's
+        # inline_scratch case); the study asks what learning alone reaches, so not the law-cloning default
+        cur = "inline_asym_scratch" if not quick else str(_quick_curriculum(out, "inline_asym_scratch"))
         rows.append(("asym recipe ppo", "fast", ["--curriculum", cur, *(["env.num_envs=8", "train.num_steps_per_env=16",
                                                                           "train.eval_steps=20"] if quick else [])],
                      refs["asym"]))
@@ -93,7 +94,7 @@ def trials(study: str, seeds: list[int], quick: bool, out: Path) -> list[Trial]:
         for algo, proto in (("sb3_ppo", "paper"), ("ppo", "fast")):
             rows.append((f"direct {algo}", proto, ["--config", "underactuated_staggered", "--algo", algo,
                                                    *_budget(algo, quick)], "does not converge"))
-            cur = "staggered_2stage" if not quick else str(_quick_curriculum(out))
+            cur = "staggered_2stage_scratch" if not quick else str(_quick_curriculum(out))   # the paper's curriculum
             # the curriculum file sets 64 batched envs; the paper's protocol is one env, 200 episodes per stage
             extra = ["env.num_envs=8", "train.num_steps_per_env=16", "train.eval_steps=20"] if quick and \
                 algo != "sb3_ppo" else (["env.episode_steps=32", "train.batch_size=32", "train.eval_steps=20"]
@@ -111,7 +112,7 @@ def trials(study: str, seeds: list[int], quick: bool, out: Path) -> list[Trial]:
     return [Trial(study, row, proto, args, seed, ref) for row, proto, args, ref in rows for seed in seeds]
 
 
-def _quick_curriculum(out: Path, name: str = "staggered_2stage") -> Path:
+def _quick_curriculum(out: Path, name: str = "staggered_2stage_scratch") -> Path:
     """A shipped curriculum with one episode per env and stage (for --quick)."""
     text = re.sub(r"advance: \{episodes: \d+\}", "advance: {episodes: 1}", source_path(name).read_text())
     path = Path(out) / f"{name}_quick.yaml"
