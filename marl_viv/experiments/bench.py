@@ -323,7 +323,8 @@ def _transfer_parser(sub) -> None:
     xp.add_argument("--scratch-episodes", type=int, default=30, help="rig episodes allowed from scratch")
     xp.add_argument("--population", type=int, default=None,
                     help="candidates of the pre-training's last stage, the best on its surrogate's validator going "
-                         "on (surrogate time, no rig time; default 3 underactuated, 1 fully_actuated)")
+                         "on (surrogate time, no rig time; default 1; the underactuated task's keep_better stage "
+                         "takes only 1)")
     xp.add_argument("--accept-poor-fit", action="store_true",
                     help="pre-train identified/tuned on a fit that identify marked poor (refused otherwise)")
     xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")

@@ -107,8 +107,10 @@ def _summary(res: dict, k: str) -> list[str]:
                    f"scale {res.get('time_scale')}")
         for rig, per in res.get("summary", {}).items():
             out.append(f"`{rig}`: " + "; ".join(f"{v} reached {s['reached']}/{s['seeds']}, median "
-                                               f"{s['median_rig_episodes']} rig episodes" for v, s in per.items()
-                                               if isinstance(s, dict)))
+                                               f"{s['median_rig_episodes']} rig episodes"
+                                               + (f", at the target zero-shot {s['zero_shot_at_target']}/{s['seeds']}"
+                                                  if "zero_shot_at_target" in s else "")
+                                               for v, s in per.items() if isinstance(s, dict)))
         for rig, fit in res.get("identified", {}).items():
             errs = ", ".join(f"{p} {100 * e['rel']:+.1f} %" for p, e in fit.items()
                              if isinstance(e, dict) and e.get("rel") is not None)

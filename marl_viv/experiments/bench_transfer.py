@@ -2,19 +2,14 @@
 
 On emulated rigs (twins, ``random:SEED``) and per seed, ways into the same rig stage (one env, one PPO update per
 256-step episode inside the rig's hold), which ends at the first training episode at ``--target`` or after
-``--episodes``: ``scratch`` (a fresh policy), ``nominal``, ``randomised`` and ``identified`` (pre-trained on the
-nominal, a randomised, or the surrogate identified from a probe of the rig with its flow speed held), ``tuned`` (the
-nominal pre-training's last stage again on the identified surrogate) and ``offline`` (a fresh policy cloned on a
-Minari dataset of the nominal policy's zero-shot rig deployment). ``--task underactuated`` is the main job's task,
-pre-trained by ``--curriculum staggered_2stage`` (the robust law cloned and fine-tuned across plants; ``--population
-K`` trains its last stage as K candidates, for a curriculum whose last stage allows it). The rig stage takes the
-pre-training's observation and critic layout (``curriculum.SPACE_KEYS``: its clock and plant-aware critic), so the
-checkpoint warm-starts it.
-
-A warm-started rig stage caps its exploration at std 0.1 (the underactuated one also fine-tunes at the main job's
-learning rate, 1e-4) and ends with the better of its start and its fine-tuned policy (the no-harm rule, ``kept``). Each pre-trained
-policy is deployed on the rig as it is (zero-shot) and again after its rig stage. An identified or tuned variant
-refuses a fit marked poor unless ``--accept-poor-fit``. A finished run in ``--out`` is reused.
+``--episodes``: ``scratch``, ``nominal``, ``randomised``, ``identified`` (pre-trained on the surrogate identified
+from a probe, flow speed held), ``tuned`` (the nominal pre-training's last stage again on it) and ``offline`` (a
+fresh policy cloned on a Minari dataset of the nominal policy's zero-shot rig deployment). ``--task underactuated``
+pre-trains by ``--curriculum staggered_2stage``; the rig stage takes the pre-training's spaces
+(``curriculum.SPACE_KEYS``: clock, plant-aware critic). A warm-started rig stage caps its exploration at std 0.1
+(underactuated: learning rate 1e-4, the main job's) and keeps the better of its start and its fine-tuned policy
+(``kept``). Each pre-trained policy is deployed on the rig zero-shot and after its rig stage. An identified or
+tuned variant refuses a fit marked poor unless ``--accept-poor-fit``. A finished run in ``--out`` is reused.
 """
 
 from __future__ import annotations
