@@ -108,7 +108,8 @@ def test_the_inline_study_runs_the_shipped_recipe_beside_the_plain_configs(tmp_p
     from marl_viv.experiments.study import trials
 
     full = [t for t in trials("underactuated_inline", [0, 1], False, tmp_path) if t.row == "asym recipe ppo"]
-    assert [t.args for t in full] == [["--curriculum", "inline_asym_scratch"]] * 2 and full[0].name == "asym_recipe_ppo-fast-s0"
+    assert [t.args for t in full] == [["--curriculum", "inline_asym_scratch"]] * 2
+    assert full[0].name == "asym_recipe_ppo-fast-s0"
     (quick,) = [t for t in trials("underactuated_inline", [0], True, tmp_path) if t.row == "asym recipe ppo"]
     cur = curriculum.load(quick.args[1])
     assert [st.advance.episodes for st in cur.stages] == [1] and quick.args[2:4] == ["env.num_envs=8",

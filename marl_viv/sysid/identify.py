@@ -117,13 +117,29 @@ def read_probe(run: Path) -> ProbeLog:
 
 
 def _step_delays(lines: dict, first: int, dt: float) -> list[float]:
-    """How much less than 0.1, 0.2, 0.3 s passed between a step's command leaving the host and the three samples
-    after it (the obs age plus the command's latency) [s]; zeros where the log has no timestamps."""
+    """How much less than 0.1, 0.2, 0.3 s the motor had between a step's command taking effect and the three samples
+    after it [s] (the model applies a command and samples exactly dt apart); zeros where the log has no timestamps.
+
+    Timed on the device's clock where the log has it: the command's confirmation (the next line's ``prev``) carries
+    the device time the firmware applied it, and each sample its frame's device time. The host's clock (the
+    command's send to the sample's receipt) adds both transits and the frame's age, which on a loaded or
+    time-scaled link is tens of ms of physical time: the motor seemed to have had longer, and the lag came out
+    9 to 38 % high. The host's times are the fallback for a log without device stamps."""
     t_cmd = lines[first].get("t_cmd_tx")
+    t_cmd_dev = (lines.get(first + 1, {}).get("prev") or {}).get("t_cmd_dev_us")
     out = []
     for j in range(3):
-        t_obs = lines.get(first + j + 1, {}).get("t_obs_rx")
-        out.append(0.0 if t_cmd is None or t_obs is None else max(0.0, dt * (j + 1) - (t_obs - t_cmd)))
+        nxt = lines.get(first + j + 1, {})
+        t_dev, t_obs = nxt.get("t_dev_us"), nxt.get("t_obs_rx")
+        if t_cmd_dev is not None and t_dev is not None:
+            elapsed = ((int(t_dev) - int(t_cmd_dev)) & 0xFFFFFFFF) / 1e6      # the device clock wraps at 2^32 us
+            elapsed = elapsed if elapsed < 2.0 ** 31 / 1e6 else 0.0          # the sample predates the command
+        elif t_cmd is not None and t_obs is not None:
+            elapsed = t_obs - t_cmd
+        else:
+            out.append(0.0)
+            continue
+        out.append(min(max(0.0, dt * (j + 1) - elapsed), dt * (j + 1)))
     return out
 
 
