@@ -125,15 +125,19 @@ def test_bench_transfer_summary_counts_seeds_and_compares_identified_with_nomina
         r = {"rig": "twin_stiff", "seed": seed, "variant": variant, "rig_episodes": episodes, "reached": reached}
         return r if zero is None else {**r, "zero_shot_delta_u": zero[0], "zero_shot_delta_d": zero[1]}
     rows = [row(0, "scratch", 30, False), row(1, "scratch", 30, False),
-            row(0, "nominal", 10, False, (0.95, 0.85)), row(1, "nominal", 4, True, (0.91, 0.93)),
+            row(0, "nominal", 10, False, (0.95, 0.92)), row(1, "nominal", 4, True, (0.91, 0.93)),
             row(0, "randomised", 2, True, (0.5, 0.6)), row(1, "randomised", 3, True, (0.9, 0.9)),
             row(0, "identified", 1, True, (0.96, 0.95)), row(1, "identified", 2, True, (0.97, 0.92))]
     part = _summary(rows[2:4], ["twin_stiff"], 10, 0.9, variants=("nominal",))["twin_stiff"]
     assert set(part) == {"nominal"} and part["nominal"]["reached"] == 1       # no identified: nothing to compare
     s = _summary(rows, ["twin_stiff"], episodes=10, target=0.9)["twin_stiff"]
-    assert s["scratch"] == {"reached": 0, "seeds": 2, "median_rig_episodes": 30, "zero_shot_at_target": 0}
-    assert s["nominal"] == {"reached": 1, "seeds": 2, "median_rig_episodes": 7, "zero_shot_at_target": 1}
+    assert s["scratch"] == {"reached": 0, "seeds": 2, "median_rig_episodes": 30, "zero_shot_at_target": 0,
+                            "at_target": 0}
+    # nominal seed 0: at the target zero-shot, not in a rig episode; randomised seed 0: the other way round
+    assert s["nominal"] == {"reached": 1, "seeds": 2, "median_rig_episodes": 7, "zero_shot_at_target": 2,
+                            "at_target": 2}
     assert s["identified"]["zero_shot_at_target"] == 2 and s["randomised"]["zero_shot_at_target"] == 1
+    assert s["randomised"]["at_target"] == 2
     assert s["identified_within_budget"] and s["identified_beats_nominal"]
 
 

@@ -110,6 +110,8 @@ def _summary(res: dict, k: str) -> list[str]:
                                                f"{s['median_rig_episodes']} rig episodes"
                                                + (f", at the target zero-shot {s['zero_shot_at_target']}/{s['seeds']}"
                                                   if "zero_shot_at_target" in s else "")
+                                               + (f", either way {s['at_target']}/{s['seeds']}"
+                                                  if "at_target" in s else "")
                                                for v, s in per.items() if isinstance(s, dict)))
         for rig, fit in res.get("identified", {}).items():
             errs = ", ".join(f"{p} {100 * e['rel']:+.1f} %" for p, e in fit.items()

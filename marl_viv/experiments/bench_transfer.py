@@ -339,9 +339,10 @@ def at_target(delta_u: float, delta_d: float, task: str, target: float) -> bool:
 def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float, task: str = "fully_actuated",
              variants=DEFAULT_VARIANTS) -> dict:
     """Per rig and variant: the seeds that reached the target and the median rig episodes (unreached count as
-    their budget); and whether identified (and tuned) pre-training reached it on every seed within ``episodes``
-    (``identified_within_budget``) and in a median of fewer rig episodes than nominal pre-training
-    (``identified_beats_nominal``; ``tuned_...`` likewise)."""
+    their budget), the seeds at the target zero-shot, and the seeds at it either way (``at_target``: a policy that
+    deploys at the target before any rig episode needs none); and whether identified (and tuned) pre-training
+    reached it on every seed within ``episodes`` (``identified_within_budget``) and in a median of fewer rig episodes
+    than nominal pre-training (``identified_beats_nominal``; ``tuned_...`` likewise)."""
     import statistics
 
     out = {}
@@ -349,10 +350,10 @@ def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float, ta
         per = {}
         for v in [v for v in VARIANTS if v in variants]:
             rs = [r for r in rows if r["rig"] == rig and r["variant"] == v]
+            zero = [at_target(r.get("zero_shot_delta_u", 0), r.get("zero_shot_delta_d", 0), task, target) for r in rs]
             per[v] = {"reached": sum(r["reached"] for r in rs), "seeds": len(rs),
                       "median_rig_episodes": statistics.median(r["rig_episodes"] for r in rs) if rs else None,
-                      "zero_shot_at_target": sum(at_target(r.get("zero_shot_delta_u", 0), r.get("zero_shot_delta_d", 0),
-                                                           task, target) for r in rs)}
+                      "zero_shot_at_target": sum(zero), "at_target": sum(z or r["reached"] for z, r in zip(zero, rs))}
         for v in [v for v in ("identified", "tuned") if v in per and "nominal" in per]:
             ide, nom = per[v], per["nominal"]
             per[f"{v}_within_budget"] = ide["reached"] == ide["seeds"] and ide["median_rig_episodes"] <= episodes
