@@ -108,7 +108,6 @@ def test_the_step_response_is_moved_to_the_logs_sample_times():
     assert torch.allclose(statistics(y, rpm, [seg], 0.1)[0, -3:] * 600.0, rpm[0, :3, 0])   # the log: as measured
 
 
-
 def test_a_steps_sample_times_are_read_on_the_devices_clock_and_the_host_clock_is_the_fallback():
     # the command was applied at device time 2^32 - 30 ms (the clock wraps before the samples), the samples were
     # taken 85, 185, 285 ms after it; the host saw send-to-receipt 120 ms later each (transits, the frame's age)
@@ -125,6 +124,8 @@ def test_a_steps_sample_times_are_read_on_the_devices_clock_and_the_host_clock_i
     lines[11]["prev"] = {"t_cmd_dev_us": (t_cmd_dev + 90_000) % 2 ** 32}   # the first sample predates the command
     assert np.allclose(_step_delays(lines, 10, 0.1), [0.1, 0.105, 0.105])
     assert _step_delays({10: {}}, 10, 0.1) == [0.0] * 3          # no timestamps at all
+
+
 @pytest.mark.timeout(600)
 def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     torch.set_num_threads(1)

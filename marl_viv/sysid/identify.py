@@ -122,9 +122,9 @@ def _step_delays(lines: dict, first: int, dt: float) -> list[float]:
 
     Timed on the device's clock where the log has it: the command's confirmation (the next line's ``prev``) carries
     the device time the firmware applied it, and each sample its frame's device time. The host's clock (the
-    command's send to the sample's receipt) adds both transits and the frame's age, which on a loaded or
-    time-scaled link is tens of ms of physical time: the motor seemed to have had longer, and the lag came out
-    9 to 38 % high. The host's times are the fallback for a log without device stamps."""
+    command's send to the sample's receipt) adds both transits and the frame's age, which a loaded or time-scaled
+    link stretches (the motor seems to have had longer, so the lag comes out high); on an idle 2-core machine at 5x
+    the two differed by at most 5.4 ms. The host's times are the fallback for a log without device stamps."""
     t_cmd = lines[first].get("t_cmd_tx")
     t_cmd_dev = (lines.get(first + 1, {}).get("prev") or {}).get("t_cmd_dev_us")
     out = []
