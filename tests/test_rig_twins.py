@@ -111,6 +111,45 @@ def test_bench_identify_probes_and_fits_a_random_twin_and_reports_errors_and_the
     assert row["errors"]["zeta_down"] == pytest.approx(fit["values"]["zeta_down"] / truth["zeta_down"] - 1, abs=1e-4)
     assert row["verdict"] in ("good fit", "poor fit") and got["summary"]["twins"] == 1
     assert got["summary"]["poor"] == int(row["verdict"] == "poor fit")
+    from marl_viv.experiments.bench_identify import read_resume      # a chunk cut short resumes from its partial
+    settings = {"time_scale": 5.0, "segment_s": 1.0, "decay_s": 0.0, "generations": 1, "popsize": 4}
+    assert [r["errors"] for r in read_resume(out / "partial.json", settings)] == [row["errors"]]
     res = subprocess.run([sys.executable, "-m", "marl_viv.bench", "identify", "--twins", "0"], capture_output=True,
                          text=True, timeout=120)
     assert res.returncode == 2 and "--twins 0" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_bench_identify_resumes_from_an_earlier_chunk_and_refuses_one_with_other_settings(tmp_path):
+    """A chunk's JSON is kept whole (its rows, with their machine) and the summary counts every twin; an earlier
+    JSON with other settings, or one that is not a bench identify result, is refused with the setting named."""
+    from marl_viv.experiments import bench_identify as bi
+
+    settings = {"time_scale": 5.0, "segment_s": 10.0, "decay_s": 60.0, "generations": 120, "popsize": 32}
+    ok = {"fn": True, "damping_lag": True, "response": True}
+
+    def twin(i, verdict, criteria):
+        return {"twin": i, "verdict": verdict, "reasons": [], "loss": 0.5, "errors": {}, "response_error_mean": 0.01,
+                "criteria": criteria}
+    chunk = {"results": [twin(2, "good fit", ok), twin(0, "poor fit", {**ok, "fn": False})], **settings,
+             "machine": "machine A"}
+    path = tmp_path / "chunk.json"
+    path.write_text(json.dumps(chunk))
+    rows = bi.read_resume(path, settings)
+    assert [r["machine"] for r in rows] == ["machine A"] * 2
+    res = bi.run([0, 2], tmp_path / "out", earlier=rows, machine="machine B")      # nothing left to probe
+    assert [r["twin"] for r in res["results"]] == [0, 2]
+    assert res["summary"] == {"twins": 2, "fn_within_2pct": 1, "damping_lag_within_25pct": 2,
+                              "response_within_10pct": 2, "poor": 1, "good_but_outside": []}
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({**chunk, "results": [twin(1, "good fit", ok)], "machine": "machine C"}))
+    assert [r["twin"] for r in bi.read_resumes([path, other], settings)] == [2, 0, 1]
+    with pytest.raises(ConfigError, match=r"twin random:2 is in both .*chunk.json.* and .*chunk.json"):
+        bi.read_resumes([path, path], settings)
+    with pytest.raises(ConfigError, match=r"other settings: generations 120 \(now 40\)"):
+        bi.read_resume(path, {**settings, "generations": 40})
+    path.write_text(json.dumps({"results": [{"twin": 0}]}))
+    with pytest.raises(ConfigError, match="is not a bench identify result"):
+        bi.read_resume(path, settings)
+    path.write_text('{"results": [')
+    with pytest.raises(ConfigError, match="not readable JSON"):
+        bi.read_resume(path, settings)

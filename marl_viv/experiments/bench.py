@@ -205,6 +205,7 @@ def main_identify(args) -> int:
     """``bench identify``: see marl_viv.experiments.bench_identify."""
     if not 1 <= args.twins <= 1000:
         raise ConfigError(f"--twins {args.twins}: give 1 to 1000 random twins (seeds 0 to N-1).")
+    seeds = list(range(args.twins)) if args.seeds is None else parse_seeds(args.seeds)
     for key, v, lo, hi in (("--time-scale", args.time_scale, 1.0, 20.0), ("--segment-s", args.segment_s, 1.0, 60.0),
                            ("--generations", args.generations, 1, 10000), ("--popsize", args.popsize, 4, 1000)):
         if not lo <= v <= hi:
@@ -212,9 +213,13 @@ def main_identify(args) -> int:
     if args.decay_s != 0 and args.decay_s < 20:
         raise ConfigError(f"--decay-s {args.decay_s:g}: 0 (no still-water decay) or at least 20 s.")
     cpu_threads()
+    settings = {"time_scale": args.time_scale, "segment_s": args.segment_s, "decay_s": args.decay_s,
+                "generations": args.generations, "popsize": args.popsize}
+    earlier = bi.read_resumes([Path(p.strip()) for p in args.resume.split(",") if p.strip()], settings) \
+        if args.resume else []
     out = _out_dir(args, "identify")
-    res = bi.run(list(range(args.twins)), out, args.time_scale, args.segment_s, args.decay_s, args.generations,
-                 args.popsize, log=(lambda *a: None) if args.json else print)
+    res = bi.run(seeds, out, args.time_scale, args.segment_s, args.decay_s, args.generations, args.popsize,
+                 log=(lambda *a: None) if args.json else print, earlier=earlier, machine=bench_report.machine())
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
@@ -336,6 +341,11 @@ def _identify_parser(sub) -> None:
     ip = sub.add_parser("identify", help="probe and fit N random twins (--rig random:SEED): each parameter's "
                                          "error, the responses and identify's verdict")
     ip.add_argument("--twins", type=int, default=20, help="random twins, seeds 0 to N-1 (default 20)")
+    ip.add_argument("--seeds", default=None, help="which twins instead, comma-separated (e.g. 5,6,7): a chunk of "
+                                                  "a long bench, joined to earlier chunks with --resume")
+    ip.add_argument("--resume", default=None, help="earlier bench identify JSONs with the same settings, comma-"
+                    "separated: their twins are kept (not probed again) and the new ones added; the JSON written "
+                    "holds them all")
     ip.add_argument("--time-scale", type=float, default=5.0, help="the emulator's time scale (default 5)")
     ip.add_argument("--segment-s", type=float, default=10.0, help="the probe's segment length (default 10 s)")
     ip.add_argument("--decay-s", type=float, default=60.0, help="the probe's still-water decay (default 60 s)")

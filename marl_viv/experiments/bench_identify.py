@@ -8,6 +8,10 @@ fitted parameter's error against the twin's true value, the open-loop responses 
 natural frequencies are within 2 %, whose damping ratios and motor lag are within 25 %, whose responses are within
 10 % on the mean, and the fits identify called good that miss one of these (there should be none: a fit outside
 them is to be marked poor). A twin whose fit is on disk in ``--out`` is reused.
+
+A long bench runs in chunks (``--seeds 0,1,2``, then ``--seeds 3,4,5 --resume`` the first chunk's JSON, or two chunks
+side by side, joined by ``--resume A,B``): the earlier rows are kept, each with the machine that measured it, and the
+summary counts them all. A chunk cut short leaves OUT/partial.json, which ``--resume`` takes too.
 """
 
 from __future__ import annotations
@@ -17,7 +21,9 @@ import shutil
 from pathlib import Path
 
 from marl_viv.config import load_rig_config
+from marl_viv.errors import ConfigError
 from marl_viv.experiments.bench_transfer import _cmd
+from marl_viv.run_dir import read_json
 
 FN, DAMPING_LAG = ("fn_up_hz", "fn_down_hz"), ("zeta_up", "zeta_down", "motor_tau_s")
 FN_TOL, DAMPING_LAG_TOL, RESPONSE_TOL = 0.02, 0.25, 0.10
@@ -54,30 +60,78 @@ def row(seed: int, rep: dict) -> dict:
             "criteria": ok, "kept_nominal": rep.get("kept_nominal", [])}
 
 
+SETTINGS = ("time_scale", "segment_s", "decay_s", "generations", "popsize")
+ROW_KEYS = {"twin", "verdict", "reasons", "loss", "errors", "response_error_mean", "criteria"}
+
+
+def read_resume(path: Path, settings: dict) -> list[dict]:
+    """The rows of an earlier bench identify JSON (``--resume``), which must have been run with ``settings``."""
+    fix = "Give the bench.json an earlier python -m marl_viv.bench identify wrote, with the same settings."
+    res = read_json(path, "--resume", fix)
+    rows = res.get("results") if isinstance(res, dict) else None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and ROW_KEYS <= set(r) for r in rows):
+        raise ConfigError(f"--resume {str(path)!r} is not a bench identify result: it has no 'results' list of "
+                          f"twin rows (each with {', '.join(sorted(ROW_KEYS))}). {fix}")
+    differ = [f"{k} {res.get(k)!r} (now {settings[k]!r})" for k in SETTINGS if res.get(k) != settings[k]]
+    if differ:
+        raise ConfigError(f"--resume {str(path)!r} was run with other settings: {', '.join(differ)}. Twins probed "
+                          f"and fitted with other settings do not belong in one summary. Run with the earlier "
+                          f"settings, or start a new bench without --resume.")
+    machine = res.get("machine")
+    return [{**r, "machine": r.get("machine", machine)} for r in rows]
+
+
+def read_resumes(paths: list[Path], settings: dict) -> list[dict]:
+    """The rows of several earlier chunks (:func:`read_resume`); a twin in two of them is refused."""
+    rows, where = [], {}
+    for path in paths:
+        for r in read_resume(path, settings):
+            if r["twin"] in where:
+                raise ConfigError(f"--resume: twin random:{r['twin']} is in both {str(where[r['twin']])!r} and "
+                                  f"{str(path)!r}; a summary counts each twin once. Drop it from one of the files "
+                                  f"(or leave one file out).")
+            where[r["twin"]] = path
+            rows.append(r)
+    return rows
+
+
 def run(seeds: list[int], out: Path, scale: float = 5.0, segment_s: float = 10.0, decay_s: float = 60.0,
-        generations: int = 120, popsize: int = 32, log=print) -> dict:
-    """Every twin of ``seeds``; the bench's JSON (rows and summary)."""
+        generations: int = 120, popsize: int = 32, log=print, earlier: list[dict] = (),
+        machine: str | None = None) -> dict:
+    """Every twin of ``seeds`` not among the ``earlier`` rows (kept as they are); the bench's JSON (rows sorted by
+    twin, and the summary over them all). ``machine`` is written into each new row."""
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
+    settings = dict(zip(SETTINGS, (scale, segment_s, decay_s, generations, popsize)))
+    rows = list(earlier)
+    done = {r["twin"] for r in rows}
     for seed in seeds:
+        if seed in done:
+            continue
         r = row(seed, identify_twin(out, seed, scale, segment_s, decay_s, generations, popsize))
+        if machine:
+            r["machine"] = machine
         rows.append(r)
-        (out / "partial.json").write_text(json.dumps(rows, indent=1))
+        # a chunk cut short leaves a JSON that --resume takes: the finished twins, the settings and the machine
+        (out / "partial.json").write_text(json.dumps({**result(rows, settings), "machine": machine}, indent=1))
         worst = max(r["errors"], key=lambda k: abs(r["errors"][k]))
         log(f"random:{seed}: {r['verdict']}, loss {r['loss']:.3g}; f_n {100 * r['errors']['fn_up_hz']:+.1f} / "
             f"{100 * r['errors']['fn_down_hz']:+.1f} %, zeta {100 * r['errors']['zeta_up']:+.1f} / "
             f"{100 * r['errors']['zeta_down']:+.1f} %, motor lag {100 * r['errors']['motor_tau_s']:+.1f} %, worst "
             f"{worst} {100 * r['errors'][worst]:+.1f} %; responses {100 * r['response_error_mean']:.1f} % mean")
-    n = len(rows)
-    summary = {"twins": n,
+    return result(rows, settings)
+
+
+def result(rows: list[dict], settings: dict) -> dict:
+    """The bench's JSON of ``rows``: sorted by twin, with the summary over them and the ``settings``."""
+    rows = sorted(rows, key=lambda r: r["twin"])
+    summary = {"twins": len(rows),
                "fn_within_2pct": sum(r["criteria"]["fn"] for r in rows),
                "damping_lag_within_25pct": sum(r["criteria"]["damping_lag"] for r in rows),
                "response_within_10pct": sum(r["criteria"]["response"] for r in rows),
                "poor": sum(r["verdict"] == "poor fit" for r in rows),
                "good_but_outside": [r["twin"] for r in rows
                                     if r["verdict"] == "good fit" and not all(r["criteria"].values())]}
-    return {"results": rows, "summary": summary, "time_scale": scale, "segment_s": segment_s, "decay_s": decay_s,
-            "generations": generations, "popsize": popsize}
+    return {"results": rows, "summary": summary, **settings}
 
 
-__all__ = ["run", "row"]
+__all__ = ["run", "row", "read_resume", "read_resumes", "result"]
