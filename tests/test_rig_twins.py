@@ -140,6 +140,8 @@ def test_bench_identify_resumes_from_an_earlier_chunk_and_refuses_one_with_other
     assert [r["twin"] for r in res["results"]] == [0, 2]
     assert res["summary"] == {"twins": 2, "fn_within_2pct": 1, "damping_lag_within_25pct": 2,
                               "response_within_10pct": 2, "poor": 1, "good_but_outside": []}
+    mixed = bi.result([twin("twin_stiff", "good fit", ok), twin(1, "good fit", ok)], settings)   # named ones last
+    assert [bi.label(r["twin"]) for r in mixed["results"]] == ["random:1", "twin_stiff"]
     other = tmp_path / "other.json"
     other.write_text(json.dumps({**chunk, "results": [twin(1, "good fit", ok)], "machine": "machine C"}))
     assert [r["twin"] for r in bi.read_resumes([path, other], settings)] == [2, 0, 1]

@@ -188,14 +188,14 @@ def _report(res: dict, out: Path, as_json: bool, text: str) -> int:
     return 0
 
 
-def transfer_rigs(text: str) -> list[str]:
+def transfer_rigs(text: str, key: str = "--rig") -> list[str]:
     """The rigs of ``--rig A,B``: each a file of rigs/ that runs the device emulator (its truth is known)."""
     rigs = [r.strip() for r in text.split(",") if r.strip()]
     if not rigs:
-        raise ConfigError("--rig '': name at least one emulator rig of rigs/, e.g. twin_stiff.")
+        raise ConfigError(f"{key} '': name at least one emulator rig of rigs/, e.g. twin_stiff.")
     for r in rigs:
-        if load_rig(r, [], "--rig").port != "emulator":
-            raise ConfigError(f"--rig {r!r} is a physical port: bench transfer runs emulated rigs only (hours of "
+        if load_rig(r, [], key).port != "emulator":
+            raise ConfigError(f"{key} {r!r} is a physical port: the benches run emulated rigs only (hours of "
                               f"channel time otherwise, and no true parameters to compare the fit with). Name a "
                               f"twin, or train on the rig with --curriculum sim_to_real --rig {r}.")
     return rigs
@@ -206,6 +206,8 @@ def main_identify(args) -> int:
     if not 1 <= args.twins <= 1000:
         raise ConfigError(f"--twins {args.twins}: give 1 to 1000 random twins (seeds 0 to N-1).")
     seeds = list(range(args.twins)) if args.seeds is None else parse_seeds(args.seeds)
+    seeds = seeds if args.rigs is None else transfer_rigs(args.rigs, "--rigs") if args.seeds is None else \
+        seeds + transfer_rigs(args.rigs, "--rigs")
     for key, v, lo, hi in (("--time-scale", args.time_scale, 1.0, 20.0), ("--segment-s", args.segment_s, 1.0, 60.0),
                            ("--generations", args.generations, 1, 10000), ("--popsize", args.popsize, 4, 1000)):
         if not lo <= v <= hi:
@@ -343,6 +345,8 @@ def _identify_parser(sub) -> None:
     ip.add_argument("--twins", type=int, default=20, help="random twins, seeds 0 to N-1 (default 20)")
     ip.add_argument("--seeds", default=None, help="which twins instead, comma-separated (e.g. 5,6,7): a chunk of "
                                                   "a long bench, joined to earlier chunks with --resume")
+    ip.add_argument("--rigs", default=None, help="emulator rigs of rigs/ (the shipped twins), comma-separated: "
+                    "probed and fitted instead of the random twins (as well as them with --seeds)")
     ip.add_argument("--resume", default=None, help="earlier bench identify JSONs with the same settings, comma-"
                     "separated: their twins are kept (not probed again) and the new ones added; the JSON written "
                     "holds them all")

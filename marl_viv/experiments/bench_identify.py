@@ -1,16 +1,15 @@
 """``python -m marl_viv.bench identify --twins N``: identification on rigs nobody shaped for the model.
 
-Each of N random twins (``--rig random:SEED``, seeds 0 to N-1: the emulator with a plant drawn from the wide priors
-of ``marl_viv.config.TWIN_PRIORS``) is probed (``python -m marl_viv.rig probe``) and fitted (``python -m
-marl_viv.identify``, the twin's flow speed held as a channel's flow meter gives it). Per twin the bench reports each
-fitted parameter's error against the twin's true value, the open-loop responses of the fit against the true plant's
-(the mean relative difference of the expected amplitudes) and identify's verdict. The summary counts the twins whose
-natural frequencies are within 2 %, whose damping ratios and motor lag are within 25 %, whose responses are within
-10 % on the mean, and the fits identify called good that miss one of these (there should be none: a fit outside
-them is to be marked poor). A twin whose fit is on disk in ``--out`` is reused.
+Each of N random twins (``--rig random:SEED``, seeds 0 to N-1, or ``--seeds``: plants drawn from the wide priors of
+``marl_viv.config.TWIN_PRIORS``; ``--rigs``: shipped twins) is probed (``python -m marl_viv.rig probe``) and fitted
+(``python -m marl_viv.identify``, the flow speed held as a channel's flow meter gives it). Per twin: each fitted
+parameter's error against the truth, the fit's open-loop responses against the true plant's (the mean relative
+difference of the expected amplitudes) and identify's verdict. The summary counts the twins whose natural
+frequencies are within 2 %, damping ratios and motor lag within 25 %, responses within 10 % on the mean, and the
+fits called good that miss one of these (there should be none). A twin whose fit is on disk in ``--out`` is reused.
 
-A long bench runs in chunks (``--seeds 0,1,2``, then ``--seeds 3,4,5 --resume`` the first chunk's JSON, or two chunks
-side by side, joined by ``--resume A,B``): the earlier rows are kept, each with the machine that measured it, and the
+A long bench runs in chunks (``--seeds 0,1,2``, then ``--seeds 3,4,5 --resume`` the first chunk's JSON, or chunks run
+side by side, joined by ``--resume A,B``): earlier rows are kept, each with the machine that measured it, and the
 summary counts them all. A chunk cut short leaves OUT/partial.json, which ``--resume`` takes too.
 """
 
@@ -20,7 +19,7 @@ import json
 import shutil
 from pathlib import Path
 
-from marl_viv.config import load_rig_config
+from marl_viv.config import PlantCfg, load_rig_config
 from marl_viv.errors import ConfigError
 from marl_viv.experiments.bench_transfer import _cmd
 from marl_viv.run_dir import read_json
@@ -29,23 +28,30 @@ FN, DAMPING_LAG = ("fn_up_hz", "fn_down_hz"), ("zeta_up", "zeta_down", "motor_ta
 FN_TOL, DAMPING_LAG_TOL, RESPONSE_TOL = 0.02, 0.25, 0.10
 
 
-def identify_twin(out: Path, seed: int, scale: float, segment_s: float, decay_s: float, generations: int,
+def identify_twin(out: Path, twin: int | str, scale: float, segment_s: float, decay_s: float, generations: int,
                   popsize: int) -> dict:
-    """Probe and fit random twin ``seed`` (reused when its fit is on disk); the fit's report (FILE.json)."""
-    rig = f"random:{seed}"
-    probe, fitted = out / f"probe-random{seed}", out / f"identified-random{seed}.yaml"
+    """Probe and fit random twin ``twin`` (a seed) or the emulator rig of that name (a shipped twin), reused when its
+    fit is on disk; the fit's report (FILE.json)."""
+    rig, tag = (f"random:{twin}", f"random{twin}") if isinstance(twin, int) else (twin, twin)
+    probe, fitted = out / f"probe-{tag}", out / f"identified-{tag}.yaml"
     report = fitted.with_name(fitted.name + ".json")
     if not report.exists():
         shutil.rmtree(probe, ignore_errors=True)
         _cmd(["marl_viv.rig", "probe", "--rig", rig, "--run-dir", str(probe), "--segment-s", str(segment_s),
-              "--decay-s", str(decay_s), f"time_scale={scale}"], out / f"probe-random{seed}.log")
-        u = load_rig_config(rig).plant["u_reduced"]       # the channel's measured flow speed, held
+              "--decay-s", str(decay_s), f"time_scale={scale}"], out / f"probe-{tag}.log")
+        # the channel's measured flow speed, held (a shipped twin that keeps the nominal flow: the nominal one)
+        u = load_rig_config(rig).plant.get("u_reduced", PlantCfg().u_reduced)
         _cmd(["marl_viv.identify", str(probe), "--out", str(fitted), "--generations", str(generations),
-              "--popsize", str(popsize), f"plant.u_reduced={u}"], out / f"identify-random{seed}.log")
+              "--popsize", str(popsize), f"plant.u_reduced={u}"], out / f"identify-{tag}.log")
     return json.loads(report.read_text())
 
 
-def row(seed: int, rep: dict) -> dict:
+def label(twin: int | str) -> str:
+    """A row's rig: ``random:SEED`` or a shipped twin's name."""
+    return f"random:{twin}" if isinstance(twin, int) else twin
+
+
+def row(seed: int | str, rep: dict) -> dict:
     """One twin's line: errors, response error, verdict, and which of the bench's criteria it meets."""
     true = rep["true"]
     errors = {k: v / true[k] - 1 for k, v in rep["values"].items() if true.get(k)}
@@ -87,7 +93,7 @@ def read_resumes(paths: list[Path], settings: dict) -> list[dict]:
     for path in paths:
         for r in read_resume(path, settings):
             if r["twin"] in where:
-                raise ConfigError(f"--resume: twin random:{r['twin']} is in both {str(where[r['twin']])!r} and "
+                raise ConfigError(f"--resume: twin {label(r['twin'])} is in both {str(where[r['twin']])!r} and "
                                   f"{str(path)!r}; a summary counts each twin once. Drop it from one of the files "
                                   f"(or leave one file out).")
             where[r["twin"]] = path
@@ -95,11 +101,11 @@ def read_resumes(paths: list[Path], settings: dict) -> list[dict]:
     return rows
 
 
-def run(seeds: list[int], out: Path, scale: float = 5.0, segment_s: float = 10.0, decay_s: float = 60.0,
+def run(seeds: list[int | str], out: Path, scale: float = 5.0, segment_s: float = 10.0, decay_s: float = 60.0,
         generations: int = 120, popsize: int = 32, log=print, earlier: list[dict] = (),
         machine: str | None = None) -> dict:
-    """Every twin of ``seeds`` not among the ``earlier`` rows (kept as they are); the bench's JSON (rows sorted by
-    twin, and the summary over them all). ``machine`` is written into each new row."""
+    """Every twin of ``seeds`` (random twins' seeds, shipped twins' names) not among the ``earlier`` rows (kept as
+    they are); the bench's JSON (rows sorted by twin, and the summary over them all). ``machine``: in each new row."""
     out.mkdir(parents=True, exist_ok=True)
     settings = dict(zip(SETTINGS, (scale, segment_s, decay_s, generations, popsize)))
     rows = list(earlier)
@@ -114,7 +120,7 @@ def run(seeds: list[int], out: Path, scale: float = 5.0, segment_s: float = 10.0
         # a chunk cut short leaves a JSON that --resume takes: the finished twins, the settings and the machine
         (out / "partial.json").write_text(json.dumps({**result(rows, settings), "machine": machine}, indent=1))
         worst = max(r["errors"], key=lambda k: abs(r["errors"][k]))
-        log(f"random:{seed}: {r['verdict']}, loss {r['loss']:.3g}; f_n {100 * r['errors']['fn_up_hz']:+.1f} / "
+        log(f"{label(seed)}: {r['verdict']}, loss {r['loss']:.3g}; f_n {100 * r['errors']['fn_up_hz']:+.1f} / "
             f"{100 * r['errors']['fn_down_hz']:+.1f} %, zeta {100 * r['errors']['zeta_up']:+.1f} / "
             f"{100 * r['errors']['zeta_down']:+.1f} %, motor lag {100 * r['errors']['motor_tau_s']:+.1f} %, worst "
             f"{worst} {100 * r['errors'][worst]:+.1f} %; responses {100 * r['response_error_mean']:.1f} % mean")
@@ -123,7 +129,7 @@ def run(seeds: list[int], out: Path, scale: float = 5.0, segment_s: float = 10.0
 
 def result(rows: list[dict], settings: dict) -> dict:
     """The bench's JSON of ``rows``: sorted by twin, with the summary over them and the ``settings``."""
-    rows = sorted(rows, key=lambda r: r["twin"])
+    rows = sorted(rows, key=lambda r: (isinstance(r["twin"], str), r["twin"]))     # random twins, then named
     summary = {"twins": len(rows),
                "fn_within_2pct": sum(r["criteria"]["fn"] for r in rows),
                "damping_lag_within_25pct": sum(r["criteria"]["damping_lag"] for r in rows),
@@ -134,4 +140,4 @@ def result(rows: list[dict], settings: dict) -> dict:
     return {"results": rows, "summary": summary, **settings}
 
 
-__all__ = ["run", "row", "read_resume", "read_resumes", "result"]
+__all__ = ["run", "row", "read_resume", "read_resumes", "result", "label"]

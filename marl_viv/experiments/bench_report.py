@@ -49,7 +49,8 @@ COLUMNS = {
          f"{r['kept']} ({r['judged_start_score']:.1f} / {r['judged_fine_tuned_score']:.1f})"),
         ("aborts", lambda r: _num(r.get("aborts")))],
     "identify": [
-        ("twin", lambda r: f"random:{r['twin']}"), ("verdict", lambda r: r["verdict"]),
+        ("twin", lambda r: f"random:{r['twin']}" if isinstance(r["twin"], int) else f"`{r['twin']}`"),
+        ("verdict", lambda r: r["verdict"]),
         ("loss", lambda r: _num(r.get("loss"), "{:.3g}")),
         ("parameter errors %", lambda r: ", ".join(f"{k} {100 * v:+.1f}" for k, v in r.get("errors", {}).items()
                                                    if v is not None)),
