@@ -286,3 +286,23 @@ def test_bench_transfer_tuned_is_the_nominal_pretraining_refit_on_the_identified
     summary = bt._summary(rows, ["r"], 10, 0.889, "underactuated", ("nominal", "tuned"))["r"]
     assert summary["tuned_within_budget"] and summary["tuned_beats_nominal"]
     assert "identified_beats_nominal" not in summary
+
+
+def test_bench_transfer_takes_a_rigs_fit_from_a_bench_identify_folder(tmp_path, monkeypatch):
+    """--fits: the fit that bench identify wrote for the rig is copied in and nothing is probed; a folder without
+    the rig's fit is a one-paragraph error naming the files it looked for."""
+    import json
+
+    from marl_viv.errors import ConfigError
+    from marl_viv.experiments import bench_transfer as bt
+
+    fits = tmp_path / "fits"
+    fits.mkdir()
+    (fits / "identified-random4.yaml").write_text("plant: {zeta_up: 0.004}\n")
+    (fits / "identified-random4.yaml.json").write_text(json.dumps({"verdict": "good fit", "values": {}}))
+    monkeypatch.setattr(bt, "_cmd", lambda args, log: pytest.fail(f"ran {args[0]}: the fit was given"))
+    plant, rep = bt.identify_rig(tmp_path / "out", "random:4", 5.0, fits)
+    assert plant == tmp_path / "out" / "identified-random4.yaml" and rep["verdict"] == "good fit"
+    assert plant.read_text() == "plant: {zeta_up: 0.004}\n"
+    with pytest.raises(ConfigError, match=r"--fits .* has no fit of twin_stiff \(identified-twin_stiff.yaml and"):
+        bt.identify_rig(tmp_path / "out", "twin_stiff", 5.0, fits)

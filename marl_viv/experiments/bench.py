@@ -242,7 +242,8 @@ def main_transfer(args) -> int:
     out = _out_dir(args, "transfer")
     res = bt.run(rigs, seeds, out, args.time_scale, args.target, args.episodes, args.scratch_episodes,
                  log=(lambda *a: None) if args.json else print, task=args.task, variants=variants,
-                 population=args.population, accept_poor_fit=args.accept_poor_fit)
+                 population=args.population, accept_poor_fit=args.accept_poor_fit,
+                 fits_dir=Path(args.fits) if args.fits else None)
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
@@ -334,6 +335,8 @@ def _transfer_parser(sub) -> None:
                          "takes only 1)")
     xp.add_argument("--accept-poor-fit", action="store_true",
                     help="pre-train identified/tuned on a fit that identify marked poor (refused otherwise)")
+    xp.add_argument("--fits", default=None, help="a bench identify --out folder: the identified and tuned "
+                    "variants take the rigs' fits from it instead of probing and fitting them again")
     xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")
     xp.add_argument("--json", action="store_true")
 

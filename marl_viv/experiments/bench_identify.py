@@ -21,7 +21,7 @@ from pathlib import Path
 
 from marl_viv.config import PlantCfg, load_rig_config
 from marl_viv.errors import ConfigError
-from marl_viv.experiments.bench_transfer import _cmd
+from marl_viv.experiments.bench_transfer import _cmd, tag
 from marl_viv.run_dir import read_json
 
 FN, DAMPING_LAG = ("fn_up_hz", "fn_down_hz"), ("zeta_up", "zeta_down", "motor_tau_s")
@@ -32,17 +32,17 @@ def identify_twin(out: Path, twin: int | str, scale: float, segment_s: float, de
                   popsize: int) -> dict:
     """Probe and fit random twin ``twin`` (a seed) or the emulator rig of that name (a shipped twin), reused when its
     fit is on disk; the fit's report (FILE.json)."""
-    rig, tag = (f"random:{twin}", f"random{twin}") if isinstance(twin, int) else (twin, twin)
-    probe, fitted = out / f"probe-{tag}", out / f"identified-{tag}.yaml"
+    rig = label(twin)
+    probe, fitted = out / f"probe-{tag(rig)}", out / f"identified-{tag(rig)}.yaml"
     report = fitted.with_name(fitted.name + ".json")
     if not report.exists():
         shutil.rmtree(probe, ignore_errors=True)
         _cmd(["marl_viv.rig", "probe", "--rig", rig, "--run-dir", str(probe), "--segment-s", str(segment_s),
-              "--decay-s", str(decay_s), f"time_scale={scale}"], out / f"probe-{tag}.log")
+              "--decay-s", str(decay_s), f"time_scale={scale}"], out / f"probe-{tag(rig)}.log")
         # the channel's measured flow speed, held (a shipped twin that keeps the nominal flow: the nominal one)
         u = load_rig_config(rig).plant.get("u_reduced", PlantCfg().u_reduced)
         _cmd(["marl_viv.identify", str(probe), "--out", str(fitted), "--generations", str(generations),
-              "--popsize", str(popsize), f"plant.u_reduced={u}"], out / f"identify-{tag}.log")
+              "--popsize", str(popsize), f"plant.u_reduced={u}"], out / f"identify-{tag(rig)}.log")
     return json.loads(report.read_text())
 
 

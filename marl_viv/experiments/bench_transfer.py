@@ -9,7 +9,8 @@ pre-trains by ``--curriculum staggered_2stage``; the rig stage takes the pre-tra
 (``curriculum.SPACE_KEYS``: clock, plant-aware critic). A warm-started rig stage caps its exploration at std 0.1
 (underactuated: learning rate 1e-4, the main job's) and keeps the better of its start and its fine-tuned policy
 (``kept``). Each pre-trained policy is deployed on the rig zero-shot and after its rig stage. An identified or
-tuned variant refuses a fit marked poor unless ``--accept-poor-fit``. A finished run in ``--out`` is reused.
+tuned variant refuses a fit marked poor unless ``--accept-poor-fit``; ``--fits DIR`` takes the rigs' fits from a
+bench identify folder instead of probing again. A finished run in ``--out`` is reused.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 from marl_viv.cli import run_module
 from marl_viv.config import PlantCfg, load_config, load_rig_config
 from marl_viv.errors import ConfigError
-from marl_viv.run_dir import latest_checkpoint
+from marl_viv.run_dir import latest_checkpoint, read_json
 from marl_viv.training import curriculum
 
 VARIANTS = ("scratch", "nominal", "randomised", "identified", "tuned", "offline")
@@ -189,17 +190,34 @@ def _pop(population: int) -> str:
     return "" if population == 1 else f"-p{population}"
 
 
-def identify_rig(out: Path, rig: str, scale: float) -> tuple[Path, dict]:
-    """Probe the rig and fit the surrogate to it (once per rig); the plant file and the fit's report."""
-    probe, fitted = out / f"probe-{rig}", out / f"identified-{rig}.yaml"
-    if not (fitted.with_name(fitted.name + ".json")).exists():
+def tag(rig: str) -> str:
+    """A rig's name in file names: ``random:3`` -> ``random3``; a shipped twin's name as it is."""
+    return rig.replace(":", "")
+
+
+def identify_rig(out: Path, rig: str, scale: float, fits: Path | None = None) -> tuple[Path, dict]:
+    """Probe the rig and fit the surrogate to it (once per rig), or take its fit from ``fits`` (a bench identify
+    --out folder: the same probe and fit settings); the plant file and the fit's report."""
+    probe, fitted = out / f"probe-{tag(rig)}", out / f"identified-{tag(rig)}.yaml"
+    report = fitted.with_name(fitted.name + ".json")
+    given = None if fits is None else fits / fitted.name
+    out.mkdir(parents=True, exist_ok=True)
+    if given is not None and not report.exists():
+        if not (given.exists() and given.with_name(given.name + ".json").exists()):
+            raise ConfigError(f"--fits {str(fits)!r} has no fit of {rig} ({given.name} and {given.name}.json, as "
+                              f"python -m marl_viv.bench identify --out writes them). Fit it there first "
+                              f"(bench identify --seeds or --rigs), or leave --fits out to probe and fit it here.")
+        read_json(given.with_name(given.name + ".json"), f"The fit report of {rig}", "Fit the rig again.")
+        shutil.copyfile(given, fitted)
+        shutil.copyfile(given.with_name(given.name + ".json"), report)
+    if not report.exists():
         shutil.rmtree(probe, ignore_errors=True)
         _cmd(["marl_viv.rig", "probe", "--rig", rig, "--run-dir", str(probe), f"time_scale={scale}"],
-             out / f"probe-{rig}.log")
+             out / f"probe-{tag(rig)}.log")
         u = load_rig_config(rig).plant.get("u_reduced", PlantCfg().u_reduced)    # the channel's measured flow speed
         _cmd(["marl_viv.identify", str(probe), "--out", str(fitted), f"plant.u_reduced={u}"],
-             out / f"identify-{rig}.log")
-    return fitted, json.loads(fitted.with_name(fitted.name + ".json").read_text())
+             out / f"identify-{tag(rig)}.log")
+    return fitted, json.loads(report.read_text())
 
 
 def deploy(out: Path, run: Path, rig: str, scale: float, name: str) -> dict:
@@ -284,16 +302,18 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
 
 def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float | None = None,
         episodes: int = 10, scratch_episodes: int = 30, log=print, task: str = "fully_actuated",
-        variants=DEFAULT_VARIANTS, population: int | None = None, accept_poor_fit: bool = False) -> dict:
+        variants=DEFAULT_VARIANTS, population: int | None = None, accept_poor_fit: bool = False,
+        fits_dir: Path | None = None) -> dict:
     """Every rig, seed and variant (see the module docstring) of ``task``; returns the bench's JSON.
     ``population``: the pre-training's last-stage candidates (default: the task's); ``accept_poor_fit``: pre-train
-    on a fit that identify marked poor (else a ConfigError before any pre-training on it)."""
+    on a fit that identify marked poor (else a ConfigError before any pre-training on it); ``fits_dir``: a bench
+    identify folder whose fits of the rigs are taken instead of probing and fitting them again."""
     target = TASKS[task]["target"] if target is None else target
     population = TASKS[task]["population"] if population is None else population
     check_population(task, population)
     out.mkdir(parents=True, exist_ok=True)
     fitted = {"identified", "tuned"} & set(variants)
-    fits = {rig: identify_rig(out, rig, scale) for rig in rigs} if fitted else {}
+    fits = {rig: identify_rig(out, rig, scale, fits_dir) for rig in rigs} if fitted else {}
     poor = {rig: rep.get("reasons") for rig, (_, rep) in fits.items() if rep.get("verdict") == "poor fit"}
     if poor and not accept_poor_fit:
         raise ConfigError(f"bench transfer: the fit of {', '.join(sorted(poor))} is poor ("
