@@ -80,6 +80,7 @@ def test_bench_train_reports_both_algorithms_and_the_speedup_per_seed():
     (["transfer", "--task", "inline"], "--task: invalid choice: 'inline'"),
     (["transfer", "--variants", "nominal,identfied"], "--variants 'nominal,identfied': name one or more of"),
     (["transfer", "--population", "0"], "--population 0: give a value from 1 to 16"),
+    (["transfer", "--task", "underactuated", "--truth-target", "--target", "0.8"], "give one target rule"),
 ])
 def test_bench_bad_arguments_are_one_paragraph_errors(args, needle):
     res = _bench(*args, timeout=120)
@@ -306,3 +307,71 @@ def test_bench_transfer_takes_a_rigs_fit_from_a_bench_identify_folder(tmp_path, 
     assert plant.read_text() == "plant: {zeta_up: 0.004}\n"
     with pytest.raises(ConfigError, match=r"--fits .* has no fit of twin_stiff \(identified-twin_stiff.yaml and"):
         bt.identify_rig(tmp_path / "out", "twin_stiff", 5.0, fits)
+
+
+def test_bench_transfer_identified_law_clones_a_robust_law_searched_on_the_fit(tmp_path, monkeypatch):
+    """identified_law: baseline --robust on the fit (once per rig), cloned by the pre-training with the clock at the
+    law's frequency, and the rig stage built with that clock (its warm start needs the same observation)."""
+    import json
+
+    import yaml
+
+    from marl_viv.errors import ConfigError
+    from marl_viv.experiments import bench_transfer as bt
+
+    fit = tmp_path / "identified-random2.yaml"
+    fit.write_text("plant: {zeta_up: 0.004}\n")
+    calls = []
+    law = {"best": {"family": "open_loop", "wave": "sine", "params": {"freq_hz_0": 0.6123}}}
+
+    def cmd(args, log):
+        calls.append(args)
+        if args[0] == "marl_viv.baseline":
+            log.write_text("searching ...\n" + json.dumps(law) + "\n")
+        return 0.0
+    monkeypatch.setattr(bt, "_cmd", cmd)
+    path, over = bt.law_on_fit(tmp_path, "random:2", fit, "underactuated")
+    (args,) = calls
+    assert args[:3] == ["marl_viv.baseline", "--config", "staggered_2stage"] and "--robust" in args
+    assert args[args.index("--plant") + 1] == str(fit) and path == tmp_path / "law-random2.json"
+    assert json.loads(path.read_text()) == law
+    assert over == {"train.imitate_law": str(path.resolve()), "obs.clock_hz": 0.6123}
+    assert bt.law_on_fit(tmp_path, "random:2", fit, "underactuated")[1] == over and len(calls) == 1   # reused
+    cur = bt._curriculum(tmp_path / "rig.yaml", "random:2", "never", 0.889, 10, True, "underactuated",
+                         {"obs.clock_hz": 0.6123})
+    stage = yaml.safe_load(cur.read_text())["stages"][0]
+    assert stage["overrides"]["obs.clock_hz"] == 0.6123 and stage["overrides"]["obs.critic_params"] is True
+    with pytest.raises(ConfigError, match="--variants identified_law with --task fully_actuated"):
+        bt.run(["twin_stiff"], [0], tmp_path / "fa", variants=("identified_law",))
+    assert not (tmp_path / "fa").exists()
+
+
+def test_bench_transfer_truth_target_is_a_share_of_the_best_law_on_the_rigs_true_plant(tmp_path, monkeypatch):
+    """--truth-target: the best law searched on the twin's true parameters (once per rig), 0.95 of its score is the
+    rig's target, and the summary judges each rig by its own; refused where the target is absolute."""
+    import json
+
+    from marl_viv.config import random_twin
+    from marl_viv.errors import ConfigError
+    from marl_viv.experiments import bench_transfer as bt
+
+    calls = []
+
+    def cmd(args, log):
+        calls.append(args)
+        log.write_text(json.dumps({"best": {"law": "a sine", "score": 53.2}}) + "\n")
+        return 0.0
+    monkeypatch.setattr(bt, "_cmd", cmd)
+    ref = bt.truth_target(tmp_path, "random:2", "underactuated")
+    assert ref == {"best_law": "a sine", "best_score": 53.2, "target": round(0.95 * 0.532, 4)}
+    (args,) = calls
+    assert f"plant.zeta_up={random_twin(2)['zeta_up']}" in args and "--robust" not in args
+    assert bt.truth_target(tmp_path, "random:2", "underactuated") == ref and len(calls) == 1      # reused
+    rows = [{"rig": r, "seed": 0, "variant": "nominal", "rig_episodes": 10, "reached": False,
+             "zero_shot_delta_u": 0.2, "zero_shot_delta_d": 0.6} for r in ("a", "b")]           # score 0.52
+    summary = bt._summary(rows, ["a", "b"], 10, {"a": 0.889, "b": 0.505}, "underactuated", ("nominal",))
+    assert (summary["a"]["nominal"]["at_target"], summary["b"]["nominal"]["at_target"]) == (0, 1)
+    with pytest.raises(ConfigError, match="--truth-target with --task fully_actuated"):
+        bt.run(["twin_stiff"], [0], tmp_path / "fa", truth=True)
+    assert not (tmp_path / "fa").exists()
+

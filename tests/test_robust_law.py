@@ -49,21 +49,30 @@ def test_laws_on_plant_sets_in_one_batch_score_as_each_alone():
 
 def test_a_small_robust_search_through_the_cli(tmp_path, monkeypatch):
     """``baseline --robust``: open-loop laws only, each with its worst and mean over R; the winner is the one with
-    the best re-scored robust objective, and its R figures are those of a direct validation."""
-    res = subprocess.run([sys.executable, "-m", "marl_viv.baseline", "--config", "underactuated_staggered",
-                          "--budget", "quick", "--robust", "--json", "train.eval_steps=150", "reward.w_u=0.2",
-                          "reward.w_d=0.8"], capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    the best re-scored robust objective, and its R figures are those of a direct validation. On a plant file (an
+    identified rig, ``--plant``): R lies around that plant; a fit marked poor is refused."""
+    plant = tmp_path / "identified.yaml"
+    plant.write_text("plant: {fn_up_hz: 1.25, zeta_up: 0.004}\nfit: {verdict: good fit, reasons: []}\n")
+    cmd = [sys.executable, "-m", "marl_viv.baseline", "--config", "underactuated_staggered", "--budget", "quick",
+           "--robust", "--json", "--plant", str(plant), "train.eval_steps=150", "reward.w_u=0.2", "reward.w_d=0.8"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-2000:]
     out = json.loads(res.stdout)
+    assert out["plant"] == str(plant)
     assert out["objective"] == "robust" and [r["family"] for r in out["laws"]] == ["open_loop"] * 2
     scores = [r["search_score"] for r in out["laws"]]
     assert scores == sorted(scores, reverse=True) and out["best"] == out["laws"][0]
     from marl_viv.envs.rollout import validate_robust
 
-    cfg = load_config(files=["underactuated_staggered"], overrides=["train.eval_steps=150", "reward.w_u=0.2",
+    cfg = load_config(files=["underactuated_staggered"], overrides=["plant.fn_up_hz=1.25", "plant.zeta_up=0.004",
+                                                                     "train.eval_steps=150", "reward.w_u=0.2",
                                                                      "reward.w_d=0.8"])
     fam, theta = laws.law_of(out["best"])
     direct = validate_robust(cfg, laws.law_policy(fam, theta), 150)
     # the figures are those of the law as written in the JSON: exactly what deploying the file gives
     assert (out["best"]["robust_mean"], out["best"]["robust_worst"]) == (direct["mean"], direct["worst"])
     assert out["best"]["robust_worst_condition"] == direct["worst_condition"]
+    plant.write_text("plant: {fn_up_hz: 1.25}\nfit: {verdict: poor fit, reasons: [fn_up_hz at a bound]}\n")
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert res.returncode == 2 and "marked this fit poor (fn_up_hz at a bound)" in res.stderr, res.stderr[-2000:]
+    assert "--accept-poor-fit" in res.stderr and "Traceback" not in res.stderr

@@ -238,12 +238,15 @@ def main_transfer(args) -> int:
                                                                     1, 1000), ("--population", args.population, 1, 16)):
         if v is not None and not lo <= v <= hi:
             raise ConfigError(f"{key} {v}: give a value from {lo} to {hi}.")
+    if args.truth_target and args.target is not None:
+        raise ConfigError(f"--target {args.target:g} with --truth-target: give one target rule, a fixed target or each "
+                          f"rig's from its true plant.")
     cpu_threads()
     out = _out_dir(args, "transfer")
     res = bt.run(rigs, seeds, out, args.time_scale, args.target, args.episodes, args.scratch_episodes,
                  log=(lambda *a: None) if args.json else print, task=args.task, variants=variants,
                  population=args.population, accept_poor_fit=args.accept_poor_fit,
-                 fits_dir=Path(args.fits) if args.fits else None)
+                 fits_dir=Path(args.fits) if args.fits else None, truth=args.truth_target)
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
@@ -325,7 +328,8 @@ def _transfer_parser(sub) -> None:
                          "classical law)")
     xp.add_argument("--variants", default="scratch,nominal,randomised,identified",
                     help="comma-separated ways into the rig: scratch, nominal, randomised, identified (the default) "
-                         "and tuned (the nominal pre-training's last stage again on the identified surrogate), "
+                         "and identified_law (underactuated: cloning a robust law searched on the fit), tuned (the "
+                         "nominal pre-training's last stage again on the identified surrogate), "
                          "offline (a fresh policy cloned on the nominal policy's logged rig deployment)")
     xp.add_argument("--episodes", type=int, default=10, help="rig episodes allowed after pre-training")
     xp.add_argument("--scratch-episodes", type=int, default=30, help="rig episodes allowed from scratch")
@@ -335,6 +339,9 @@ def _transfer_parser(sub) -> None:
                          "takes only 1)")
     xp.add_argument("--accept-poor-fit", action="store_true",
                     help="pre-train identified/tuned on a fit that identify marked poor (refused otherwise)")
+    xp.add_argument("--truth-target", action="store_true", help="underactuated: each rig's target is 0.95 of the "
+                    "best classical law's score on its true plant (baseline --budget quick on the twin), not of the "
+                    "nominal plant's (a twin can lie where no law reaches the nominal target)")
     xp.add_argument("--fits", default=None, help="a bench identify --out folder: the identified and tuned "
                     "variants take the rigs' fits from it instead of probing and fitting them again")
     xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")

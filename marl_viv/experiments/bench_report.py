@@ -114,6 +114,9 @@ def _summary(res: dict, k: str) -> list[str]:
                                                + (f", either way {s['at_target']}/{s['seeds']}"
                                                   if "at_target" in s else "")
                                                for v, s in per.items() if isinstance(s, dict)))
+        for rig, ref in res.get("truth_targets", {}).items():
+            out.append(f"`{rig}`: target {ref['target']} = 0.95 x the best law on its true plant ({ref['best_score']}: "
+                       f"{ref['best_law']})")
         for rig, fit in res.get("identified", {}).items():
             errs = ", ".join(f"{p} {100 * e['rel']:+.1f} %" for p, e in fit.items()
                              if isinstance(e, dict) and e.get("rel") is not None)

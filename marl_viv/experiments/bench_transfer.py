@@ -3,8 +3,9 @@
 On emulated rigs (twins, ``random:SEED``) and per seed, ways into the same rig stage (one env, one PPO update per
 256-step episode inside the rig's hold), which ends at the first training episode at ``--target`` or after
 ``--episodes``: ``scratch``, ``nominal``, ``randomised``, ``identified`` (pre-trained on the surrogate identified
-from a probe, flow speed held), ``tuned`` (the nominal pre-training's last stage again on it) and ``offline`` (a
-fresh policy cloned on a Minari dataset of the nominal policy's zero-shot rig deployment). ``--task underactuated``
+from a probe, flow speed held), ``identified_law`` (underactuated: that, cloning a robust law searched on the fit),
+``tuned`` (the nominal pre-training's last stage again on the fit) and ``offline`` (a fresh policy cloned on a
+Minari dataset of the nominal policy's zero-shot rig deployment). ``--task underactuated``
 pre-trains by ``--curriculum staggered_2stage``; the rig stage takes the pre-training's spaces
 (``curriculum.SPACE_KEYS``: clock, plant-aware critic). A warm-started rig stage caps its exploration at std 0.1
 (underactuated: learning rate 1e-4, the main job's) and keeps the better of its start and its fine-tuned policy
@@ -26,7 +27,9 @@ from marl_viv.errors import ConfigError
 from marl_viv.run_dir import latest_checkpoint, read_json
 from marl_viv.training import curriculum
 
-VARIANTS = ("scratch", "nominal", "randomised", "identified", "tuned", "offline")
+VARIANTS = ("scratch", "nominal", "randomised", "identified", "identified_law", "tuned", "offline")
+FITTED = ("identified", "identified_law", "tuned")      # the variants that pre-train on the rig's fit
+LAW_BUDGET = "quick"      # identified_law's search of the robust law on the fit (python -m marl_viv.baseline)
 DEFAULT_VARIANTS = ("scratch", "nominal", "randomised", "identified")
 ACCEPT: list = []       # ["--accept-poor-fit"] when run() was told to pre-train on fits marked poor
 FINE_TUNE_STD = 0.1     # a pre-trained policy is refined on the rig, not explored again (train.std_cap_end)
@@ -55,9 +58,10 @@ def _cmd(args: list[str], log: Path) -> float:
 
 
 def _curriculum(path: Path, rig: str | None, reset: str, target: float, episodes: int, fine_tune: bool,
-                task: str = "fully_actuated") -> Path:
+                task: str = "fully_actuated", space: dict | None = None) -> Path:
     """A one-stage curriculum file: the fully actuated pre-training on the surrogate (rig None) or the rig stage of
-    ``task`` (``fine_tune``: warm-started, its exploration capped at FINE_TUNE_STD)."""
+    ``task`` (``fine_tune``: warm-started, its exploration capped at FINE_TUNE_STD; ``space``: the pre-training's
+    space keys where they differ from the shipped pre-training's, e.g. the clock of a law searched on a fit)."""
     spec = TASKS[task]
     if rig is None:
         stage = {"name": "pretrain", "overrides": {**PRETRAIN, "env.reset_plant": reset},
@@ -66,7 +70,7 @@ def _curriculum(path: Path, rig: str | None, reset: str, target: float, episodes
         cap = ({"train.init_std": FINE_TUNE_STD, "train.std_cap_end": FINE_TUNE_STD, **spec["fine_tune"]}
                if fine_tune else {})
         stage = {"name": "rig", "rig": rig, "overrides": {**spec["overrides"], **_space_overrides(task),
-                                                         "train.num_steps_per_env": 256, **cap},
+                                                         **(space or {}), "train.num_steps_per_env": 256, **cap},
                  "advance": {"metric": spec["metric"], "threshold": target, "patience": 1, "max_episodes": episodes}}
     import yaml
 
@@ -138,11 +142,11 @@ def check_population(task: str, population: int) -> None:
 
 
 def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: str,
-             task: str = "fully_actuated", population: int = 1) -> dict:
+             task: str = "fully_actuated", population: int = 1, overrides: tuple = ()) -> dict:
     """The surrogate run a variant warm-starts from (reused when finished): its newest checkpoint and cost. The
     underactuated task pre-trains with the main job's curriculum (``randomised``: every episode from a randomised
     developed state, ``env.reset_plant=randomised`` on every stage); ``population`` > 1: its last stage's
-    candidates (run ``pretrain-TAG-pK-sSEED``)."""
+    candidates (run ``pretrain-TAG-pK-sSEED``); ``overrides``: KEY=VALUE added to the training's command."""
     name = f"pretrain-{tag}{_pop(population)}-s{seed}"
     run = out / name
     if _done(run) is None:
@@ -150,8 +154,29 @@ def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: s
         cur, extra = _pretrain_curriculum(out, task, variant, population)
         extra += ["--plant", str(plant_file), *ACCEPT] if plant_file is not None else []
         _cmd(["marl_viv.train", "--curriculum", cur, "--seed", str(seed), "--run-dir", str(run), "--no-eval",
-              *extra], out / f"{name}.log")
+              *extra, *overrides], out / f"{name}.log")
     return _pretrained(run)
+
+
+def law_on_fit(out: Path, rig: str, plant_file: Path, task: str) -> tuple[Path, dict]:
+    """The ``identified_law`` variant's law (searched once per rig): ``python -m marl_viv.baseline --robust`` for the
+    pre-training's task on the fit ``plant_file`` (its plants drawn around the fit), saved as ``law-RIG.json``; the
+    file and the pre-training's overrides that clone it (``train.imitate_law``, ``obs.clock_hz`` at its frequency).
+    A fit identified as far from the nominal plant as a random twin needs its own law: the shipped robust law,
+    searched around the nominal plant, scored 30.5 on random twin 2's true plant, where a law searched on it
+    scores 39 (measured, session 21)."""
+    path = out / f"law-{tag(rig)}.json"
+    if not path.exists():
+        log = out / f"law-{tag(rig)}.log"
+        _cmd(["marl_viv.baseline", "--config", TASKS[task]["pretrain"], "--robust", "--budget", LAW_BUDGET, "--plant",
+              str(plant_file), *ACCEPT, "--json"], log)
+        found = json.loads(log.read_text().strip().splitlines()[-1])
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(found, indent=1))
+        os.replace(tmp, path)
+    found = json.loads(path.read_text())
+    hz = float(found["best"]["params"]["freq_hz_0"])        # --robust ranks open-loop laws only
+    return path, {"train.imitate_law": str(path.resolve()), "obs.clock_hz": hz}
 
 
 def _pretrained(run: Path) -> dict:
@@ -232,20 +257,20 @@ def deploy(out: Path, run: Path, rig: str, scale: float, name: str) -> dict:
 
 
 def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale: float, target: float,
-           episodes: int, task: str = "fully_actuated", imitate: str | None = None) -> dict:
+           episodes: int, task: str = "fully_actuated", imitate: str | None = None, space: dict | None = None) -> dict:
     """The rig stage of one variant (warm-started from the checkpoint ``init``, or from a policy cloned on the
     dataset ``imitate``), then the deterministic deployment of its policy on the rig."""
-    run = out / f"{rig}-s{seed}-{variant}"
+    run = out / f"{tag(rig)}-s{seed}-{variant}"
     if _done(run) is None:
         shutil.rmtree(run, ignore_errors=True)
         shutil.rmtree(out / f"deploy-{run.name}", ignore_errors=True)
         warm = init is not None or imitate is not None
-        cur = _curriculum(out / f"rig-{rig}-{variant}.yaml", rig, "never", target, episodes, warm, task)
+        cur = _curriculum(out / f"rig-{tag(rig)}-{variant}.yaml", rig, "never", target, episodes, warm, task, space)
         extra = ["--init", init] if init else []
         # the cloning runs in the rig's first hold: 1000 Adam steps (a few seconds) fit 100 s of logged steps
         extra += [f"train.imitate_dataset={imitate}", "train.imitate_steps=1000"] if imitate else []
         _cmd(["marl_viv.train", "--curriculum", str(cur), "--seed", str(seed), "--run-dir", str(run),
-              f"rig.time_scale={scale}", *extra], out / f"{rig}-s{seed}-{variant}.log")
+              f"rig.time_scale={scale}", *extra], out / f"{tag(rig)}-s{seed}-{variant}.log")
     s, ev = _done(run), deploy(out, run, rig, scale, f"deploy-{run.name}")
     end = s["stage_ends"][-1]
     rig_sum = json.loads((run / "run_summary.json").read_text())
@@ -278,6 +303,29 @@ def offline_dataset(out: Path, rig: str, seed: int, scale: float, task: str, pop
     return {"path": str(path), "steps": meta.get("total_steps")}
 
 
+TRUTH_SHARE = 0.95       # --truth-target: this share of the best law's score on the rig's true plant
+
+
+def truth_target(out: Path, rig: str, task: str) -> dict:
+    """``--truth-target``: the best classical law on the emulated rig's true plant (``python -m marl_viv.baseline
+    --budget quick`` on the twin's parameters, once per rig; ``truth-law-RIG.json``) and the rig's target, TRUTH_SHARE
+    of its score: the nominal target (0.95 of the best law on the nominal plant) carried to this rig. A twin can lie
+    where no law reaches the nominal one: random twin 2's best law scores 53 (upstream top speed x0.73, rotation
+    forcing x0.56), so 0.889 there measures the plant, not the transfer."""
+    path = out / f"truth-law-{tag(rig)}.json"
+    if not path.exists():
+        log = out / f"truth-law-{tag(rig)}.log"
+        truth = [f"plant.{k}={v}" for k, v in load_rig_config(rig).plant.items()]
+        _cmd(["marl_viv.baseline", "--config", TASKS[task]["pretrain"], "--budget", "quick", "--json", *truth], log)
+        found = json.loads(log.read_text().strip().splitlines()[-1])
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(found, indent=1))
+        os.replace(tmp, path)
+    best = json.loads(path.read_text())["best"]
+    return {"best_law": best["law"], "best_score": round(best["score"], 2),
+            "target": round(TRUTH_SHARE * best["score"] / 100.0, 4)}
+
+
 def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None, scale: float, target: float,
                  episodes: int, task: str, population: int) -> dict:
     """One row of the bench: ``variant``'s pre-training (none from scratch) and zero-shot deployment on ``rig``,
@@ -288,31 +336,48 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
         return {"rig": rig, "seed": seed, "variant": variant, "dataset_steps": ds["steps"],
                 **on_rig(out, rig, seed, f"offline{_pop(population)}", None, scale, target, episodes, task,
                          imitate=ds["path"]), "pretrain_env_steps": 0}
+    space = None
     if variant != "scratch":
         label = f"{variant}{_pop(population)}"
-        tag = f"identified-{rig}" if variant == "identified" else variant
-        pre = (tune(out, seed, fit, rig, task, population) if variant == "tuned"
-               else pretrain(out, variant, seed, fit, tag, task, population))
-        ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{rig}-s{seed}-{label}")
+        name = f"{variant.replace('_', '-')}-{tag(rig)}" if variant in ("identified", "identified_law") else variant
+        if variant == "identified_law":
+            _, law = law_on_fit(out, rig, fit, task)
+            space = {"obs.clock_hz": law["obs.clock_hz"]}
+            pre = pretrain(out, variant, seed, fit, name, task, population, tuple(f"{k}={v}" for k, v in law.items()))
+        else:
+            pre = (tune(out, seed, fit, rig, task, population) if variant == "tuned"
+                   else pretrain(out, variant, seed, fit, name, task, population))
+        ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{tag(rig)}-s{seed}-{label}")
         zero = {"zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"]}
     return {"rig": rig, "seed": seed, "variant": variant, **zero,
-            **on_rig(out, rig, seed, label, pre and pre["checkpoint"], scale, target, episodes, task),
+            **on_rig(out, rig, seed, label, pre and pre["checkpoint"], scale, target, episodes, task, space=space),
             "pretrain_env_steps": pre and pre["env_steps"]}
 
 
 def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float | None = None,
         episodes: int = 10, scratch_episodes: int = 30, log=print, task: str = "fully_actuated",
         variants=DEFAULT_VARIANTS, population: int | None = None, accept_poor_fit: bool = False,
-        fits_dir: Path | None = None) -> dict:
+        fits_dir: Path | None = None, truth: bool = False) -> dict:
     """Every rig, seed and variant (see the module docstring) of ``task``; returns the bench's JSON.
     ``population``: the pre-training's last-stage candidates (default: the task's); ``accept_poor_fit``: pre-train
     on a fit that identify marked poor (else a ConfigError before any pre-training on it); ``fits_dir``: a bench
-    identify folder whose fits of the rigs are taken instead of probing and fitting them again."""
+    identify folder whose fits of the rigs are taken instead of probing and fitting them again; ``truth``: each
+    rig's target is TRUTH_SHARE of the best law on its true plant (:func:`truth_target`; underactuated)."""
     target = TASKS[task]["target"] if target is None else target
     population = TASKS[task]["population"] if population is None else population
     check_population(task, population)
+    if "identified_law" in variants and TASKS[task]["pretrain"] is None:
+        raise ConfigError(f"--variants identified_law with --task {task}: that variant re-searches the classical law "
+                          f"that the underactuated pre-training clones, and the {task} pre-training clones none. Use "
+                          f"--task underactuated, or the identified variant.")
+    if truth and TASKS[task]["metric"] != "score":
+        raise ConfigError(f"--truth-target with --task {task}: its target (Delta >= {TASKS[task]['target']} on both "
+                          f"cylinders) is absolute, not a share of the best law's score. Use it with --task "
+                          f"underactuated, or leave it out.")
     out.mkdir(parents=True, exist_ok=True)
-    fitted = {"identified", "tuned"} & set(variants)
+    references = {rig: truth_target(out, rig, task) for rig in rigs} if truth else {}
+    targets = {rig: references[rig]["target"] if truth else target for rig in rigs}
+    fitted = set(FITTED) & set(variants)
     fits = {rig: identify_rig(out, rig, scale, fits_dir) for rig in rigs} if fitted else {}
     poor = {rig: rep.get("reasons") for rig, (_, rep) in fits.items() if rep.get("verdict") == "poor fit"}
     if poor and not accept_poor_fit:
@@ -327,7 +392,7 @@ def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target
         for rig in rigs:
             for variant in [v for v in VARIANTS if v in variants]:
                 row = _variant_row(out, rig, seed, variant, fits[rig][0] if variant in fitted else None,
-                                   scale, target, scratch_episodes if variant == "scratch" else episodes, task,
+                                   scale, targets[rig], scratch_episodes if variant == "scratch" else episodes, task,
                                    population)
                 rows.append(row)
                 (out / "partial.json").write_text(json.dumps(rows, indent=1))     # what an interrupted bench has
@@ -337,8 +402,9 @@ def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target
                     f"({'reached' if row['reached'] else 'not reached'}); deployed after them "
                     f"{100 * row['deployed_delta_u']:.1f} / {100 * row['deployed_delta_d']:.1f} %")
     return {"results": rows, "identified": {rig: _fit_table(rep) for rig, (_, rep) in fits.items()},
-            "summary": _summary(rows, rigs, episodes, target, task, variants), "task": task,
-            "metric": TASKS[task]["metric"], "target": target, "time_scale": scale, "population": population}
+            "summary": _summary(rows, rigs, episodes, targets, task, variants), "task": task,
+            "metric": TASKS[task]["metric"], "target": target, "time_scale": scale, "population": population,
+            **({"truth_targets": references} if truth else {})}
 
 
 def _fit_table(rep: dict) -> dict:
@@ -356,13 +422,14 @@ def at_target(delta_u: float, delta_d: float, task: str, target: float) -> bool:
     return min(delta_u, delta_d) >= target
 
 
-def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float, task: str = "fully_actuated",
+def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float | dict, task: str = "fully_actuated",
              variants=DEFAULT_VARIANTS) -> dict:
     """Per rig and variant: the seeds that reached the target and the median rig episodes (unreached count as
     their budget), the seeds at the target zero-shot, and the seeds at it either way (``at_target``: a policy that
     deploys at the target before any rig episode needs none); and whether identified (and tuned) pre-training
     reached it on every seed within ``episodes`` (``identified_within_budget``) and in a median of fewer rig episodes
-    than nominal pre-training (``identified_beats_nominal``; ``tuned_...`` likewise)."""
+    than nominal pre-training (``identified_beats_nominal``; ``tuned_...`` likewise). ``target``: one for every rig,
+    or each rig's ({rig: target})."""
     import statistics
 
     out = {}
@@ -370,11 +437,12 @@ def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float, ta
         per = {}
         for v in [v for v in VARIANTS if v in variants]:
             rs = [r for r in rows if r["rig"] == rig and r["variant"] == v]
-            zero = [at_target(r.get("zero_shot_delta_u", 0), r.get("zero_shot_delta_d", 0), task, target) for r in rs]
+            t = target[rig] if isinstance(target, dict) else target
+            zero = [at_target(r.get("zero_shot_delta_u", 0), r.get("zero_shot_delta_d", 0), task, t) for r in rs]
             per[v] = {"reached": sum(r["reached"] for r in rs), "seeds": len(rs),
                       "median_rig_episodes": statistics.median(r["rig_episodes"] for r in rs) if rs else None,
                       "zero_shot_at_target": sum(zero), "at_target": sum(z or r["reached"] for z, r in zip(zero, rs))}
-        for v in [v for v in ("identified", "tuned") if v in per and "nominal" in per]:
+        for v in [v for v in FITTED if v in per and "nominal" in per]:
             ide, nom = per[v], per["nominal"]
             per[f"{v}_within_budget"] = ide["reached"] == ide["seeds"] and ide["median_rig_episodes"] <= episodes
             per[f"{v}_beats_nominal"] = (ide["median_rig_episodes"] or 0) < (nom["median_rig_episodes"] or 0)
@@ -382,4 +450,4 @@ def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float, ta
     return out
 
 
-__all__ = ["run", "VARIANTS", "DEFAULT_VARIANTS"]
+__all__ = ["run", "VARIANTS", "DEFAULT_VARIANTS", "FITTED"]
