@@ -158,23 +158,26 @@ def pretrain(out: Path, variant: str, seed: int, plant_file: Path | None, tag: s
     return _pretrained(run)
 
 
+def _baseline(path: Path, args: list[str]) -> dict:
+    """``python -m marl_viv.baseline ARGS --json``'s result, saved as ``path`` (run once: reused when there)."""
+    if not path.exists():
+        log = path.with_suffix(".log")
+        _cmd(["marl_viv.baseline", *args, "--json"], log)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(json.loads(log.read_text().strip().splitlines()[-1]), indent=1))
+        os.replace(tmp, path)
+    return json.loads(path.read_text())
+
+
 def law_on_fit(out: Path, rig: str, plant_file: Path, task: str) -> tuple[Path, dict]:
     """The ``identified_law`` variant's law (searched once per rig): ``python -m marl_viv.baseline --robust`` for the
     pre-training's task on the fit ``plant_file`` (its plants drawn around the fit), saved as ``law-RIG.json``; the
     file and the pre-training's overrides that clone it (``train.imitate_law``, ``obs.clock_hz`` at its frequency).
-    A fit identified as far from the nominal plant as a random twin needs its own law: the shipped robust law,
-    searched around the nominal plant, scored 30.5 on random twin 2's true plant, where a law searched on it
-    scores 39 (measured, session 21)."""
+    A rig as far from the nominal plant as a random twin needs its own law: on random twin 2's true plant the shipped
+    robust law (searched around the nominal plant) scores 30.5, a robust law searched there (--budget quick) 39.0."""
     path = out / f"law-{tag(rig)}.json"
-    if not path.exists():
-        log = out / f"law-{tag(rig)}.log"
-        _cmd(["marl_viv.baseline", "--config", TASKS[task]["pretrain"], "--robust", "--budget", LAW_BUDGET, "--plant",
-              str(plant_file), *ACCEPT, "--json"], log)
-        found = json.loads(log.read_text().strip().splitlines()[-1])
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(found, indent=1))
-        os.replace(tmp, path)
-    found = json.loads(path.read_text())
+    found = _baseline(path, ["--config", TASKS[task]["pretrain"], "--robust", "--budget", LAW_BUDGET, "--plant",
+                             str(plant_file), *ACCEPT])
     hz = float(found["best"]["params"]["freq_hz_0"])        # --robust ranks open-loop laws only
     return path, {"train.imitate_law": str(path.resolve()), "obs.clock_hz": hz}
 
@@ -312,16 +315,9 @@ def truth_target(out: Path, rig: str, task: str) -> dict:
     of its score: the nominal target (0.95 of the best law on the nominal plant) carried to this rig. A twin can lie
     where no law reaches the nominal one: random twin 2's best law scores 53 (upstream top speed x0.73, rotation
     forcing x0.56), so 0.889 there measures the plant, not the transfer."""
-    path = out / f"truth-law-{tag(rig)}.json"
-    if not path.exists():
-        log = out / f"truth-law-{tag(rig)}.log"
-        truth = [f"plant.{k}={v}" for k, v in load_rig_config(rig).plant.items()]
-        _cmd(["marl_viv.baseline", "--config", TASKS[task]["pretrain"], "--budget", "quick", "--json", *truth], log)
-        found = json.loads(log.read_text().strip().splitlines()[-1])
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(found, indent=1))
-        os.replace(tmp, path)
-    best = json.loads(path.read_text())["best"]
+    truth = [f"plant.{k}={v}" for k, v in load_rig_config(rig).plant.items()]
+    best = _baseline(out / f"truth-law-{tag(rig)}.json", ["--config", TASKS[task]["pretrain"], "--budget", "quick",
+                                                          *truth])["best"]
     return {"best_law": best["law"], "best_score": round(best["score"], 2),
             "target": round(TRUTH_SHARE * best["score"] / 100.0, 4)}
 
