@@ -131,11 +131,11 @@ def test_bench_identify_resumes_from_an_earlier_chunk_and_refuses_one_with_other
         return {"twin": i, "verdict": verdict, "reasons": [], "loss": 0.5, "errors": {}, "response_error_mean": 0.01,
                 "criteria": criteria}
     chunk = {"results": [twin(2, "good fit", ok), twin(0, "poor fit", {**ok, "fn": False})], **settings,
-             "machine": "machine A"}
+             "machine": "machine A", "command": "bench identify --seeds 0,2"}
     path = tmp_path / "chunk.json"
     path.write_text(json.dumps(chunk))
     rows = bi.read_resume(path, settings)
-    assert [r["machine"] for r in rows] == ["machine A"] * 2
+    assert [(r["machine"], r["command"]) for r in rows] == [("machine A", "bench identify --seeds 0,2")] * 2
     res = bi.run([0, 2], tmp_path / "out", earlier=rows, machine="machine B")      # nothing left to probe
     assert [r["twin"] for r in res["results"]] == [0, 2]
     assert res["summary"] == {"twins": 2, "fn_within_2pct": 1, "damping_lag_within_25pct": 2,
@@ -143,8 +143,14 @@ def test_bench_identify_resumes_from_an_earlier_chunk_and_refuses_one_with_other
     mixed = bi.result([twin("twin_stiff", "good fit", ok), twin(1, "good fit", ok)], settings)   # named ones last
     assert [bi.label(r["twin"]) for r in mixed["results"]] == ["random:1", "twin_stiff"]
     other = tmp_path / "other.json"
-    other.write_text(json.dumps({**chunk, "results": [twin(1, "good fit", ok)], "machine": "machine C"}))
-    assert [r["twin"] for r in bi.read_resumes([path, other], settings)] == [2, 0, 1]
+    other.write_text(json.dumps({**settings, "results": [twin(1, "good fit", ok)], "machine": "machine C"}))
+    both = bi.read_resumes([path, other], settings)
+    assert [r["twin"] for r in both] == [2, 0, 1] and both[2]["machine"] == "machine C"
+    from marl_viv.experiments.bench_report import page_section      # the page names each chunk's command
+
+    page = "\n".join(page_section("bench.json", {**bi.result(both, settings), "command": "merge"}))
+    assert "chunk `bench identify --seeds 0,2` on machine A: twins 0, 2" in page
+    assert "chunk `command not recorded` on machine C: twins 1" in page
     with pytest.raises(ConfigError, match=r"twin random:2 is in both .*chunk.json.* and .*chunk.json"):
         bi.read_resumes([path, path], settings)
     with pytest.raises(ConfigError, match=r"other settings: generations 120 \(now 40\)"):

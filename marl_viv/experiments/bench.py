@@ -221,7 +221,8 @@ def main_identify(args) -> int:
         if args.resume else []
     out = _out_dir(args, "identify")
     res = bi.run(seeds, out, args.time_scale, args.segment_s, args.decay_s, args.generations, args.popsize,
-                 log=(lambda *a: None) if args.json else print, earlier=earlier, machine=bench_report.machine())
+                 log=(lambda *a: None) if args.json else print, earlier=earlier, machine=bench_report.machine(),
+                 command=bench_report.command(ARGV))
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 

@@ -83,8 +83,8 @@ def read_resume(path: Path, settings: dict) -> list[dict]:
         raise ConfigError(f"--resume {str(path)!r} was run with other settings: {', '.join(differ)}. Twins probed "
                           f"and fitted with other settings do not belong in one summary. Run with the earlier "
                           f"settings, or start a new bench without --resume.")
-    machine = res.get("machine")
-    return [{**r, "machine": r.get("machine", machine)} for r in rows]
+    machine, command = res.get("machine"), res.get("command")
+    return [{**r, "machine": r.get("machine", machine), "command": r.get("command", command)} for r in rows]
 
 
 def read_resumes(paths: list[Path], settings: dict) -> list[dict]:
@@ -103,9 +103,10 @@ def read_resumes(paths: list[Path], settings: dict) -> list[dict]:
 
 def run(seeds: list[int | str], out: Path, scale: float = 5.0, segment_s: float = 10.0, decay_s: float = 60.0,
         generations: int = 120, popsize: int = 32, log=print, earlier: list[dict] = (),
-        machine: str | None = None) -> dict:
+        machine: str | None = None, command: str | None = None) -> dict:
     """Every twin of ``seeds`` (random twins' seeds, shipped twins' names) not among the ``earlier`` rows (kept as
-    they are); the bench's JSON (rows sorted by twin, and the summary over them all). ``machine``: in each new row."""
+    they are); the bench's JSON (rows sorted by twin, and the summary over them all). ``machine``, ``command``: the
+    provenance written into each new row (a bench run in chunks keeps each chunk's)."""
     out.mkdir(parents=True, exist_ok=True)
     settings = dict(zip(SETTINGS, (scale, segment_s, decay_s, generations, popsize)))
     rows = list(earlier)
@@ -114,11 +115,11 @@ def run(seeds: list[int | str], out: Path, scale: float = 5.0, segment_s: float 
         if seed in done:
             continue
         r = row(seed, identify_twin(out, seed, scale, segment_s, decay_s, generations, popsize))
-        if machine:
-            r["machine"] = machine
+        r.update({k: v for k, v in (("machine", machine), ("command", command)) if v})
         rows.append(r)
         # a chunk cut short leaves a JSON that --resume takes: the finished twins, the settings and the machine
-        (out / "partial.json").write_text(json.dumps({**result(rows, settings), "machine": machine}, indent=1))
+        (out / "partial.json").write_text(json.dumps({**result(rows, settings), "machine": machine,
+                                                      "command": command}, indent=1))
         worst = max(r["errors"], key=lambda k: abs(r["errors"][k]))
         log(f"{label(seed)}: {r['verdict']}, loss {r['loss']:.3g}; f_n {100 * r['errors']['fn_up_hz']:+.1f} / "
             f"{100 * r['errors']['fn_down_hz']:+.1f} %, zeta {100 * r['errors']['zeta_up']:+.1f} / "

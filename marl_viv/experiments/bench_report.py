@@ -123,6 +123,12 @@ def _summary(res: dict, k: str) -> list[str]:
             out.append(f"identified `{rig}`: {errs}")
     elif k == "identify":
         out += [f"{key}: {v}" for key, v in res.get("summary", {}).items()]
+        chunks = {}                # a bench run in chunks (--resume): each chunk's command and machine, its twins
+        for r in res["results"]:
+            chunks.setdefault((r.get("command"), r.get("machine")), []).append(str(r["twin"]))
+        if len(chunks) > 1:
+            out += [f"chunk `{c or 'command not recorded'}` on {m or 'an unrecorded machine'}: twins {', '.join(t)}"
+                    for (c, m), t in chunks.items()]
     elif k == "train":
         out += [f"{key}: {res[key]}" for key in ("speedup", "speedup_min", "speedup_by_seed", "ppo_overrides")
                 if key in res]
