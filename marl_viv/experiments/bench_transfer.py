@@ -313,7 +313,7 @@ def truth_target(out: Path, rig: str, task: str) -> dict:
     """``--truth-target``: the best classical law on the emulated rig's true plant (``python -m marl_viv.baseline
     --budget quick`` on the twin's parameters, once per rig; ``truth-law-RIG.json``) and the rig's target, TRUTH_SHARE
     of its score: the nominal target (0.95 of the best law on the nominal plant) carried to this rig. A twin can lie
-    where no law reaches the nominal one: random twin 2's best law scores 53 (upstream top speed x0.73, rotation
+    where no law reaches the nominal one: random twin 2's best law scores 52.7 (upstream top speed x0.73, rotation
     forcing x0.56), so 0.889 there measures the plant, not the transfer."""
     truth = [f"plant.{k}={v}" for k, v in load_rig_config(rig).plant.items()]
     best = _baseline(out / f"truth-law-{tag(rig)}.json", ["--config", TASKS[task]["pretrain"], "--budget", "quick",
