@@ -302,11 +302,11 @@ def test_bench_transfer_takes_a_rigs_fit_from_a_bench_identify_folder(tmp_path, 
     (fits / "identified-random4.yaml").write_text("plant: {zeta_up: 0.004}\n")
     (fits / "identified-random4.yaml.json").write_text(json.dumps({"verdict": "good fit", "values": {}}))
     monkeypatch.setattr(bt, "_cmd", lambda args, log: pytest.fail(f"ran {args[0]}: the fit was given"))
-    plant, rep = bt.identify_rig(tmp_path / "out", "random:4", 5.0, fits)
+    plant, rep = bt.identify_rig(tmp_path / "out", "random:4", 5.0, [tmp_path / "empty", fits])
     assert plant == tmp_path / "out" / "identified-random4.yaml" and rep["verdict"] == "good fit"
     assert plant.read_text() == "plant: {zeta_up: 0.004}\n"
     with pytest.raises(ConfigError, match=r"--fits .* has no fit of twin_stiff \(identified-twin_stiff.yaml and"):
-        bt.identify_rig(tmp_path / "out", "twin_stiff", 5.0, fits)
+        bt.identify_rig(tmp_path / "out", "twin_stiff", 5.0, [fits])
 
 
 def test_bench_transfer_identified_law_clones_a_robust_law_searched_on_the_fit(tmp_path, monkeypatch):

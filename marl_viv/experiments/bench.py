@@ -247,7 +247,8 @@ def main_transfer(args) -> int:
     res = bt.run(rigs, seeds, out, args.time_scale, args.target, args.episodes, args.scratch_episodes,
                  log=(lambda *a: None) if args.json else print, task=args.task, variants=variants,
                  population=args.population, accept_poor_fit=args.accept_poor_fit,
-                 fits_dir=Path(args.fits) if args.fits else None, truth=args.truth_target)
+                 fits_dir=[Path(d) for d in args.fits.split(",") if d] if args.fits else None,
+                 truth=args.truth_target)
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
@@ -343,8 +344,8 @@ def _transfer_parser(sub) -> None:
     xp.add_argument("--truth-target", action="store_true", help="underactuated: each rig's target is 0.95 of the "
                     "best classical law's score on its true plant (baseline --budget quick on the twin), not of the "
                     "nominal plant's (a twin can lie where no law reaches the nominal target)")
-    xp.add_argument("--fits", default=None, help="a bench identify --out folder: the identified and tuned "
-                    "variants take the rigs' fits from it instead of probing and fitting them again")
+    xp.add_argument("--fits", default=None, help="bench identify --out folders, comma-separated: the fitted "
+                    "variants take each rig's fit from the first that has it instead of probing and fitting again")
     xp.add_argument("--out", default=None, help="folder of the runs (default runs/bench-transfer-<time>)")
     xp.add_argument("--json", action="store_true")
 

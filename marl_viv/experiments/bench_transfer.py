@@ -10,8 +10,8 @@ pre-trains by ``--curriculum staggered_2stage``; the rig stage takes the pre-tra
 (``curriculum.SPACE_KEYS``: clock, plant-aware critic). A warm-started rig stage caps its exploration at std 0.1
 (underactuated: learning rate 1e-4, the main job's) and keeps the better of its start and its fine-tuned policy
 (``kept``). Each pre-trained policy is deployed on the rig zero-shot and after its rig stage. An identified or
-tuned variant refuses a fit marked poor unless ``--accept-poor-fit``; ``--fits DIR`` takes the rigs' fits from a
-bench identify folder instead of probing again. A finished run in ``--out`` is reused.
+tuned variant refuses a fit marked poor unless ``--accept-poor-fit``; ``--fits A,B`` takes the rigs' fits from
+bench identify folders instead of probing again. A finished run in ``--out`` is reused.
 """
 
 from __future__ import annotations
@@ -223,18 +223,20 @@ def tag(rig: str) -> str:
     return rig.replace(":", "")
 
 
-def identify_rig(out: Path, rig: str, scale: float, fits: Path | None = None) -> tuple[Path, dict]:
-    """Probe the rig and fit the surrogate to it (once per rig), or take its fit from ``fits`` (a bench identify
-    --out folder: the same probe and fit settings); the plant file and the fit's report."""
+def identify_rig(out: Path, rig: str, scale: float, fits: list[Path] | None = None) -> tuple[Path, dict]:
+    """Probe the rig and fit the surrogate to it (once per rig), or take its fit from the first folder of ``fits``
+    that has it (bench identify --out folders: the same probe and fit settings); the plant file and its report."""
     probe, fitted = out / f"probe-{tag(rig)}", out / f"identified-{tag(rig)}.yaml"
     report = fitted.with_name(fitted.name + ".json")
-    given = None if fits is None else fits / fitted.name
     out.mkdir(parents=True, exist_ok=True)
-    if given is not None and not report.exists():
-        if not (given.exists() and given.with_name(given.name + ".json").exists()):
-            raise ConfigError(f"--fits {str(fits)!r} has no fit of {rig} ({given.name} and {given.name}.json, as "
-                              f"python -m marl_viv.bench identify --out writes them). Fit it there first "
-                              f"(bench identify --seeds or --rigs), or leave --fits out to probe and fit it here.")
+    if fits and not report.exists():
+        given = next((d / fitted.name for d in fits if (d / fitted.name).exists()
+                      and (d / f"{fitted.name}.json").exists()), None)
+        if given is None:
+            raise ConfigError(f"--fits {','.join(str(d) for d in fits)!r} has no fit of {rig} ({fitted.name} and "
+                              f"{fitted.name}.json, as python -m marl_viv.bench identify --out writes them). Fit it "
+                              f"there first (bench identify --seeds or --rigs), add its folder to --fits, or leave "
+                              f"--fits out to probe and fit every rig here.")
         read_json(given.with_name(given.name + ".json"), f"The fit report of {rig}", "Fit the rig again.")
         shutil.copyfile(given, fitted)
         shutil.copyfile(given.with_name(given.name + ".json"), report)
@@ -353,11 +355,11 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
 def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float | None = None,
         episodes: int = 10, scratch_episodes: int = 30, log=print, task: str = "fully_actuated",
         variants=DEFAULT_VARIANTS, population: int | None = None, accept_poor_fit: bool = False,
-        fits_dir: Path | None = None, truth: bool = False) -> dict:
+        fits_dir: list[Path] | None = None, truth: bool = False) -> dict:
     """Every rig, seed and variant (see the module docstring) of ``task``; returns the bench's JSON.
     ``population``: the pre-training's last-stage candidates (default: the task's); ``accept_poor_fit``: pre-train
-    on a fit that identify marked poor (else a ConfigError before any pre-training on it); ``fits_dir``: a bench
-    identify folder whose fits of the rigs are taken instead of probing and fitting them again; ``truth``: each
+    on a fit that identify marked poor (else a ConfigError before any pre-training on it); ``fits_dir``: bench
+    identify folders whose fits of the rigs are taken instead of probing and fitting them again; ``truth``: each
     rig's target is TRUTH_SHARE of the best law on its true plant (:func:`truth_target`; underactuated)."""
     target = TASKS[task]["target"] if target is None else target
     population = TASKS[task]["population"] if population is None else population
