@@ -1,0 +1,19 @@
+plant:
+  fn_up_hz: 1.150022
+  fn_down_hz: 1.133885
+  zeta_up: 0.0009
+  zeta_down: 0.00561
+  motor_tau_s: 0.062742
+  motor_max_rpm_up: 619.340852
+  motor_max_rpm_down: 385.903244
+  motor_deadband: 0.027174
+  rotation_forcing_cr: 0.3
+  magnus_k: 1.428471
+  sensor_noise_std: 0.006911
+fit:
+  verdict: poor fit
+  reasons:
+  - 'rotation_forcing_cr = 0.1364 at the low end of its search range (x0.455 to x2.2
+    of 0.3): the rig lies outside the prior'
+  loss: 2.329115
+  probe: /work/exp/twins/probe-random7
