@@ -203,11 +203,11 @@ def transfer_rigs(text: str, key: str = "--rig") -> list[str]:
 
 def main_identify(args) -> int:
     """``bench identify``: see marl_viv.experiments.bench_identify."""
-    if not 1 <= args.twins <= 1000:
+    if args.seeds is None and not args.rigs and not 1 <= args.twins <= 1000:
         raise ConfigError(f"--twins {args.twins}: give 1 to 1000 random twins (seeds 0 to N-1).")
-    seeds = list(range(args.twins)) if args.seeds is None else parse_seeds(args.seeds)
-    seeds = seeds if args.rigs is None else transfer_rigs(args.rigs, "--rigs") if args.seeds is None else \
-        seeds + transfer_rigs(args.rigs, "--rigs")
+    # the twins: --seeds (or seeds 0 to --twins - 1 when neither --seeds nor --rigs is given) and --rigs
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else [] if args.rigs else list(range(args.twins))
+    seeds += transfer_rigs(args.rigs, "--rigs") if args.rigs else []
     for key, v, lo, hi in (("--time-scale", args.time_scale, 1.0, 20.0), ("--segment-s", args.segment_s, 1.0, 60.0),
                            ("--generations", args.generations, 1, 10000), ("--popsize", args.popsize, 4, 1000)):
         if not lo <= v <= hi:
