@@ -152,13 +152,15 @@ def test_identification_recovers_a_known_parameter_set_from_a_synthetic_log():
     assert abs(rel["zeta_up"]) < 0.05 and abs(rel["zeta_down"]) < 0.05, rel
     assert res["residuals"]["all"] ** 2 == pytest.approx(res["loss"], rel=1e-6)    # the reported loss, recomputed
     # what the probe does not determine keeps its search centre (closed-form or nominal); the rest is the fit
-    assert res["kept_nominal"] == [k for k in PARAMS if res["determined"][k] is None] == sorted(res["kept_why"],
-                                                                                                 key=PARAMS.index)
+    undetermined = [k for k in PARAMS if res["determined"][k] is None]
+    assert sorted(res["kept_why"], key=PARAMS.index) == undetermined
+    assert set(res["kept_nominal"]) | set(res["weak"]) == set(undetermined)
+    assert set(res["kept_nominal"]).isdisjoint(res["weak"])
     assert all(res["values"][k] == (res["centre"][k] if k in res["kept_nominal"] else res["fitted"][k])
                for k in PARAMS)
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(420)
 def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_path):
     from marl_viv.training.command import parse
 
@@ -182,12 +184,30 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
     assert report["priors"]["fn_up_hz"]["value"] == pytest.approx(1.40, rel=0.1)
     assert report["sensor_noise_std"] == pytest.approx(report["true_sensor_noise_std"], rel=0.5)
     assert "sensor_noise_std:" in out.read_text()
-    res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), "plant.u_reducd=7"],
-                         capture_output=True, text=True, timeout=120)        # the CLI's own path: exit 2, no traceback
-    assert res.returncode == 2 and "Did you mean 'plant.u_reduced'" in res.stderr and "Traceback" not in res.stderr
+    # --from-fit: the earlier fit's best judged again, no search: the same judgement, the same file
+    again = tmp_path / "again.yaml"
     from marl_viv.sysid import identify
     from marl_viv.errors import ConfigError
 
+    assert identify.main([str(run), "--out", str(again), "--from-fit", str(tmp_path / "fit.yaml.json"),
+                          "plant.u_reduced=7.0"]) == 0
+    rejudged = json.loads((tmp_path / "again.yaml.json").read_text())
+    for key in ("values", "loss", "determined", "kept_nominal", "weak", "verdict", "reasons", "notes", "fitted",
+                "evaluations", "residuals"):
+        assert rejudged[key] == report[key], key
+    assert again.read_text() == out.read_text() and rejudged["judged_again_from"] == str(tmp_path / "fit.yaml.json")
+    other_probe = tmp_path / "other.json"
+    other_probe.write_text(json.dumps({**report, "centre": {**report["centre"], "zeta_up": 1.0}}))
+    centres = "its search centres differ from this probe's \\(zeta_up 1"
+    for argv, msg in (([str(tmp_path / "fit.yaml"), "plant.u_reduced=7.0"], "is not readable JSON"),
+                      ([str(other_probe), "plant.u_reduced=7.0"], centres),
+                      ([str(tmp_path / "fit.yaml.json"), "plant.u_reduced=7.1"], "was fitted with overrides")):
+        with pytest.raises(ConfigError, match=msg):
+            identify.main([str(run), "--out", str(tmp_path / "no.yaml"), "--from-fit", argv[0], *argv[1:]])
+        assert not (tmp_path / "no.yaml").exists()
+    res = subprocess.run([sys.executable, "-m", "marl_viv.identify", str(run), "plant.u_reducd=7"],
+                         capture_output=True, text=True, timeout=120)        # the CLI's own path: exit 2, no traceback
+    assert res.returncode == 2 and "Did you mean 'plant.u_reduced'" in res.stderr and "Traceback" not in res.stderr
     with pytest.raises(ConfigError, match="only plant keys"):
         identify.main([str(run), "env.num_envs=2"])
     import shutil
@@ -253,7 +273,7 @@ def test_the_verdict_names_a_bound_a_misfit_and_an_aborted_segment_and_train_ref
     fitted = {k: getattr(base, k) for k in PARAMS}
     fitted["motor_deadband"] = 0.0                      # an absolute range starting at 0: never "at a bound"
     good = {"loss": 0.5, "fitted": fitted, "residuals": {"all": 0.7, "uncontrolled": 0.9, "step": 0.4}}
-    assert verdict(good, log, base) == {"verdict": "good fit", "reasons": [],
+    assert verdict(good, log, base) == {"verdict": "good fit", "reasons": [], "notes": [],
                                         "worst_statistics": [{"group": "uncontrolled", "rms_z": 0.9},
                                                              {"group": "step", "rms_z": 0.4}]}
     bad = {**good, "loss": 10 * GOOD_LOSS, "fitted": {**fitted, "zeta_up": RANGES["zeta_up"][1] * base.zeta_up}}
@@ -349,3 +369,60 @@ def test_a_parameter_the_data_determine_stays_determined_when_another_misfit_dom
     det = determination(Quadratic(), best)
     assert det["motor_tau_s"] == 0.05
     assert det["magnus_k"] is None and det["zeta_up"] is None
+
+
+def test_the_judgement_keeps_a_weakly_determined_fit_and_tells_a_binding_bound_from_a_loose_one():
+    """judge on a loss with known shape (a stand-in for Fit: 100 statistics, each parameter's own term): a
+    parameter flat within 40 % of the fit but steep towards its centre keeps the fit's value (weak, random twin 7's
+    c_r); one flat everywhere keeps its centre; a bound the loss falls beyond makes the fit poor, a bound it is flat
+    beyond is a note and the fit stays good."""
+    from marl_viv.sysid.identify import INFO_CHI2, RANGES, ProbeLog, judge, verdict
+
+    base = PlantCfg()
+    centre = np.array([getattr(base, k) for k in PARAMS])
+    i_cr, i_mk, i_lag, i_tau = (PARAMS.index(k) for k in ("rotation_forcing_cr", "magnus_k", "motor_deadband",
+                                                          "motor_tau_s"))
+
+    class Stand:
+        target = torch.zeros(100)
+        log_scale = np.array([RANGES[k][0] != "abs" for k in PARAMS])
+        lo = np.array([RANGES[k][1] if RANGES[k][0] == "abs" else np.log(v * RANGES[k][0])
+                       for k, v in zip(PARAMS, centre)])
+        hi = np.array([RANGES[k][2] if RANGES[k][0] == "abs" else np.log(v * RANGES[k][1])
+                       for k, v in zip(PARAMS, centre)])
+
+        def __init__(self, falls_beyond: bool):
+            self.base, self.falls_beyond = base, falls_beyond
+
+        def losses(self, values):
+            v = np.atleast_2d(values)
+            rel = (v - centre) / np.where(centre == 0, 1.0, centre)
+            # sharp in every parameter but three; c_r flat below 0.2 and steep above; the deadband flat throughout
+            out = (100 * np.delete(rel, [i_cr, i_lag, i_mk], 1) ** 2).sum(1)
+            out += np.maximum(v[:, i_cr] - 0.2, 0) ** 2 * 1e4
+            # magnus_k: fitted at the high end of its range (x2.2), its optimum there or past it (x3)
+            out += 100 * (v[:, i_mk] / centre[i_mk] - (3.0 if self.falls_beyond else 2.2)) ** 2
+            return torch.as_tensor(out / 100.0)
+
+    best = centre.copy()
+    best[i_cr], best[i_mk], best[i_tau] = 0.136, 2.2 * centre[i_mk], centre[i_tau] * 1.01
+    log = ProbeLog(torch.zeros(1, 2), torch.zeros(1, 2), torch.zeros(1, 2), [{"kind": "step"}], 0.1, None)
+    for falls in (False, True):
+        j = judge(Stand(falls), best, {})
+        assert j["determined"]["rotation_forcing_cr"] is None and j["determined"]["motor_tau_s"] is not None
+        assert list(j["weak"]) == ["rotation_forcing_cr"] and j["weak"]["rotation_forcing_cr"] >= INFO_CHI2
+        assert j["values"][i_cr] == 0.136 and "the data prefer the fit's value" in j["kept_why"]["rotation_forcing_cr"]
+        assert "motor_deadband" in j["kept_nominal"] and j["values"][i_lag] == centre[i_lag]
+        # c_r 0.136 sits at the low end of its range (0.3 / 2.2), flat past it: a bound that does not bind
+        assert j["values"][i_tau] == best[i_tau] and set(j["beyond_bound"]) == {"magnus_k", "rotation_forcing_cr"}
+        res = {"loss": 0.5, "fitted": dict(zip(PARAMS, best.tolist())), "residuals": {"all": 0.7},
+               "beyond_bound": j["beyond_bound"]}
+        got = verdict(res, log, base)
+        if falls:        # 20 % past x2.2 (x2.64) lowers the sum by 100 (0.8^2 - 0.36^2) = 51: pushed out of the range
+            assert got["verdict"] == "poor fit" and j["beyond_bound"]["magnus_k"] <= -INFO_CHI2
+            assert len(got["reasons"]) == 1 and got["reasons"][0].startswith("magnus_k = ")
+            assert "lowers the loss's chi-square sum by 51" in got["reasons"][0]
+        else:
+            assert got["verdict"] == "good fit" and got["reasons"] == []
+        assert got["notes"][0].startswith("rotation_forcing_cr = 0.136 at the low end")
+        assert all(n.endswith("the bound does not bind") for n in got["notes"]) and len(got["notes"]) == 2 - falls

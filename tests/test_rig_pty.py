@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from marl_viv.config import PlantCfg, load_rig_config
-from marl_viv.errors import ConfigError, RigError
+from marl_viv.errors import ConfigError, LinkDown, RigError
 from marl_viv.rig import codec as C
 from marl_viv.rig.emulator import EmulatorProcess
 from marl_viv.rig.link import Clock, RigLink, SerialTransport
@@ -150,9 +150,19 @@ def test_device_watchdog_zeroes_motors_when_commands_stop(emu):
     cfg = rig_cfg(emu)
     clock = Clock(SCALE)
     link = RigLink(cfg, lambda: SerialTransport(str(emu.link), cfg.baud, SCALE), clock)
-    link.open()
+    # open and handshake as the safety supervisor does (safety.connect), again after a LinkDown: the fixture's
+    # reboot can still hold the port when a loaded machine runs this first (seen in a full suite, never alone)
+    for attempt in range(5):
+        link.open()
+        try:
+            link.handshake({"WDT_TRIP"})
+            break
+        except LinkDown:
+            link.close()
+            if attempt == 4:
+                raise
+            clock.sleep(0.5)
     try:
-        link.handshake({"WDT_TRIP"})
         link.arm()
         for _ in range(5):
             link.send_cmd(0.7, 0.7)

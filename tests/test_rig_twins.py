@@ -114,6 +114,18 @@ def test_bench_identify_probes_and_fits_a_random_twin_and_reports_errors_and_the
     from marl_viv.experiments.bench_identify import read_resume      # a chunk cut short resumes from its partial
     settings = {"time_scale": 5.0, "segment_s": 1.0, "decay_s": 0.0, "generations": 1, "popsize": 4}
     assert [r["errors"] for r in read_resume(out / "partial.json", settings)] == [row["errors"]]
+    # --rejudge: the fit on disk judged again from its CMA-ES best (today's code), nothing probed or searched
+    probed = (out / "probe-random0" / "probe.json").stat().st_mtime_ns
+    res = subprocess.run([sys.executable, "-m", "marl_viv.bench", "identify", "--twins", "1", "--segment-s", "1",
+                          "--decay-s", "0", "--generations", "1", "--popsize", "4", "--out", str(out), "--json",
+                          "--rejudge"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    (again,) = json.loads(res.stdout.strip().splitlines()[-1])["results"]
+    assert {k: again[k] for k in row if k != "command"} == {k: row[k] for k in row if k != "command"}
+    assert "--rejudge" in again["command"] and (out / "judge-random0.log").exists()
+    assert (out / "probe-random0" / "probe.json").stat().st_mtime_ns == probed
+    assert json.loads((out / "identified-random0.yaml.json").read_text())["judged_again_from"].endswith(
+        "identified-random0.yaml.json")
     res = subprocess.run([sys.executable, "-m", "marl_viv.bench", "identify", "--twins", "0"], capture_output=True,
                          text=True, timeout=120)
     assert res.returncode == 2 and "--twins 0" in res.stderr and "Traceback" not in res.stderr

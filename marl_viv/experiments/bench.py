@@ -222,7 +222,7 @@ def main_identify(args) -> int:
     out = _out_dir(args, "identify")
     res = bi.run(seeds, out, args.time_scale, args.segment_s, args.decay_s, args.generations, args.popsize,
                  log=(lambda *a: None) if args.json else print, earlier=earlier, machine=bench_report.machine(),
-                 command=bench_report.command(ARGV))
+                 command=bench_report.command(ARGV), rejudge=args.rejudge)
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
@@ -368,6 +368,8 @@ def _identify_parser(sub) -> None:
     ip.add_argument("--generations", type=int, default=120, help="identify's CMA-ES generations (default 120)")
     ip.add_argument("--popsize", type=int, default=32, help="identify's candidates per generation (default 32)")
     ip.add_argument("--out", default=None, help="folder of the probes and fits (default runs/bench-identify-<time>)")
+    ip.add_argument("--rejudge", action="store_true", help="judge the fits on disk in --out again from their CMA-ES "
+                    "best (identify --from-fit: today's judgement, no search) instead of reusing their reports")
     ip.add_argument("--json", action="store_true")
 
 

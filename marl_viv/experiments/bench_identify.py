@@ -10,7 +10,9 @@ fits called good that miss one of these (there should be none). A twin whose fit
 
 A long bench runs in chunks (``--seeds 0,1,2``, then ``--seeds 3,4,5 --resume`` the first chunk's JSON, or chunks run
 side by side, joined by ``--resume A,B``): earlier rows are kept, each with the machine that measured it, and the
-summary counts them all. A chunk cut short leaves OUT/partial.json, which ``--resume`` takes too.
+summary counts them all. A chunk cut short leaves OUT/partial.json, which ``--resume`` takes too. ``--rejudge``
+judges the fits on disk again without a search (``identify --from-fit``): after a change of how a fit is judged,
+the bench's figures are those of today's code at the cost of a minute a twin, not a refit's quarter hour.
 """
 
 from __future__ import annotations
@@ -29,20 +31,24 @@ FN_TOL, DAMPING_LAG_TOL, RESPONSE_TOL = 0.02, 0.25, 0.10
 
 
 def identify_twin(out: Path, twin: int | str, scale: float, segment_s: float, decay_s: float, generations: int,
-                  popsize: int) -> dict:
+                  popsize: int, rejudge: bool = False) -> dict:
     """Probe and fit random twin ``twin`` (a seed) or the emulator rig of that name (a shipped twin), reused when its
-    fit is on disk; the fit's report (FILE.json)."""
+    fit is on disk (``rejudge``: judged again from that fit's CMA-ES best, ``identify --from-fit``, as the fit
+    itself would judge it with today's code); the fit's report (FILE.json)."""
     rig = label(twin)
     probe, fitted = out / f"probe-{tag(rig)}", out / f"identified-{tag(rig)}.yaml"
     report = fitted.with_name(fitted.name + ".json")
+    # the channel's measured flow speed, held (a shipped twin that keeps the nominal flow: the nominal one)
+    held = f"plant.u_reduced={load_rig_config(rig).plant.get('u_reduced', PlantCfg().u_reduced)}"
     if not report.exists():
         shutil.rmtree(probe, ignore_errors=True)
         _cmd(["marl_viv.rig", "probe", "--rig", rig, "--run-dir", str(probe), "--segment-s", str(segment_s),
               "--decay-s", str(decay_s), f"time_scale={scale}"], out / f"probe-{tag(rig)}.log")
-        # the channel's measured flow speed, held (a shipped twin that keeps the nominal flow: the nominal one)
-        u = load_rig_config(rig).plant.get("u_reduced", PlantCfg().u_reduced)
         _cmd(["marl_viv.identify", str(probe), "--out", str(fitted), "--generations", str(generations),
-              "--popsize", str(popsize), f"plant.u_reduced={u}"], out / f"identify-{tag(rig)}.log")
+              "--popsize", str(popsize), held], out / f"identify-{tag(rig)}.log")
+    elif rejudge:
+        _cmd(["marl_viv.identify", str(probe), "--out", str(fitted), "--from-fit", str(report), held],
+             out / f"judge-{tag(rig)}.log")
     return json.loads(report.read_text())
 
 
@@ -63,7 +69,8 @@ def row(seed: int | str, rep: dict) -> dict:
           "response": resp <= RESPONSE_TOL}
     return {"twin": seed, "verdict": rep["verdict"], "reasons": rep["reasons"], "loss": rep["loss"],
             "errors": {k: round(v, 4) for k, v in errors.items()}, "response_error_mean": round(resp, 4),
-            "criteria": ok, "kept_nominal": rep.get("kept_nominal", [])}
+            "criteria": ok, "kept_nominal": rep.get("kept_nominal", []), "weak": sorted(rep.get("weak", {})),
+            "notes": rep.get("notes", [])}
 
 
 SETTINGS = ("time_scale", "segment_s", "decay_s", "generations", "popsize")
@@ -103,10 +110,11 @@ def read_resumes(paths: list[Path], settings: dict) -> list[dict]:
 
 def run(seeds: list[int | str], out: Path, scale: float = 5.0, segment_s: float = 10.0, decay_s: float = 60.0,
         generations: int = 120, popsize: int = 32, log=print, earlier: list[dict] = (),
-        machine: str | None = None, command: str | None = None) -> dict:
+        machine: str | None = None, command: str | None = None, rejudge: bool = False) -> dict:
     """Every twin of ``seeds`` (random twins' seeds, shipped twins' names) not among the ``earlier`` rows (kept as
     they are); the bench's JSON (rows sorted by twin, and the summary over them all). ``machine``, ``command``: the
-    provenance written into each new row (a bench run in chunks keeps each chunk's)."""
+    provenance written into each new row (a bench run in chunks keeps each chunk's). ``rejudge``: fits on disk in
+    ``out`` are judged again (:func:`identify_twin`)."""
     out.mkdir(parents=True, exist_ok=True)
     settings = dict(zip(SETTINGS, (scale, segment_s, decay_s, generations, popsize)))
     rows = list(earlier)
@@ -114,7 +122,7 @@ def run(seeds: list[int | str], out: Path, scale: float = 5.0, segment_s: float 
     for seed in seeds:
         if seed in done:
             continue
-        r = row(seed, identify_twin(out, seed, scale, segment_s, decay_s, generations, popsize))
+        r = row(seed, identify_twin(out, seed, scale, segment_s, decay_s, generations, popsize, rejudge))
         r.update({k: v for k, v in (("machine", machine), ("command", command)) if v})
         rows.append(r)
         # a chunk cut short leaves a JSON that --resume takes: the finished twins, the settings and the machine

@@ -21,6 +21,11 @@ def _pair(row: dict, a: str, b: str, scale: float = 100.0) -> str:
     return f"{scale * row[a]:.1f} / {scale * row[b]:.1f}"
 
 
+def _twin(twin: int | str) -> str:
+    """A bench identify row's rig: ``random:SEED`` or a shipped twin's name."""
+    return f"random:{twin}" if isinstance(twin, int) else f"`{twin}`"
+
+
 def _num(v, fmt: str = "{:.1f}") -> str:
     if v is None:
         return ""
@@ -49,12 +54,14 @@ COLUMNS = {
          f"{r['kept']} ({r['judged_start_score']:.1f} / {r['judged_fine_tuned_score']:.1f})"),
         ("aborts", lambda r: _num(r.get("aborts")))],
     "identify": [
-        ("twin", lambda r: f"random:{r['twin']}" if isinstance(r["twin"], int) else f"`{r['twin']}`"),
+        ("twin", lambda r: _twin(r["twin"])),
         ("verdict", lambda r: r["verdict"]),
         ("loss", lambda r: _num(r.get("loss"), "{:.3g}")),
         ("parameter errors %", lambda r: ", ".join(f"{k} {100 * v:+.1f}" for k, v in r.get("errors", {}).items()
                                                    if v is not None)),
-        ("response error (mean) %", lambda r: f"{100 * r['response_error_mean']:.1f}")],
+        ("response error (mean) %", lambda r: f"{100 * r['response_error_mean']:.1f}"),
+        ("undetermined: at the centre / the fit's value", lambda r: " / ".join(
+            ", ".join(r.get(key) or []) or "-" for key in ("kept_nominal", "weak")))],
     "train": [
         ("seed", lambda r: str(r["seed"])), ("algo", lambda r: r["algo"]), ("reached", lambda r: _num(r["reached"])),
         ("wall s", lambda r: _num(r["wall_s"], "{:.2f}")), ("env-steps", lambda r: f"{r['env_steps']:,}"),
@@ -123,6 +130,7 @@ def _summary(res: dict, k: str) -> list[str]:
             out.append(f"identified `{rig}`: {errs}")
     elif k == "identify":
         out += [f"{key}: {v}" for key, v in res.get("summary", {}).items()]
+        out += [f"{_twin(r['twin'])}: {n}" for r in res["results"] for n in r.get("notes") or []]
         chunks = {}                # a bench run in chunks (--resume): each chunk's command and machine, its twins
         for r in res["results"]:
             chunks.setdefault((r.get("command"), r.get("machine")), []).append(str(r["twin"]))

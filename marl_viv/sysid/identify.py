@@ -469,23 +469,75 @@ def _centred(log: ProbeLog, base: PlantCfg, given: frozenset) -> tuple:
 
 def _why_kept(k: str, est: dict) -> str:
     """Why parameter ``k`` keeps its search centre in the plant file."""
-    return (f"moving it by 40 % raises the loss's chi-square sum by less than {INFO_CHI2:g}: the probe carries no "
-            f"information about it; kept at " + (f"its closed-form estimate ({est[k][1]})" if k in est else
-                                                  "its nominal or given value"))
+    return (f"moving it by 40 % raises the loss's chi-square sum by less than {INFO_CHI2:g}, and so does its search "
+            f"centre: the probe carries no information about it; kept at " + (
+                f"its closed-form estimate ({est[k][1]})" if k in est else "its nominal or given value"))
+
+
+def _why_weak(centre: float, rise: float) -> str:
+    """Why an undetermined parameter keeps the fit's value: its search centre is far worse."""
+    return (f"weakly determined: moving it by 40 % raises the loss's chi-square sum by less than {INFO_CHI2:g}, but "
+            f"its search centre ({centre:.4g}) raises it by {rise:.3g}: the data prefer the fit's value, written")
+
+
+BEYOND = 0.2          # a parameter at a bound is tried this much (a factor) past it: do the data push it out?
+
+
+def judge(f: Fit, best: np.ndarray, est: dict) -> dict:
+    """What the plant file gets from the fit ``best`` (len(PARAMS),) and why: {"determined", "values" (array),
+    "kept_nominal", "kept_why", "weak", "beyond_bound"}.
+
+    A parameter is kept at its search centre only when the data carry no information about it: moving it by 40 %
+    (:func:`determination`) and moving it to the centre both raise the loss's chi-square sum by less than
+    INFO_CHI2. One whose loss is flat around the fit but steep towards the centre is weakly determined and keeps
+    the fit's value (``weak``: {name: the centre's rise}). Measured on random twin 7: c_r flat from 0.08 to 0.19
+    around the fit's 0.136 (truth 0.162), the centre 0.3 moving 7 of 71 amplitudes by more than 10 %.
+
+    ``beyond_bound``: {name: the change of the chi-square sum when a fitted parameter at a bound of its range
+    (within AT_BOUND) is moved BEYOND past it}: negative by INFO_CHI2 or more, the data push it out of the range
+    (the rig lies outside the prior); otherwise the bound does not bind (:func:`verdict`).
+    """
+    det = determination(f, best)
+    n_stats = int(f.target.numel())
+    loss0 = float(f.losses(best[None])[0])
+    centre = np.array([getattr(f.base, k) for k in PARAMS])
+    undetermined = [k for k in PARAMS if det[k] is None]
+    rows = [np.where(np.arange(len(PARAMS)) == PARAMS.index(k), centre, best) for k in undetermined]
+    rise = dict(zip(undetermined, (n_stats * (f.losses(np.array(rows)) - loss0)).tolist())) if rows else {}
+    weak = {k: r for k, r in rise.items() if r >= INFO_CHI2}
+    kept = [k for k in undetermined if k not in weak]
+    values = np.where([k in kept for k in PARAMS], centre, best)
+    ends, rows = [], []
+    for i, k in enumerate(PARAMS):
+        if not f.log_scale[i] or f.lo[i] == f.hi[i]:
+            continue               # an absolute range (the deadband) starts at its physical minimum, 0
+        x = (np.log(best[i]) - f.lo[i]) / (f.hi[i] - f.lo[i])
+        if x <= AT_BOUND or x >= 1 - AT_BOUND:
+            v = best.copy()
+            v[i] *= (1 - BEYOND) if x <= AT_BOUND else (1 + BEYOND)
+            ends.append(k)
+            rows.append(v)
+    beyond = dict(zip(ends, (n_stats * (f.losses(np.array(rows)) - loss0)).tolist())) if rows else {}
+    why = {k: _why_kept(k, est) for k in kept}
+    why.update({k: _why_weak(float(centre[PARAMS.index(k)]), r) for k, r in weak.items()})
+    return {"determined": det, "values": values, "kept_nominal": kept, "kept_why": why, "weak": weak,
+            "beyond_bound": beyond}
 
 
 def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, popsize: int = 32,
-        seed: int = 0, given: frozenset = frozenset()) -> dict:
+        seed: int = 0, given: frozenset = frozenset(), start: dict | None = None) -> dict:
     """Fit PARAMS to ``log`` with CMA-ES. Returns {"values", "loss", "determined", "residuals", "evaluations",
-    "fitted", "fitted_loss", "kept_nominal", "kept_why", "from_decay", "priors", "centre", "sensor_noise_std"}.
+    "fitted", "fitted_loss", "kept_nominal", "kept_why", "weak", "beyond_bound", "from_decay", "priors", "centre",
+    "sensor_noise_std"}.
 
     Search centres: the closed-form priors unless the user gave the key (``given``); the decay's noise estimate is
     held (:func:`_centred`). With a still-water decay, STRUCTURAL (``from_decay``) is fitted to it first and held.
 
-    ``values`` are what the plant file gets: the fit, except that a parameter about which the data carry no
-    information (:func:`determination`) keeps its search centre, listed in ``kept_nominal`` with the reason in
-    ``kept_why``. ``fitted`` and ``fitted_loss`` are CMA-ES's own best; ``loss`` and ``residuals`` are those of
-    ``values``.
+    ``values`` are what the plant file gets (:func:`judge`): the fit, except that a parameter about which the data
+    carry no information keeps its search centre, listed in ``kept_nominal`` with the reason in ``kept_why``.
+    ``fitted`` and ``fitted_loss`` are CMA-ES's own best; ``loss`` and ``residuals`` are those of ``values``.
+    ``start``: an earlier fit's best ({name: value}, its ``fitted``) judged again without a search (``evaluations``
+    0): the same probe, base and seed give what the fit's own judgement would (CMA-ES is deterministic).
     """
     import cma
 
@@ -493,6 +545,11 @@ def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, pop
     f = Fit(log, base, seed)
     decay = torch.tensor([g == "decay" for g in statistic_groups(log.segments)])
     structural = {}
+    if start is not None:
+        best = np.array([float(start[k]) for k in PARAMS])
+        j = judge(f, best, est)
+        fitted_loss = float(f.losses(best[None])[0])
+        return _result(f, best, j, fitted_loss, 0, list(STRUCTURAL) if bool(decay.any()) else [], est, noise)
     if bool(decay.any()):
         # the still-water decay first, on its own statistics: it measures the structure alone (no flow, motors
         # off), as a free-decay test does. Held in the main fit, these cannot buy a better match of the flow's
@@ -522,17 +579,23 @@ def fit(log: ProbeLog, base: PlantCfg | None = None, generations: int = 120, pop
     best = f.decode(es.result.xbest)
     if structural:
         f.lo, f.hi = ranges            # unpinned: the determination moves every parameter
-    det = determination(f, best)
-    kept = [k for k in PARAMS if det[k] is None]
-    why = {k: _why_kept(k, est) for k in kept}
-    values = np.array([getattr(base, k) if k in kept else v for k, v in zip(PARAMS, best.tolist())])
     evaluations = generations * popsize + (min(DECAY_GENERATIONS, generations) * DECAY_POPSIZE if structural else 0)
+    return _result(f, best, judge(f, best, est), float(es.result.fbest), evaluations, list(structural), est, noise)
+
+
+def _result(f: Fit, best: np.ndarray, j: dict, fitted_loss: float, evaluations: int, from_decay: list, est: dict,
+            noise: float | None) -> dict:
+    """:func:`fit`'s report of the best ``best`` and its judgement ``j`` (:func:`judge`)."""
+    values = j["values"]
     return {"values": dict(zip(PARAMS, values.tolist())), "loss": float(f.losses(values[None])[0]),
-            "determined": det, "residuals": f.residuals(values), "evaluations": evaluations,
-            "fitted": dict(zip(PARAMS, best.tolist())), "fitted_loss": float(es.result.fbest), "kept_nominal": kept,
-            "kept_why": why, "from_decay": list(structural),
+            "determined": j["determined"], "residuals": f.residuals(values), "evaluations": evaluations,
+            "fitted": dict(zip(PARAMS, best.tolist())), "fitted_loss": fitted_loss,
+            "kept_nominal": j["kept_nominal"], "kept_why": j["kept_why"], "weak": j["weak"],
+            "beyond_bound": j["beyond_bound"], "from_decay": from_decay,
             "priors": {k: {"value": v, "from": how} for k, (v, how) in est.items()},
-            "centre": {k: getattr(base, k) for k in PARAMS}, "sensor_noise_std": noise}
+            "centre": {k: getattr(f.base, k) for k in PARAMS}, "sensor_noise_std": noise}
+
+
 
 
 RESPONSE_WINDOWS, RESPONSE_STARTS = 8, 25     # the expected response: 8 stretches of developed flow, 25 starts each
@@ -645,26 +708,39 @@ def search_position(base: PlantCfg, name: str, value: float) -> float:
 
 def verdict(res: dict, log: ProbeLog, base: PlantCfg, held: set = frozenset()) -> dict:
     """"good fit" or "poor fit", with its reasons: a loss above GOOD_LOSS (the statistics that the model reproduces
-    worst, by group), a fitted parameter at a bound of its search range (the rig lies outside the prior), a segment
-    of the probe that aborted. ``held``: parameters the user held (never at a bound)."""
-    reasons = []
+    worst, by group), a fitted parameter at a bound of its search range that the data push past it (the rig lies
+    outside the prior), a segment of the probe that aborted. ``held``: parameters the user held (never at a bound).
+
+    A parameter at a bound that the data do not push past (``res["beyond_bound"]``, :func:`judge`: moving it BEYOND
+    past the bound does not lower the chi-square sum by INFO_CHI2) is a note, not a reason: the data barely
+    constrain it there, and the bound does not bind. Without that measurement every bound is a reason."""
+    reasons, notes = [], []
     base = dataclasses.replace(base, **res.get("centre", {}))      # the ranges lie around the fit's search centre
     worst = sorted(((g, v) for g, v in res["residuals"].items() if g != "all"), key=lambda gv: -gv[1])[:3]
     if res["loss"] > GOOD_LOSS:
         reasons.append(f"loss {res['loss']:.3g} > {GOOD_LOSS:g} (a good fit ends below 1): the model does not "
                        f"reproduce " + ", ".join(f"{g} (RMS z-score {v:.3g})" for g, v in worst))
+    beyond = res.get("beyond_bound", {})
     for k, v in res["fitted"].items():
         if k in held or RANGES[k][0] == "abs":
             continue               # an absolute range (the deadband) starts at its physical minimum, 0
         x = search_position(base, k, v)
         if x <= AT_BOUND or x >= 1 - AT_BOUND:
-            r = RANGES[k]
-            reasons.append(f"{k} = {v:.4g} at the {'low' if x <= AT_BOUND else 'high'} end of its search range "
-                           f"(x{r[0]:.3g} to x{r[1]:.3g} of {getattr(base, k):g}): the rig lies outside the prior")
+            r, end = RANGES[k], "low" if x <= AT_BOUND else "high"
+            where = f"{k} = {v:.4g} at the {end} end of its search range (x{r[0]:.3g} to x{r[1]:.3g} of " \
+                    f"{getattr(base, k):g})"
+            if k in beyond and beyond[k] > -INFO_CHI2:
+                notes.append(f"{where}: {100 * BEYOND:.0f} % past the bound changes the loss's chi-square sum by "
+                             f"{beyond[k]:+.3g} (data that push it out lower it by {INFO_CHI2:g} or more): the bound "
+                             f"does not bind")
+            else:
+                pushed = f": {100 * BEYOND:.0f} % past the bound lowers the loss's chi-square sum by " \
+                         f"{-beyond[k]:.3g}" if k in beyond else ""
+                reasons.append(f"{where}{pushed}: the rig lies outside the prior")
     aborted = [f"{seg['kind']} {i}" for i, seg in enumerate(log.segments) if seg.get("aborts")]
     if aborted:
         reasons.append(f"segments that aborted: {', '.join(aborted[:5])}{' ...' if len(aborted) > 5 else ''}")
-    return {"verdict": "poor fit" if reasons else "good fit", "reasons": reasons,
+    return {"verdict": "poor fit" if reasons else "good fit", "reasons": reasons, "notes": notes,
             "worst_statistics": [{"group": g, "rms_z": round(v, 4)} for g, v in worst]}
 
 
@@ -683,12 +759,34 @@ def _print_values(res: dict, log: ProbeLog, truth: dict | None) -> None:
         det, v = res["determined"][k], res["values"][k]
         true = "" if not truth else f"  (true {truth[k]:.5g}" + (
             f", {100 * (v / truth[k] - 1):+.1f} %)" if truth[k] else ")")
-        print(f"{k:20s} {v:10.5g}  " + (f"not determined (the fit: {res['fitted'][k]:.5g}): "
-                                          f"{res['kept_why'][k]}" if det is None else f"±{det:.0%}") + true)
+        how = f"±{det:.0%}" if det is not None else res["kept_why"][k] if k in res.get("weak", {}) else \
+            f"not determined (the fit: {res['fitted'][k]:.5g}): {res['kept_why'][k]}"
+        print(f"{k:20s} {v:10.5g}  {how}{true}")
     if res["sensor_noise_std"] is not None:
         true = "" if not log.plant or "sensor_noise_std" not in log.plant else \
             f"  (true {log.plant['sensor_noise_std']:.5g})"
         print(f"{'sensor_noise_std':20s} {res['sensor_noise_std']:10.5g}  from the still-water decay" + true)
+
+
+def _earlier_fit(path: Path, overrides: list[str], seed: int) -> dict:
+    """The report of an earlier fit (identify's FILE.json) for ``--from-fit``, checked: its CMA-ES best (every
+    fitted parameter, a positive number), centres, evaluations, and the overrides and seed it was fitted with."""
+    fix = "Give the FILE.json that python -m marl_viv.identify wrote beside the plant file of this probe's fit."
+    rep = read_json(path, "--from-fit", fix)
+    fitted = rep.get("fitted") if isinstance(rep, dict) else None
+    ok = isinstance(fitted, dict) and isinstance(rep.get("centre"), dict) and all(
+        isinstance(d.get(k), (int, float)) and not isinstance(d.get(k), bool) and d[k] >= 0
+        for d in (fitted, rep["centre"]) for k in PARAMS) and isinstance(rep.get("evaluations"), int) and \
+        isinstance(rep.get("fitted_loss"), (int, float))
+    if not ok:
+        raise ConfigError(f"--from-fit {str(path)!r} is not a fit's report: it needs 'fitted' and 'centre' with a "
+                          f"non-negative number for each of {', '.join(PARAMS)}, and 'evaluations' and "
+                          f"'fitted_loss'. {fix}")
+    if rep.get("held", overrides) != overrides or rep.get("seed", seed) != seed:
+        raise ConfigError(f"--from-fit {str(path)!r} was fitted with overrides {rep.get('held')} and seed "
+                          f"{rep.get('seed', seed)}, not {overrides} and {seed}: judged with other held values it "
+                          f"would not be the same fit. Give the same overrides and --seed, or fit again.")
+    return rep
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -702,6 +800,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="CMA-ES generations (default 120; the still-water decay's own stage runs at most 40)")
     ap.add_argument("--popsize", type=int, default=32, help="candidates simulated per generation (default 32)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--from-fit", default=None, metavar="REPORT",
+                    help="an earlier fit's report of this probe (FILE.json): its CMA-ES best is judged again (what is "
+                         "determined, the plant file, the verdict) without a search, e.g. after an update of "
+                         "marl_viv; give the same overrides and --seed")
     ap.add_argument("overrides", nargs="*", help="plant.KEY=VALUE: what is known of the rig and held in the fit "
                     "(e.g. plant.u_reduced=7.3, the channel's measured flow speed); a fitted key sets the centre of "
                     "its search range")
@@ -713,17 +815,31 @@ def main(argv: list[str] | None = None) -> int:
     base = _base_plant(args.overrides)
     log = read_probe(Path(args.run))
     held = frozenset(o.split("=", 1)[0][len("plant."):] for o in args.overrides)
-    res = fit(log, base, generations=args.generations, popsize=args.popsize, seed=args.seed, given=held)
+    earlier = None if args.from_fit is None else _earlier_fit(Path(args.from_fit), list(args.overrides), args.seed)
+    if earlier is not None:
+        centre = _centred(log, base, held)[0]
+        moved = [k for k in PARAMS if not np.isclose(getattr(centre, k), earlier["centre"][k], rtol=1e-9, atol=0.0)]
+        if moved:
+            which = ", ".join(f"{k} {earlier['centre'][k]:.5g}, here {getattr(centre, k):.5g}" for k in moved[:3])
+            raise ConfigError(f"--from-fit {args.from_fit!r}: its search centres differ from this probe's ({which}): "
+                              f"it is the fit of another probe. Give the report identify wrote for {args.run!r}, or "
+                              f"fit it again without --from-fit.")
+    res = fit(log, base, generations=args.generations, popsize=args.popsize, seed=args.seed, given=held,
+              start=None if earlier is None else earlier["fitted"])
+    if earlier is not None:
+        res.update(evaluations=earlier["evaluations"], fitted_loss=earlier["fitted_loss"],
+                   judged_again_from=str(args.from_fit))
     out = Path(args.out) if args.out else Path(args.run) / "identified.yaml"
     judged = verdict(res, log, base, held)
     written = {**res["values"], **({} if res["sensor_noise_std"] is None else
                                    {"sensor_noise_std": res["sensor_noise_std"]})}
     out.write_text(yaml.safe_dump({"plant": {k: round(v, 6) for k, v in written.items()},
                                    "fit": {"verdict": judged["verdict"], "reasons": judged["reasons"],
-                                           "loss": round(res["loss"], 6), "probe": str(args.run)}},
+                                           "notes": judged["notes"], "loss": round(res["loss"], 6),
+                                           "probe": str(args.run)}},
                                   sort_keys=False))
     truth = {k: log.plant[k] for k in PARAMS} if log.plant else None
-    report = {**res, **judged, "true": truth, "probe": str(args.run), "held": list(args.overrides),
+    report = {**res, **judged, "true": truth, "probe": str(args.run), "held": list(args.overrides), "seed": args.seed,
               "error": {k: res["values"][k] - truth[k] for k in PARAMS} if truth else None}
     if truth:     # an emulator's probe: the fitted plant's responses against the true plant's
         report["true_sensor_noise_std"] = log.plant.get("sensor_noise_std")
@@ -745,4 +861,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"loss {res['loss']:.3g}; wrote {out} and {out.name}.json")
     print(judged["verdict"] + ("" if not judged["reasons"] else ": " + "; ".join(judged["reasons"])
                                + ". Training on it needs --accept-poor-fit."))
+    for note in judged["notes"]:
+        print(f"note: {note}")
     return 0
