@@ -248,6 +248,46 @@ def test_only_a_version_nack_of_hello_is_called_a_protocol_mismatch(nack, error)
         link.close()
 
 
+def test_a_command_registered_while_the_reader_confirms_others_waits_for_it():
+    """The reader thread scans the pending commands when a TLM confirms them while the control thread registers
+    the next one: unguarded, the insertion met the scan ("dictionary changed size during iteration", seen in a
+    probe on a loaded machine) and the reader thread died. Here the scan pauses after its first key until the
+    other thread has tried to send; the send waits for the scan and both complete."""
+    from marl_viv.rig.link import Clock, RigLink
+
+    scanning, sent = threading.Event(), threading.Event()
+
+    class SlowScan(dict):
+        def __iter__(self):
+            for i, k in enumerate(dict.__iter__(self)):
+                yield k
+                if i == 0:
+                    scanning.set()
+                    sent.wait(0.3)          # the other thread's send runs now, or waits for the scan to end
+
+    link = RigLink(CFG, lambda: _Device(), Clock(1.0))
+    link.open()
+    try:
+        link._pending = SlowScan({1: 0.0, 2: 0.0, 3: 0.0})
+        errors = []
+
+        def control():
+            scanning.wait(2.0)
+            try:
+                link.send_cmd(0.1, 0.1)
+            except Exception as err:        # noqa: BLE001 (the test reports whatever the send raised)
+                errors.append(err)
+            sent.set()
+        t = threading.Thread(target=control)
+        t.start()
+        fields = {"status": 0, "rx_bad": 0, "cmd_seq": 2, "t_cmd_dev_us": 5}
+        link._handle(C.Message(C.TLM, "TLM", 1, fields), 1.0)        # raised RuntimeError before the lock
+        t.join(2.0)
+        assert not errors and set(link._pending) == {3, link.tx_seq} and set(link.acks) == {1, 2}
+    finally:
+        link.close()
+
+
 # ---------------------------------------------------------------------------------------- pause and resume
 class HeldPlant:
     """A rig's pause / resume over the surrogate (num_envs = 1): ``resume`` runs ``held`` ticks of the safe action,

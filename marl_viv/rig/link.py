@@ -177,6 +177,10 @@ class RigLink:
         self._tlm_seq: int | None = None
         self._dev_rx_bad: int | None = None
         self._pending: dict[int, float] = {}        # cmd seq -> host tx time (last 64)
+        # the reader thread confirms commands while the control thread registers them: without this lock the
+        # reader's scan of _pending met an insertion ("dictionary changed size during iteration") and the reader
+        # died, seen once in a probe on a loaded machine (an abort, then no telemetry)
+        self._pending_lock = threading.Lock()
         self.acks: dict[int, tuple[float, int]] = {}  # cmd seq -> (host time of the confirming TLM, t_cmd_dev_us)
         self._pong: dict[int, tuple[float, int]] = {}
         self._ack_event = threading.Event()
@@ -244,10 +248,11 @@ class RigLink:
             if self._dev_rx_bad is not None:
                 self.counters.device_rx_bad += (f["rx_bad"] - self._dev_rx_bad) & 0xFFFF
             self._dev_rx_bad = f["rx_bad"]
-            done = [k for k in self._pending if k <= f["cmd_seq"]]
-            for k in done:
-                self.acks[k] = (t_rx, f["t_cmd_dev_us"])
-                del self._pending[k]
+            with self._pending_lock:
+                done = [k for k in self._pending if k <= f["cmd_seq"]]
+                for k in done:
+                    self.acks[k] = (t_rx, f["t_cmd_dev_us"])
+                    del self._pending[k]
             if len(self.acks) > 256:
                 for k in sorted(self.acks)[:-128]:
                     del self.acks[k]
@@ -275,9 +280,10 @@ class RigLink:
             self.tx_seq += 1
             seq = self.tx_seq
             if msg_type == C.CMD:     # registered before the write: its confirming TLM may beat write()'s return
-                self._pending[seq] = self.clock.now()
-                if len(self._pending) > 64:
-                    del self._pending[min(self._pending)]
+                with self._pending_lock:
+                    self._pending[seq] = self.clock.now()
+                    if len(self._pending) > 64:
+                        del self._pending[min(self._pending)]
             self.transport.write(C.encode(msg_type, seq, **fields))
             t_tx = self.clock.now()
             self.counters.tx_frames += 1
