@@ -11,8 +11,7 @@ fits called good that miss one of these (there should be none). A twin whose fit
 A long bench runs in chunks (``--seeds 0,1,2``, then ``--seeds 3,4,5 --resume`` the first chunk's JSON, or chunks run
 side by side, joined by ``--resume A,B``): earlier rows are kept, each with the machine that measured it, and the
 summary counts them all. A chunk cut short leaves OUT/partial.json, which ``--resume`` takes too. ``--rejudge``
-judges the fits on disk again without a search (``identify --from-fit``): after a change of how a fit is judged,
-the bench's figures are those of today's code at the cost of a minute a twin, not a refit's quarter hour.
+judges the fits on disk again without a search (``identify --from-fit``, a minute a twin, not a refit's 16).
 """
 
 from __future__ import annotations

@@ -768,9 +768,10 @@ def _print_values(res: dict, log: ProbeLog, truth: dict | None) -> None:
         print(f"{'sensor_noise_std':20s} {res['sensor_noise_std']:10.5g}  from the still-water decay" + true)
 
 
-def _earlier_fit(path: Path, overrides: list[str], seed: int) -> dict:
+def _earlier_fit(path: Path, overrides: list[str], seed: int, centre: PlantCfg, run: str) -> dict:
     """The report of an earlier fit (identify's FILE.json) for ``--from-fit``, checked: its CMA-ES best (every
-    fitted parameter, a positive number), centres, evaluations, and the overrides and seed it was fitted with."""
+    fitted parameter, a positive number), evaluations, the overrides and seed it was fitted with, and its search
+    centres against ``centre`` (those of the probe ``run``: another probe's fit is refused)."""
     fix = "Give the FILE.json that python -m marl_viv.identify wrote beside the plant file of this probe's fit."
     rep = read_json(path, "--from-fit", fix)
     fitted = rep.get("fitted") if isinstance(rep, dict) else None
@@ -786,6 +787,12 @@ def _earlier_fit(path: Path, overrides: list[str], seed: int) -> dict:
         raise ConfigError(f"--from-fit {str(path)!r} was fitted with overrides {rep.get('held')} and seed "
                           f"{rep.get('seed', seed)}, not {overrides} and {seed}: judged with other held values it "
                           f"would not be the same fit. Give the same overrides and --seed, or fit again.")
+    moved = [k for k in PARAMS if not np.isclose(getattr(centre, k), rep["centre"][k], rtol=1e-9, atol=0.0)]
+    if moved:
+        which = ", ".join(f"{k} {rep['centre'][k]:.5g}, here {getattr(centre, k):.5g}" for k in moved[:3])
+        raise ConfigError(f"--from-fit {str(path)!r}: its search centres differ from this probe's ({which}): it is "
+                          f"the fit of another probe. Give the report identify wrote for {run!r}, or fit it again "
+                          f"without --from-fit.")
     return rep
 
 
@@ -815,15 +822,8 @@ def main(argv: list[str] | None = None) -> int:
     base = _base_plant(args.overrides)
     log = read_probe(Path(args.run))
     held = frozenset(o.split("=", 1)[0][len("plant."):] for o in args.overrides)
-    earlier = None if args.from_fit is None else _earlier_fit(Path(args.from_fit), list(args.overrides), args.seed)
-    if earlier is not None:
-        centre = _centred(log, base, held)[0]
-        moved = [k for k in PARAMS if not np.isclose(getattr(centre, k), earlier["centre"][k], rtol=1e-9, atol=0.0)]
-        if moved:
-            which = ", ".join(f"{k} {earlier['centre'][k]:.5g}, here {getattr(centre, k):.5g}" for k in moved[:3])
-            raise ConfigError(f"--from-fit {args.from_fit!r}: its search centres differ from this probe's ({which}): "
-                              f"it is the fit of another probe. Give the report identify wrote for {args.run!r}, or "
-                              f"fit it again without --from-fit.")
+    earlier = None if args.from_fit is None else _earlier_fit(Path(args.from_fit), list(args.overrides), args.seed,
+                                                              _centred(log, base, held)[0], args.run)
     res = fit(log, base, generations=args.generations, popsize=args.popsize, seed=args.seed, given=held,
               start=None if earlier is None else earlier["fitted"])
     if earlier is not None:
@@ -850,7 +850,14 @@ def main(argv: list[str] | None = None) -> int:
         report["response_error"] = response_error(f, np.array([res["values"][k] for k in PARAMS]), true_plant)
     out.with_name(out.name + ".json").write_text(json.dumps(report, indent=1))
     _print_values(res, log, truth)
-    if truth:
+    _print_end(report if truth else None, res, judged, out)
+    return 0
+
+
+def _print_end(report: dict | None, res: dict, judged: dict, out: Path) -> None:
+    """identify's last lines: the responses against the true plant's (``report``: an emulator's, else None), the
+    loss and the files, the verdict and its notes."""
+    if report:
         e = report["response_error"]
         worst = max(e["per_segment"], key=lambda r: r["rel"])
         print(f"open-loop responses against the true plant's: {100 * e['mean']:.1f} % mean, {100 * e['max']:.1f} % "
@@ -863,4 +870,3 @@ def main(argv: list[str] | None = None) -> int:
                                + ". Training on it needs --accept-poor-fit."))
     for note in judged["notes"]:
         print(f"note: {note}")
-    return 0
