@@ -13,5 +13,6 @@ plant:
 fit:
   verdict: good fit
   reasons: []
+  notes: []
   loss: 0.266706
-  probe: /work/exp/twins2/probe-random15
+  probe: /work/exp/s22/R/probe-random15

@@ -13,5 +13,6 @@ plant:
 fit:
   verdict: good fit
   reasons: []
+  notes: []
   loss: 0.527315
-  probe: /work/exp/twins2/probe-random18
+  probe: /work/exp/s22/R/probe-random18

@@ -7,11 +7,12 @@ plant:
   motor_max_rpm_up: 602.847546
   motor_max_rpm_down: 412.496276
   motor_deadband: 0.021786
-  rotation_forcing_cr: 0.3
+  rotation_forcing_cr: 0.183378
   magnus_k: 2.550071
   sensor_noise_std: 0.004695
 fit:
   verdict: good fit
   reasons: []
-  loss: 0.24843
-  probe: /work/exp/twins2/probe-random19
+  notes: []
+  loss: 0.172983
+  probe: /work/exp/s22/R/probe-random19

@@ -13,5 +13,6 @@ plant:
 fit:
   verdict: good fit
   reasons: []
+  notes: []
   loss: 0.604463
-  probe: /work/exp/twins/probe-random3
+  probe: /work/exp/s22/R/probe-random3

@@ -13,5 +13,6 @@ plant:
 fit:
   verdict: good fit
   reasons: []
+  notes: []
   loss: 0.312761
-  probe: /work/exp/twins/probe-random4
+  probe: /work/exp/s22/R/probe-random4

@@ -13,5 +13,6 @@ plant:
 fit:
   verdict: good fit
   reasons: []
+  notes: []
   loss: 0.690132
-  probe: /work/exp/twins/probe-random5
+  probe: /work/exp/s22/R/probe-random5

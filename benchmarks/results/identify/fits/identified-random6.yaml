@@ -13,5 +13,6 @@ plant:
 fit:
   verdict: good fit
   reasons: []
+  notes: []
   loss: 0.145551
-  probe: /work/exp/twins/probe-random6
+  probe: /work/exp/s22/R/probe-random6

@@ -7,13 +7,15 @@ plant:
   motor_max_rpm_up: 619.340852
   motor_max_rpm_down: 385.903244
   motor_deadband: 0.027174
-  rotation_forcing_cr: 0.3
+  rotation_forcing_cr: 0.136413
   magnus_k: 1.428471
   sensor_noise_std: 0.006911
 fit:
-  verdict: poor fit
-  reasons:
+  verdict: good fit
+  reasons: []
+  notes:
   - 'rotation_forcing_cr = 0.1364 at the low end of its search range (x0.455 to x2.2
-    of 0.3): the rig lies outside the prior'
-  loss: 2.329115
-  probe: /work/exp/twins/probe-random7
+    of 0.3): 20 % past the bound changes the loss''s chi-square sum by -0.0084 (data
+    that push it out lower it by 9 or more): the bound does not bind'
+  loss: 0.258594
+  probe: /work/exp/s22/R/probe-random7

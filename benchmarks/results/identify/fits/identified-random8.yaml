@@ -13,5 +13,6 @@ plant:
 fit:
   verdict: good fit
   reasons: []
+  notes: []
   loss: 0.205347
-  probe: /work/exp/twins/probe-random8
+  probe: /work/exp/s22/R/probe-random8
