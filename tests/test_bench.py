@@ -143,6 +143,32 @@ def test_bench_transfer_summary_counts_seeds_and_compares_identified_with_nomina
     assert s["identified"]["zero_shot_at_target"] == 2 and s["randomised"]["zero_shot_at_target"] == 1
     assert s["randomised"]["at_target"] == 2
     assert s["identified_within_budget"] and s["identified_beats_nominal"]
+    assert "kept_at_target" not in s["nominal"] and "no_harm" not in s["nominal"]     # no deployment after: none
+
+
+def test_bench_transfer_summary_counts_the_kept_policy_at_target_and_no_harm():
+    """kept_at_target scores the kept policy's deployment after the stage; no_harm compares it with the zero-shot
+    deployment by the task's weights, one point allowed: underactuated 0.2 / 0.8, fully actuated 0.5 / 0.5."""
+    from marl_viv.experiments.bench_transfer import _summary, deploy_score
+
+    def row(seed, zero, after, variant="nominal"):
+        return {"rig": "r", "seed": seed, "variant": variant, "rig_episodes": 10, "reached": False,
+                "zero_shot_delta_u": zero[0], "zero_shot_delta_d": zero[1],
+                "deployed_delta_u": after[0], "deployed_delta_d": after[1]}
+    # underactuated scores: zero-shot 0.90, 0.90, 0.90; after 0.892 (-0.8 point), 0.888 (-1.2), 0.95
+    rows = [row(0, (0.9, 0.9), (0.9, 0.89)), row(1, (0.9, 0.9), (0.9, 0.885)), row(2, (0.9, 0.9), (0.95, 0.95))]
+    assert abs(deploy_score(0.9, 0.89, "underactuated") - 0.892) < 1e-12
+    s = _summary(rows, ["r"], 10, 0.889, "underactuated", ("nominal",))["r"]["nominal"]
+    assert (s["kept_at_target"], s["no_harm"], s["pretrained"]) == (2, 2, 3)
+    # fully actuated: the target is Delta >= 0.9 on both cylinders; 0.5 / 0.5 weights for the no-harm test
+    fa = [row(0, (0.96, 0.96), (0.99, 0.89)), row(1, (0.96, 0.96), (0.93, 0.97))]
+    s = _summary(fa, ["r"], 10, 0.9, "fully_actuated", ("nominal",))["r"]["nominal"]
+    assert (s["kept_at_target"], s["no_harm"]) == (1, 1)
+    scratch = [{**row(0, (0, 0), (0.95, 0.95), "scratch")}]
+    for k in ("zero_shot_delta_u", "zero_shot_delta_d"):
+        del scratch[0][k]
+    s = _summary(scratch, ["r"], 10, 0.9, "fully_actuated", ("scratch",))["r"]["scratch"]
+    assert s["kept_at_target"] == 1 and "no_harm" not in s      # nothing pre-trained to harm
 
 
 def test_bench_transfer_underactuated_rig_stage_is_the_main_jobs_task(tmp_path):

@@ -4,6 +4,7 @@ surrogate (rigs/twin_*.yaml), every key checked like a plant.* override before a
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -173,3 +174,40 @@ def test_bench_identify_resumes_from_an_earlier_chunk_and_refuses_one_with_other
     path.write_text('{"results": [')
     with pytest.raises(ConfigError, match="not readable JSON"):
         bi.read_resume(path, settings)
+
+
+def test_bench_identify_probes_a_twin_again_while_its_probe_aborts(tmp_path, monkeypatch):
+    """An emulated twin's probe that aborted (the host's timing) is discarded, kept aside and probed again, up to
+    three probes; the last one is fitted whatever it holds, and the row names the discarded probes' aborts."""
+    from marl_viv.experiments import bench_identify as bi
+
+    probes, aborts = [], [{"host_wdt": 1}, {"link_stale": 2}, {"host_wdt": 1}, {}]
+    def cmd(args, log):
+        if args[:2] == ["marl_viv.rig", "probe"]:
+            run = Path(args[args.index("--run-dir") + 1])
+            run.mkdir(parents=True)
+            (run / "probe.json").write_text(json.dumps({"aborts": aborts[len(probes)]}))
+            probes.append(log.name)
+        else:                                         # identify: the report of whatever probe it was given
+            out = Path(args[args.index("--out") + 1])
+            probe = json.loads((Path(args[1]) / "probe.json").read_text())
+            out.with_name(out.name + ".json").write_text(json.dumps({"aborts_fitted": probe["aborts"]}))
+        return 0.0
+    monkeypatch.setattr(bi, "_cmd", cmd)
+    rep = bi.identify_twin(tmp_path, 4, 5.0, 1.0, 0.0, 1, 4)
+    assert probes == ["probe-random4.log", "probe-random4-2.log", "probe-random4-3.log"]      # three in all
+    assert rep["aborts_fitted"] == {"host_wdt": 1}                # the last one is fitted, aborted or not
+    assert rep["reprobed"] == [{"probe": "probe-random4.aborted-1", "aborts": {"host_wdt": 1}},
+                               {"probe": "probe-random4.aborted-2", "aborts": {"link_stale": 2}}]
+    assert json.loads((tmp_path / "probe-random4.aborted-2" / "probe.json").read_text())["aborts"] == {"link_stale": 2}
+    assert bi.identify_twin(tmp_path, 4, 5.0, 1.0, 0.0, 1, 4) == rep and len(probes) == 3       # reused from disk
+    probes.clear()
+    aborts[:] = [{}, {"host_wdt": 1}]
+    assert bi.identify_twin(tmp_path, 5, 5.0, 1.0, 0.0, 1, 4)["reprobed"] == [] and len(probes) == 1
+    from marl_viv.experiments.bench_report import page_section      # the page names the discarded probes
+
+    ok = {"fn": True, "damping_lag": True, "response": True}
+    rows = [{"twin": 4, "verdict": "good fit", "reasons": [], "loss": 0.4, "errors": {}, "response_error_mean": 0.01,
+             "criteria": ok, "reprobed": rep["reprobed"]}]
+    page = "\n".join(page_section("bench.json", {**bi.result(rows, {}), "command": "bench identify"}))
+    assert "probed again after probe-random4.aborted-2 aborted (link_stale 2)" in page

@@ -1,12 +1,12 @@
 """``python -m marl_viv.bench identify --twins N``: identification on rigs nobody shaped for the model.
 
-Each of N random twins (``--rig random:SEED``, seeds 0 to N-1, or ``--seeds``: plants drawn from the wide priors of
-``marl_viv.config.TWIN_PRIORS``; ``--rigs``: shipped twins) is probed (``python -m marl_viv.rig probe``) and fitted
-(``python -m marl_viv.identify``, the flow speed held as a channel's flow meter gives it). Per twin: each fitted
-parameter's error against the truth, the fit's open-loop responses against the true plant's (the mean relative
-difference of the expected amplitudes) and identify's verdict. The summary counts the twins whose natural
-frequencies are within 2 %, damping ratios and motor lag within 25 %, responses within 10 % on the mean, and the
-fits called good that miss one of these (there should be none). A twin whose fit is on disk in ``--out`` is reused.
+Each of N random twins (``--rig random:SEED``, seeds 0 to N-1, or ``--seeds``: drawn from the wide priors of
+``marl_viv.config.TWIN_PRIORS``; ``--rigs``: shipped twins) is probed (``rig probe``; again, up to three probes,
+while one aborts: twins inject no faults, so that is the host's timing) and fitted (``identify``, the flow speed
+held as a flow meter gives it). Per twin: each parameter's error against the truth, the fit's open-loop responses
+against the true plant's (mean relative difference of expected amplitudes) and the verdict. The summary counts
+the twins with natural frequencies within 2 %, damping ratios and motor lag within 25 %, responses within 10 % on
+the mean, and good fits that miss one (there should be none). A fit on disk in ``--out`` is reused.
 
 A long bench runs in chunks (``--seeds 0,1,2``, then ``--seeds 3,4,5 --resume`` the first chunk's JSON, or chunks run
 side by side, joined by ``--resume A,B``): earlier rows are kept, each with the machine that measured it, and the
@@ -40,15 +40,40 @@ def identify_twin(out: Path, twin: int | str, scale: float, segment_s: float, de
     # the channel's measured flow speed, held (a shipped twin that keeps the nominal flow: the nominal one)
     held = f"plant.u_reduced={load_rig_config(rig).plant.get('u_reduced', PlantCfg().u_reduced)}"
     if not report.exists():
-        shutil.rmtree(probe, ignore_errors=True)
-        _cmd(["marl_viv.rig", "probe", "--rig", rig, "--run-dir", str(probe), "--segment-s", str(segment_s),
-              "--decay-s", str(decay_s), f"time_scale={scale}"], out / f"probe-{tag(rig)}.log")
+        _probe(out, rig, probe, ["--segment-s", str(segment_s), "--decay-s", str(decay_s), f"time_scale={scale}"])
         _cmd(["marl_viv.identify", str(probe), "--out", str(fitted), "--generations", str(generations),
               "--popsize", str(popsize), held], out / f"identify-{tag(rig)}.log")
     elif rejudge:
         _cmd(["marl_viv.identify", str(probe), "--out", str(fitted), "--from-fit", str(report), held],
              out / f"judge-{tag(rig)}.log")
-    return json.loads(report.read_text())
+    discarded = out / f"reprobed-{tag(rig)}.json"
+    return {**json.loads(report.read_text()), "reprobed": json.loads(discarded.read_text())
+            if discarded.exists() else []}
+
+
+PROBE_TRIES = 3     # probes of a twin in all while one aborts: on the emulator an abort is the host's timing
+
+
+def _probe(out: Path, rig: str, probe: Path, args: list[str]) -> list[dict]:
+    """Probe ``rig`` into ``probe`` (``python -m marl_viv.rig probe ARGS``) and again, up to PROBE_TRIES probes,
+    while one aborts: an emulated twin injects no faults, so its aborts are the host's timing (a probe beside other
+    work on a loaded core), which is not what the bench measures. A discarded probe is kept as
+    ``probe-TAG.aborted-K`` and its aborts are written to ``reprobed-TAG.json`` (the row's ``reprobed``); the last
+    probe is fitted whatever it holds, and identify calls it poor if it aborted."""
+    discarded = []
+    for k in range(PROBE_TRIES):
+        shutil.rmtree(probe, ignore_errors=True)
+        _cmd(["marl_viv.rig", "probe", "--rig", rig, "--run-dir", str(probe), *args],
+             out / (f"probe-{tag(rig)}.log" if k == 0 else f"probe-{tag(rig)}-{k + 1}.log"))
+        aborts = read_json(probe / "probe.json", "the probe", "Probe the twin again.").get("aborts") or {}
+        if not aborts or k == PROBE_TRIES - 1:
+            break
+        keep = probe.with_name(f"{probe.name}.aborted-{k + 1}")
+        shutil.rmtree(keep, ignore_errors=True)
+        probe.rename(keep)
+        discarded.append({"probe": keep.name, "aborts": aborts})
+    (out / f"reprobed-{tag(rig)}.json").write_text(json.dumps(discarded))
+    return discarded
 
 
 def label(twin: int | str) -> str:
@@ -69,7 +94,7 @@ def row(seed: int | str, rep: dict) -> dict:
     return {"twin": seed, "verdict": rep["verdict"], "reasons": rep["reasons"], "loss": rep["loss"],
             "errors": {k: round(v, 4) for k, v in errors.items()}, "response_error_mean": round(resp, 4),
             "criteria": ok, "kept_nominal": rep.get("kept_nominal", []), "weak": sorted(rep.get("weak", {})),
-            "notes": rep.get("notes", [])}
+            "notes": rep.get("notes", []), "reprobed": rep.get("reprobed", [])}
 
 
 SETTINGS = ("time_scale", "segment_s", "decay_s", "generations", "popsize")

@@ -120,6 +120,10 @@ def _summary(res: dict, k: str) -> list[str]:
                                                   if "zero_shot_at_target" in s else "")
                                                + (f", either way {s['at_target']}/{s['seeds']}"
                                                   if "at_target" in s else "")
+                                               + (f", kept policy at the target {s['kept_at_target']}/{s['seeds']}"
+                                                  if "kept_at_target" in s else "")
+                                               + (f", kept no worse than zero-shot (1 point) "
+                                                  f"{s['no_harm']}/{s['pretrained']}" if "no_harm" in s else "")
                                                for v, s in per.items() if isinstance(s, dict)))
         for rig, ref in res.get("truth_targets", {}).items():
             out.append(f"`{rig}`: target {ref['target']} = 0.95 x the best law on its true plant ({ref['best_score']}: "
@@ -131,6 +135,9 @@ def _summary(res: dict, k: str) -> list[str]:
     elif k == "identify":
         out += [f"{key}: {v}" for key, v in res.get("summary", {}).items()]
         out += [f"{_twin(r['twin'])}: {n}" for r in res["results"] for n in r.get("notes") or []]
+        out += [f"{_twin(r['twin'])}: probed again after {d['probe']} aborted ("
+                + ", ".join(f"{a} {n}" for a, n in d["aborts"].items()) + ")"
+                for r in res["results"] for d in r.get("reprobed") or []]
         chunks = {}                # a bench run in chunks (--resume): each chunk's command and machine, its twins
         for r in res["results"]:
             chunks.setdefault((r.get("command"), r.get("machine")), []).append(str(r["twin"]))

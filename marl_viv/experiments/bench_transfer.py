@@ -415,19 +415,30 @@ def at_target(delta_u: float, delta_d: float, task: str, target: float) -> bool:
     """Whether a deployment reaches ``task``'s target: Delta >= target on both cylinders (fully actuated), or the
     score 0.2 Delta_u + 0.8 Delta_d >= target (underactuated)."""
     if TASKS[task]["metric"] == "score":
-        w = TASKS[task]["overrides"]
-        return w["reward.w_u"] * delta_u + w["reward.w_d"] * delta_d >= target
+        return deploy_score(delta_u, delta_d, task) >= target
     return min(delta_u, delta_d) >= target
+
+
+def deploy_score(delta_u: float, delta_d: float, task: str) -> float:
+    """A deployment's score in [.., 1]: the task's reward weights on Delta (underactuated 0.2 / 0.8, fully actuated
+    0.5 / 0.5); the no-harm criterion compares a kept policy's and its zero-shot deployment by it."""
+    w = TASKS[task]["overrides"]
+    return w["reward.w_u"] * delta_u + w["reward.w_d"] * delta_d
+
+
+NO_HARM = 0.01      # the kept policy deploys no worse than zero-shot within one point of deploy_score
 
 
 def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float | dict, task: str = "fully_actuated",
              variants=DEFAULT_VARIANTS) -> dict:
     """Per rig and variant: the seeds that reached the target and the median rig episodes (unreached count as
     their budget), the seeds at the target zero-shot, and the seeds at it either way (``at_target``: a policy that
-    deploys at the target before any rig episode needs none); and whether identified (and tuned) pre-training
-    reached it on every seed within ``episodes`` (``identified_within_budget``) and in a median of fewer rig episodes
-    than nominal pre-training (``identified_beats_nominal``; ``tuned_...`` likewise). ``target``: one for every rig,
-    or each rig's ({rig: target})."""
+    deploys at the target before any rig episode needs none); the seeds whose kept policy deploys at the target
+    after the stage (``kept_at_target``) and those whose kept policy deploys no worse than zero-shot within NO_HARM
+    (``no_harm``, of ``pretrained`` seeds); and whether identified (and tuned) pre-training reached it on every seed
+    within ``episodes`` (``identified_within_budget``) and in a median of fewer rig episodes than nominal
+    pre-training (``identified_beats_nominal``; ``tuned_...`` likewise). ``target``: one for every rig, or each
+    rig's ({rig: target})."""
     import statistics
 
     out = {}
@@ -440,6 +451,15 @@ def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float | d
             per[v] = {"reached": sum(r["reached"] for r in rs), "seeds": len(rs),
                       "median_rig_episodes": statistics.median(r["rig_episodes"] for r in rs) if rs else None,
                       "zero_shot_at_target": sum(zero), "at_target": sum(z or r["reached"] for z, r in zip(zero, rs))}
+            after = [r for r in rs if "deployed_delta_u" in r]
+            shot = [r for r in after if "zero_shot_delta_u" in r]
+            if after:
+                per[v]["kept_at_target"] = sum(at_target(r["deployed_delta_u"], r["deployed_delta_d"], task, t)
+                                               for r in after)
+            if shot:
+                per[v] |= {"pretrained": len(shot), "no_harm": sum(
+                    deploy_score(r["deployed_delta_u"], r["deployed_delta_d"], task)
+                    >= deploy_score(r["zero_shot_delta_u"], r["zero_shot_delta_d"], task) - NO_HARM for r in shot)}
         for v in [v for v in FITTED if v in per and "nominal" in per]:
             ide, nom = per[v], per["nominal"]
             per[f"{v}_within_budget"] = ide["reached"] == ide["seeds"] and ide["median_rig_episodes"] <= episodes
@@ -448,4 +468,4 @@ def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float | d
     return out
 
 
-__all__ = ["run", "VARIANTS", "DEFAULT_VARIANTS", "FITTED"]
+__all__ = ["run", "deploy_score", "VARIANTS", "DEFAULT_VARIANTS", "FITTED"]
