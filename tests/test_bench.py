@@ -401,3 +401,25 @@ def test_bench_transfer_truth_target_is_a_share_of_the_best_law_on_the_rigs_true
         bt.run(["twin_stiff"], [0], tmp_path / "fa", truth=True)
     assert not (tmp_path / "fa").exists()
 
+
+
+def test_bench_transfer_deploys_again_where_a_deployment_was_cut_short(tmp_path, monkeypatch):
+    """A bench stopped mid-deployment leaves the deployment's folder with a step log and no eval.json; the rerun
+    clears that folder (the bench's own) and deploys again, where evaluate would refuse a folder holding a log."""
+    import json
+
+    from marl_viv.experiments import bench_transfer as bt
+
+    run, dest = tmp_path / "run", tmp_path / "deploy-x"
+    run.mkdir()
+    (run / "policy.onnx").write_text("onnx")
+    (dest / "episodes").mkdir(parents=True)
+    (dest / "episodes" / "00000.jsonl").write_text("{}\n")
+    def cmd(args, log):
+        out = Path(args[args.index("--out") + 1])
+        assert not out.exists()                       # evaluate refuses a folder that holds a step log
+        out.mkdir()
+        (out / "eval.json").write_text(json.dumps({"delta_u": 0.9, "delta_d": 0.8}))
+        return 0.0
+    monkeypatch.setattr(bt, "_cmd", cmd)
+    assert bt.deploy(tmp_path, run, "twin_stiff", 5.0, "deploy-x") == {"delta_u": 0.9, "delta_d": 0.8}

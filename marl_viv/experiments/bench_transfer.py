@@ -254,6 +254,7 @@ def deploy(out: Path, run: Path, rig: str, scale: float, name: str) -> dict:
     """Export ``run``'s policy (once) and deploy it deterministically on ``rig`` for 100 s; its eval.json."""
     dest = out / name
     if not (dest / "eval.json").exists():
+        shutil.rmtree(dest, ignore_errors=True)       # a deployment cut short (the bench stopped): its own folder
         if not (run / "policy.onnx").exists():
             _cmd(["marl_viv.export", str(run)], out / f"{run.name}.export.log")
         _cmd(["marl_viv.evaluate", "--policy", str(run / "policy.onnx"), "--rig", rig, "--out", str(dest),
