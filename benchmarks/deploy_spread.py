@@ -15,6 +15,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from marl_viv.experiments.bench_transfer import deploy_score
+
 
 def main(policy: str, rig: str, k: int, out: str | None = None) -> None:
     """Deploy ``policy`` ``k`` times on ``rig`` (each eval in OUT/deploy-I) and print the scores and their range."""
@@ -22,12 +24,14 @@ def main(policy: str, rig: str, k: int, out: str | None = None) -> None:
     scores = {"fully actuated": [], "underactuated": []}
     for i in range(1, k + 1):
         dest = root / f"deploy-{i}"
-        subprocess.run([sys.executable, "-m", "marl_viv.evaluate", "--policy", policy, "--rig", rig, "--out",
-                        str(dest), "--no-plots", "rig.time_scale=5"], check=True, capture_output=True)
+        res = subprocess.run([sys.executable, "-m", "marl_viv.evaluate", "--policy", policy, "--rig", rig, "--out",
+                              str(dest), "--no-plots", "rig.time_scale=5"], capture_output=True, text=True)
+        if res.returncode != 0:          # evaluate's own one-paragraph error (a bad policy file, an unknown rig)
+            sys.exit(f"deployment {i} failed: {res.stderr.strip()[-2000:]}")
         ev = json.loads((dest / "eval.json").read_text())
         du, dd = 100 * ev["delta_u"], 100 * ev["delta_d"]
-        scores["fully actuated"].append(0.5 * du + 0.5 * dd)
-        scores["underactuated"].append(0.2 * du + 0.8 * dd)
+        scores["fully actuated"].append(deploy_score(du, dd, "fully_actuated"))
+        scores["underactuated"].append(deploy_score(du, dd, "underactuated"))
         print(f"deployment {i}: Delta_u {du:.1f} %, Delta_d {dd:.1f} %, scores {scores['fully actuated'][-1]:.1f} "
               f"(0.5 / 0.5), {scores['underactuated'][-1]:.1f} (0.2 / 0.8)", flush=True)
     for name, s in scores.items():
@@ -35,4 +39,6 @@ def main(policy: str, rig: str, k: int, out: str | None = None) -> None:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) < 4 or not sys.argv[3].isdigit():
+        sys.exit("usage: python benchmarks/deploy_spread.py POLICY RIG K [OUT] (K: how many deployments, e.g. 5)")
     main(sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4] if len(sys.argv) > 4 else None)

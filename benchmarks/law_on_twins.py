@@ -27,7 +27,11 @@ def main(seeds: list[int], law: str | None = None) -> None:
     baseline JSON (its ``best``) instead of the shipped robust law."""
     cpu_threads()
     path = law or LAWS_DIR / "staggered_2stage_robust.json"
-    fam, theta = law_of(json.loads(open(path).read())["best"])
+    try:
+        fam, theta = law_of(json.loads(open(path).read())["best"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        sys.exit(f"--law {str(path)!r} is not a law ({err!r}): give the JSON that python -m marl_viv.baseline --json "
+                 f"printed (its 'best' is the law).")
     for seed in seeds:
         cfg, _ = resolve_task("staggered_2stage", [f"plant.{k}={v}" for k, v in random_twin(seed).items()])
         r = deploy_law(cfg, fam, theta)

@@ -18,8 +18,13 @@ from pathlib import Path
 
 def main(probe: str, fit: str, held: list[str]) -> int:
     """Judge the truth of ``fit``'s twin on ``probe`` (identify --from-fit); identify's exit status."""
-    rep = json.loads(Path(fit).read_text())
-    truth = {k: rep["true"][k] for k in rep["fitted"]}
+    try:
+        rep = json.loads(Path(fit).read_text())
+        truth = {k: rep["true"][k] for k in rep["fitted"]}
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        sys.exit(f"{fit!r} is not the report of a fit of an emulated twin ({err!r}): it needs 'fitted' and the "
+                 f"truth 'true', which only an emulator probe's fit holds. Give the FIT.json that python -m "
+                 f"marl_viv.identify wrote beside FIT for an emulator probe.")
     base = Path(fit).with_suffix("").with_suffix("")            # FIT.yaml.json -> FIT
     best = base.with_name(base.name + "-truth-as-best.json")
     best.write_text(json.dumps({**rep, "fitted": truth}))
@@ -29,4 +34,6 @@ def main(probe: str, fit: str, held: list[str]) -> int:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) < 3:
+        sys.exit("usage: python benchmarks/loss_at_truth.py PROBE FIT.json [plant.KEY=VALUE ...] (the fit's held keys)")
     sys.exit(main(sys.argv[1], sys.argv[2], sys.argv[3:]))
