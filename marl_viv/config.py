@@ -370,6 +370,9 @@ class TrainCfg:
     its own crash-safe set (the newest 3 and every 25th update)."""
     eval_steps: int = knob(1000, 10, 10**6)
     """Deterministic deployment length of evaluate (the paper: 1000 steps = 100 s)."""
+    judge_deployments: int = knob(3, 1, 20)
+    """A warm-started rig stage's no-harm rule: rig deployments of each of its two policies (start, fine-tuned),
+    interleaved; the higher mean score is kept. One deployment of a chaotic rig spreads by several points."""
 
 
 # Per-algorithm defaults, applied under the YAML files and the CLI overrides.

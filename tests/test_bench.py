@@ -415,11 +415,20 @@ def test_bench_transfer_deploys_again_where_a_deployment_was_cut_short(tmp_path,
     (run / "policy.onnx").write_text("onnx")
     (dest / "episodes").mkdir(parents=True)
     (dest / "episodes" / "00000.jsonl").write_text("{}\n")
+    seeds = []
+
     def cmd(args, log):
         out = Path(args[args.index("--out") + 1])
         assert not out.exists()                       # evaluate refuses a folder that holds a step log
         out.mkdir()
-        (out / "eval.json").write_text(json.dumps({"delta_u": 0.9, "delta_d": 0.8}))
+        seeds.append(int(args[args.index("--seed") + 1]))
+        (out / "eval.json").write_text(json.dumps({"delta_u": 0.9 - 0.01 * len(seeds), "delta_d": 0.8}))
         return 0.0
     monkeypatch.setattr(bt, "_cmd", cmd)
-    assert bt.deploy(tmp_path, run, "twin_stiff", 5.0, "deploy-x") == {"delta_u": 0.9, "delta_d": 0.8}
+    monkeypatch.setattr(bt, "STARTS", [12345, 12346, 12347])
+    got = bt.deploy(tmp_path, run, "twin_stiff", 5.0, "deploy-x")
+    # three developed starts of the emulator, each its own folder; the mean is the row's figure
+    assert seeds == [12345, 12346, 12347] and (tmp_path / "deploy-x.start-3" / "eval.json").exists()
+    assert got["delta_u"] == pytest.approx(0.88) and got["delta_d"] == pytest.approx(0.8)
+    assert [e["seed"] for e in got["starts"]] == seeds and got["starts"][0]["delta_u"] == pytest.approx(0.89)
+    assert bt.deploy(tmp_path, run, "twin_stiff", 5.0, "deploy-x") == got and len(seeds) == 3   # reused

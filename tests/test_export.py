@@ -112,6 +112,29 @@ def test_evaluate_from_the_file_alone_on_surrogate_and_emulator(runs, tmp_path):
     assert summary["steps_executed"] >= 30 and summary["steps_lost"] == 0     # logged like any rig run
 
 
+def test_evaluate_seeds_the_emulators_start(tmp_path, monkeypatch):
+    """evaluate --seed picks the emulator's developed start (bench transfer deploys each policy from several), as
+    it picks the surrogate's."""
+    from marl_viv.deploy import evaluate
+
+    got = {}
+
+    class Stop(Exception):
+        pass
+
+    def rig_plant(rig_cfg, **kw):
+        got.update(kw)
+        raise Stop
+    monkeypatch.setattr(evaluate, "RigPlant", rig_plant)
+    monkeypatch.setattr(evaluate, "load_policy", lambda path: ({"format": "onnx"}, None))
+    from marl_viv.config import load_config
+
+    monkeypatch.setattr(evaluate, "config_of", lambda meta: load_config())
+    with pytest.raises(Stop):
+        evaluate.evaluate_policy(tmp_path / "p.onnx", 30, seed=4242, rig="emulator", out_dir=tmp_path / "o")
+    assert got["seed"] == 4242
+
+
 def test_bad_policy_arguments_are_clear_errors(tmp_path):
     for args, says in ((["--policy", str(tmp_path / "nope.onnx")], "no such file"),
                        (["--rig", "emulator"], "--rig needs --policy"),

@@ -205,16 +205,28 @@ def test_the_no_harm_rule_keeps_the_starting_policy_when_the_fine_tuned_one_depl
         def core_policy(self):
             return "start"
 
-    scores = {}
+    scores, order = {}, []
+
+    def rig_score(cfg, act, plant, steps):
+        order.append(act)
+        return {"score": scores[act].pop(0)}
     monkeypatch.setattr(train_rig, "make_trainer", lambda cfg: First())
-    monkeypatch.setattr(train_rig, "rig_score", lambda cfg, act, plant, steps: {"score": scores[act]})
+    monkeypatch.setattr(train_rig, "rig_score", rig_score)
     cfg = curriculum.stage_configs(curriculum.load("sim_to_real"), "ppo")[1]
-    scores.update({"start": 90.0, "fine-tuned": 80.0})
+    assert cfg.train.judge_deployments == 3
+    scores.update({"start": [90.0, 88.0, 92.0], "fine-tuned": [80.0, 95.0, 81.0]})
     got = train_rig.keep_better(Trainer(), cfg, tmp_path, None, tmp_path / "snap.pt")
     assert got["kept"] == "start" and loaded == [tmp_path / "snap.pt"]
-    scores.update({"start": 70.0, "fine-tuned": 80.0})
+    assert got["start"] == {"score": 90.0, "scores": [90.0, 88.0, 92.0]} and got["fine_tuned"]["score"] == 85.33
+    # ABBA: a drift of the rig weighs on both policies alike
+    assert order == ["fine-tuned", "start", "start", "fine-tuned", "fine-tuned", "start"]
+    # the means decide, not one deployment: the start's best deployment (97) is above every fine-tuned one
+    scores.update({"start": [97.0, 70.0, 72.0], "fine-tuned": [80.0, 81.0, 79.0]})
     assert train_rig.keep_better(Trainer(), cfg, tmp_path, None, tmp_path / "snap.pt")["kept"] == "fine-tuned"
     assert len(loaded) == 1
+    cfg.train.judge_deployments = 1          # one deployment each: as before
+    scores.update({"start": [97.0], "fine-tuned": [80.0]})
+    assert train_rig.keep_better(Trainer(), cfg, tmp_path, None, tmp_path / "snap.pt")["kept"] == "start"
     with pytest.raises(ConfigError, match="keep_better = 'yes'"):
         p = tmp_path / "bad.yaml"
         p.write_text(SMALL.format(rig="emulator", extra="", more="").replace("keep_better: false",
@@ -233,7 +245,8 @@ def test_a_warm_started_rig_stage_judges_both_policies_on_the_rig(tmp_path):
     run = tmp_path / "run"
     cur = small(tmp_path).read_text().replace("    keep_better: false\n", "").replace(
         "advance: {episodes: 3}", "advance: {episodes: 1}").replace(
-        "train.learning_rate: 0.0003", "train.learning_rate: 0.0003, train.eval_steps: 200")
+        "train.learning_rate: 0.0003",
+        "train.learning_rate: 0.0003, train.eval_steps: 200, train.judge_deployments: 2")
     (tmp_path / "judged.yaml").write_text(cur)
     res = train("--curriculum", str(tmp_path / "judged.yaml"), "--run-dir", str(run), "--seed", "3",
                 "rig.time_scale=10")
@@ -242,6 +255,9 @@ def test_a_warm_started_rig_stage_judges_both_policies_on_the_rig(tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     verdict = summary["stage_ends"][-1]["keep_better"]
     better = "start" if verdict["start"]["score"] > verdict["fine_tuned"]["score"] else "fine-tuned"
+    for p in ("start", "fine_tuned"):       # two deployments each, their mean the policy's score
+        assert len(verdict[p]["scores"]) == 2
+        assert verdict[p]["score"] == pytest.approx(sum(verdict[p]["scores"]) / 2, abs=0.01)
     assert verdict["kept"] == better and "no-harm rule" in res.stdout
     man = read_manifest(run)
     infos = torch.load(run / "checkpoints" / man[-1]["file"], weights_only=False)["infos"]

@@ -126,7 +126,7 @@ def evaluate_policy(path: Path, steps: int | None = None, seed: int = 12345, rig
     plant = None
     if rig is not None:
         rig_cfg = load_rig_config(rig, rig_overrides)
-        plant = RigPlant(rig_cfg, run=out_dir, plant_cfg=effective_plant_cfg(cfg, rig_cfg), seed=cfg.seed,
+        plant = RigPlant(rig_cfg, run=out_dir, plant_cfg=effective_plant_cfg(cfg, rig_cfg), seed=seed,
                          episode_steps=(steps or cfg.train.eval_steps) + 1)
     lines = [] if record and rig is None else None
     try:
@@ -161,7 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="with --policy: folder for eval.json and the figures "
                                                 "(default FILE.eval/)")
     ap.add_argument("--steps", type=int, default=None, help="deployment length (default: train.eval_steps)")
-    ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--seed", type=int, default=12345, help="the start: the surrogate's developed state, or the "
+                    "emulator's (a physical rig starts from its own flow)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--record", action="store_true", help="with --policy on the surrogate: log every step into "
                     "OUT/episodes, as a rig deployment does (python -m marl_viv.dataset OUT makes a dataset of it)")

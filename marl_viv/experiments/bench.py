@@ -236,7 +236,8 @@ def main_transfer(args) -> int:
                           f"separated (e.g. --variants nominal,identified).")
     for key, v, lo, hi in (("--time-scale", args.time_scale, 1.0, 20.0), ("--target", args.target, 0.0, 1.0),
                            ("--episodes", args.episodes, 1, 1000), ("--scratch-episodes", args.scratch_episodes,
-                                                                    1, 1000), ("--population", args.population, 1, 16)):
+                                                                    1, 1000), ("--population", args.population, 1, 16),
+                           ("--starts", args.starts, 1, 10)):
         if v is not None and not lo <= v <= hi:
             raise ConfigError(f"{key} {v}: give a value from {lo} to {hi}.")
     if args.truth_target and args.target is not None:
@@ -248,7 +249,7 @@ def main_transfer(args) -> int:
                  log=(lambda *a: None) if args.json else print, task=args.task, variants=variants,
                  population=args.population, accept_poor_fit=args.accept_poor_fit,
                  fits_dir=[Path(d) for d in args.fits.split(",") if d] if args.fits else None,
-                 truth=args.truth_target)
+                 truth=args.truth_target, starts=args.starts)
     return _report(res, out, args.json, json.dumps(res["summary"], indent=1))
 
 
@@ -339,6 +340,9 @@ def _transfer_parser(sub) -> None:
                     help="candidates of the pre-training's last stage, the best on its surrogate's validator going "
                          "on (surrogate time, no rig time; default 1; the underactuated task's keep_better stage "
                          "takes only 1)")
+    xp.add_argument("--starts", type=int, default=3, help="deployments of each policy on the rig, from this many "
+                    "developed starts of the emulator (evaluate --seed 12345, 12346, ...), their mean the row's "
+                    "figure (default 3: one policy's deployments spread by several points)")
     xp.add_argument("--accept-poor-fit", action="store_true",
                     help="pre-train identified/tuned on a fit that identify marked poor (refused otherwise)")
     xp.add_argument("--truth-target", action="store_true", help="underactuated: each rig's target is 0.95 of the "

@@ -250,16 +250,33 @@ def identify_rig(out: Path, rig: str, scale: float, fits: list[Path] | None = No
     return fitted, json.loads(report.read_text())
 
 
+FIRST_START = 12345      # evaluate --seed of a policy's first deployment: the emulator's developed start
+STARTS = [FIRST_START + k for k in range(3)]      # run(starts=K): the starts every policy is deployed from
+
+
 def deploy(out: Path, run: Path, rig: str, scale: float, name: str) -> dict:
-    """Export ``run``'s policy (once) and deploy it deterministically on ``rig`` for 100 s; its eval.json."""
-    dest = out / name
-    if not (dest / "eval.json").exists():
-        shutil.rmtree(dest, ignore_errors=True)       # a deployment cut short (the bench stopped): its own folder
-        if not (run / "policy.onnx").exists():
-            _cmd(["marl_viv.export", str(run)], out / f"{run.name}.export.log")
-        _cmd(["marl_viv.evaluate", "--policy", str(run / "policy.onnx"), "--rig", rig, "--out", str(dest),
-              "--no-plots", f"rig.time_scale={scale}"], out / f"{name}.log")
-    return json.loads((dest / "eval.json").read_text())
+    """Export ``run``'s policy (once) and deploy it deterministically on ``rig`` for 100 s from each start of
+    STARTS (the emulator's developed state of ``evaluate --seed``; a chaotic rig's deployments of one policy spread
+    by several points, so one is no measurement): the first in ``OUT/NAME``, the k-th in ``OUT/NAME.start-k``. The
+    mean ``delta_u`` / ``delta_d`` over the starts, and each start's (``starts``)."""
+    evs = []
+    for k, seed in enumerate(STARTS):
+        dest = out / (name if k == 0 else f"{name}.start-{k + 1}")
+        if not (dest / "eval.json").exists():
+            shutil.rmtree(dest, ignore_errors=True)       # a deployment cut short (the bench stopped): its own folder
+            if not (run / "policy.onnx").exists():
+                _cmd(["marl_viv.export", str(run)], out / f"{run.name}.export.log")
+            _cmd(["marl_viv.evaluate", "--policy", str(run / "policy.onnx"), "--rig", rig, "--out", str(dest),
+                  "--no-plots", "--seed", str(seed), f"rig.time_scale={scale}"], out / f"{dest.name}.log")
+        ev = json.loads((dest / "eval.json").read_text())
+        evs.append({"seed": seed, "delta_u": ev["delta_u"], "delta_d": ev["delta_d"]})
+    mean = lambda key: sum(e[key] for e in evs) / len(evs)  # noqa: E731
+    return {"delta_u": mean("delta_u"), "delta_d": mean("delta_d"), "starts": evs}
+
+
+def _scores(ev: dict, task: str) -> list[float]:
+    """Each start's deploy_score x 100 of a :func:`deploy`."""
+    return [round(100 * deploy_score(e["delta_u"], e["delta_d"], task), 2) for e in ev["starts"]]
 
 
 def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale: float, target: float,
@@ -288,7 +305,7 @@ def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale
             "train_score": s["last_log"].get("VIV/score"),
             "train_delta_u": s["last_log"].get("VIV/delta_upstream"),
             "train_delta_d": s["last_log"].get("VIV/delta_downstream"),
-            "deployed_delta_u": ev["delta_u"], "deployed_delta_d": ev["delta_d"],
+            "deployed_delta_u": ev["delta_u"], "deployed_delta_d": ev["delta_d"], "deployed_scores": _scores(ev, task),
             "aborts": rig_sum.get("aborts", {}), "rig_wall_s": s["wall_s"]}
 
 
@@ -347,7 +364,8 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
             pre = (tune(out, seed, fit, rig, task, population) if variant == "tuned"
                    else pretrain(out, variant, seed, fit, name, task, population))
         ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{tag(rig)}-s{seed}-{label}")
-        zero = {"zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"]}
+        zero = {"zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"],
+                "zero_shot_scores": _scores(ev, task)}
     return {"rig": rig, "seed": seed, "variant": variant, **zero,
             **on_rig(out, rig, seed, label, pre and pre["checkpoint"], scale, target, episodes, task, space=space),
             "pretrain_env_steps": pre and pre["env_steps"]}
@@ -356,12 +374,13 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
 def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float | None = None,
         episodes: int = 10, scratch_episodes: int = 30, log=print, task: str = "fully_actuated",
         variants=DEFAULT_VARIANTS, population: int | None = None, accept_poor_fit: bool = False,
-        fits_dir: list[Path] | None = None, truth: bool = False) -> dict:
+        fits_dir: list[Path] | None = None, truth: bool = False, starts: int = 3) -> dict:
     """Every rig, seed and variant (see the module docstring) of ``task``; returns the bench's JSON.
     ``population``: the pre-training's last-stage candidates (default: the task's); ``accept_poor_fit``: pre-train
     on a fit that identify marked poor (else a ConfigError before any pre-training on it); ``fits_dir``: bench
     identify folders whose fits of the rigs are taken instead of probing and fitting them again; ``truth``: each
-    rig's target is TRUTH_SHARE of the best law on its true plant (:func:`truth_target`; underactuated)."""
+    rig's target is TRUTH_SHARE of the best law on its true plant (:func:`truth_target`; underactuated);
+    ``starts``: the emulator's developed starts each policy is deployed from (:func:`deploy`: their mean)."""
     target = TASKS[task]["target"] if target is None else target
     population = TASKS[task]["population"] if population is None else population
     check_population(task, population)
@@ -386,6 +405,7 @@ def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target
                             f"fits are kept in {str(out)!r}; pass --accept-poor-fit to pre-train on them anyway, or "
                             f"leave those variants out.")
     ACCEPT[:] = ["--accept-poor-fit"] if accept_poor_fit else []
+    STARTS[:] = [FIRST_START + k for k in range(starts)]
     rows = []
     for seed in seeds:             # seed by seed: an interrupted bench has every rig of its first seeds
         for rig in rigs:
@@ -403,6 +423,7 @@ def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target
     return {"results": rows, "identified": {rig: _fit_table(rep) for rig, (_, rep) in fits.items()},
             "summary": _summary(rows, rigs, episodes, targets, task, variants), "task": task,
             "metric": TASKS[task]["metric"], "target": target, "time_scale": scale, "population": population,
+            "deploy_starts": list(STARTS),
             **({"truth_targets": references} if truth else {})}
 
 

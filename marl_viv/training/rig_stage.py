@@ -91,28 +91,43 @@ def rig_score(cfg, act, plant, steps: int) -> dict:
 
 def keep_better(tr, cfg, run, plant, snap: Path) -> dict:
     """The no-harm rule of a warm-started rig stage: deploy the fine-tuned policy and the policy the stage started
-    from (``snap``) on the rig, each from the developed flow (:func:`rig_score`); when the start scores higher, load
-    it back into ``tr`` (actor, critic, optimizer; the counters stay). Returns both scores and ``kept``
-    ("fine-tuned" or "start")."""
+    from (``snap``) on the rig ``cfg.train.judge_deployments`` times each, each from the developed flow
+    (:func:`rig_score`), interleaved ABBA (fine-tuned, start, start, fine-tuned, ...) so that a drift of the rig
+    weighs on both alike; when the start's mean score is higher, load it back into ``tr`` (actor, critic,
+    optimizer; the counters stay). One deployment is not enough: on a chaotic rig one policy's deployments spread by
+    several points, more than what fine-tuning changes. Returns each policy's mean (``score``, ``delta_u``,
+    ``delta_d``) with its deployments' ``scores``, and ``kept`` ("fine-tuned" or "start")."""
     import copy
 
-    steps = cfg.train.eval_steps
-    final = rig_score(cfg, tr.core_policy(), plant, steps)
+    steps, k = cfg.train.eval_steps, cfg.train.judge_deployments
     surrogate = copy.deepcopy(cfg)                 # the starting policy, in a trainer of its own on the surrogate
     surrogate.env.device = "cpu"
     first = make_trainer(surrogate)
+    runs: dict = {"fine_tuned": [], "start": []}
     try:
         first.load(snap)
-        begin = rig_score(cfg, first.core_policy(), plant, steps)
+        acts = {"fine_tuned": tr.core_policy(), "start": first.core_policy()}
+        for i in range(k):
+            for name in (("fine_tuned", "start") if i % 2 == 0 else ("start", "fine_tuned")):
+                runs[name].append(rig_score(cfg, acts[name], plant, steps))
     finally:
         if hasattr(first, "close"):
             first.close()
+    begin, final = (_mean_score(runs[n]) for n in ("start", "fine_tuned"))
     kept = "start" if begin["score"] > final["score"] else "fine-tuned"
     if kept == "start":
         tr.load(snap)
-    print(f"no-harm rule: the stage's start deployed {begin['score']:.1f}, the fine-tuned policy {final['score']:.1f} "
-          f"on the rig: kept the {kept} policy", flush=True)
+    each = lambda n: ", ".join(f"{r['score']:.1f}" for r in runs[n])  # noqa: E731
+    print(f"no-harm rule: the stage's start deployed {begin['score']:.1f} ({each('start')}), the fine-tuned policy "
+          f"{final['score']:.1f} ({each('fine_tuned')}) on the rig: kept the {kept} policy", flush=True)
     return {"start": begin, "fine_tuned": final, "kept": kept}
+
+
+def _mean_score(runs: list[dict]) -> dict:
+    """The mean of rig deployments' scores (:func:`rig_score`), with each deployment's score."""
+    mean = {key: round(sum(r[key] for r in runs) / len(runs), 4 if key != "score" else 2)
+            for key in runs[0] if key != "scores"}
+    return {**mean, "scores": [r["score"] for r in runs]}
 
 
 def _session(cfg, rig_cfg, run: Path, resume: bool, stop, plant_cfg: PlantCfg, body) -> tuple:
