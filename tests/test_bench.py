@@ -163,12 +163,32 @@ def test_bench_transfer_summary_counts_the_kept_policy_at_target_and_no_harm():
     # fully actuated: the target is Delta >= 0.9 on both cylinders; 0.5 / 0.5 weights for the no-harm test
     fa = [row(0, (0.96, 0.96), (0.99, 0.89)), row(1, (0.96, 0.96), (0.93, 0.97))]
     s = _summary(fa, ["r"], 10, 0.9, "fully_actuated", ("nominal",))["r"]["nominal"]
-    assert (s["kept_at_target"], s["no_harm"]) == (1, 1)
+    assert (s["kept_at_target"], s["no_harm"], s["no_harm_measured"], s["kept_zero_shot"]) == (1, 1, 1, 0)
+    # a stage that kept the zero-shot policy itself does no harm, whatever its second deployment drew
+    fa[0]["kept_is_zero_shot"] = True
+    s = _summary(fa, ["r"], 10, 0.9, "fully_actuated", ("nominal",))["r"]["nominal"]
+    assert (s["no_harm"], s["no_harm_measured"], s["kept_zero_shot"]) == (2, 1, 1)
     scratch = [{**row(0, (0, 0), (0.95, 0.95), "scratch")}]
     for k in ("zero_shot_delta_u", "zero_shot_delta_d"):
         del scratch[0][k]
     s = _summary(scratch, ["r"], 10, 0.9, "fully_actuated", ("scratch",))["r"]["scratch"]
     assert s["kept_at_target"] == 1 and "no_harm" not in s      # nothing pre-trained to harm
+
+
+def test_same_policy_compares_two_exported_policies_commands(tmp_path, monkeypatch):
+    """same_policy: one policy exported twice is one (equal commands on random observations); another network, or
+    another input layout, is not."""
+    import numpy as np
+
+    from marl_viv.experiments import bench_transfer as bt
+
+    nets = {"a": lambda x: np.tanh(x[:, :2]), "b": lambda x: np.tanh(x[:, :2]),
+            "c": lambda x: np.tanh(x[:, :2]) + np.float32(1e-6), "d": lambda x: np.tanh(x[:, :2])}
+    shapes = {"a": 60, "b": 60, "c": 60, "d": 61}
+    monkeypatch.setattr(bt, "load_policy", lambda p: ({"input": {"shape": ["N", shapes[Path(p).name]]}},
+                                                          nets[Path(p).name]))
+    assert bt.same_policy(tmp_path / "a", tmp_path / "b")
+    assert not bt.same_policy(tmp_path / "a", tmp_path / "c") and not bt.same_policy(tmp_path / "a", tmp_path / "d")
 
 
 def test_bench_transfer_underactuated_rig_stage_is_the_main_jobs_task(tmp_path):

@@ -124,6 +124,9 @@ def _summary(res: dict, k: str) -> list[str]:
                                                   if "kept_at_target" in s else "")
                                                + (f", kept no worse than zero-shot (1 point) "
                                                   f"{s['no_harm']}/{s['pretrained']}" if "no_harm" in s else "")
+                                               + (f" ({s['kept_zero_shot']} kept the zero-shot policy itself; by "
+                                                  f"the deployments alone {s['no_harm_measured']})"
+                                                  if "kept_zero_shot" in s else "")
                                                for v, s in per.items() if isinstance(s, dict)))
         for rig, ref in res.get("truth_targets", {}).items():
             out.append(f"`{rig}`: target {ref['target']} = 0.95 x the best law on its true plant ({ref['best_score']}: "

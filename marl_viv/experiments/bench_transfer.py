@@ -21,8 +21,11 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from marl_viv.cli import run_module
 from marl_viv.config import PlantCfg, load_config, load_rig_config
+from marl_viv.deploy.export import load_policy
 from marl_viv.errors import ConfigError
 from marl_viv.run_dir import latest_checkpoint, read_json
 from marl_viv.training import curriculum
@@ -300,7 +303,9 @@ def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale
     reached = end["reason"].startswith(TASKS[task]["metric"])
     judged = end.get("keep_better")          # the no-harm rule's two rig deployments (a warm-started stage)
     kept = {} if judged is None else {"kept": judged["kept"], "judged_start_score": judged["start"]["score"],
-                                      "judged_fine_tuned_score": judged["fine_tuned"]["score"]}
+                                      "judged_fine_tuned_score": judged["fine_tuned"]["score"],
+                                      "judged_start_scores": judged["start"].get("scores"),
+                                      "judged_fine_tuned_scores": judged["fine_tuned"].get("scores")}
     return {"rig_episodes": int(end["episodes_per_env"]), "reached": reached, **kept,
             "train_score": s["last_log"].get("VIV/score"),
             "train_delta_u": s["last_log"].get("VIV/delta_upstream"),
@@ -366,9 +371,24 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
         ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{tag(rig)}-s{seed}-{label}")
         zero = {"zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"],
                 "zero_shot_scores": _scores(ev, task)}
-    return {"rig": rig, "seed": seed, "variant": variant, **zero,
-            **on_rig(out, rig, seed, label, pre and pre["checkpoint"], scale, target, episodes, task, space=space),
-            "pretrain_env_steps": pre and pre["env_steps"]}
+    row = {"rig": rig, "seed": seed, "variant": variant, **zero,
+           **on_rig(out, rig, seed, label, pre and pre["checkpoint"], scale, target, episodes, task, space=space),
+           "pretrain_env_steps": pre and pre["env_steps"]}
+    if pre is not None:
+        row["kept_is_zero_shot"] = same_policy(Path(pre["run"]) / "policy.onnx",
+                                               out / f"{tag(rig)}-s{seed}-{label}" / "policy.onnx")
+    return row
+
+
+def same_policy(a: Path, b: Path, n: int = 256) -> bool:
+    """Whether two exported policies are one: their commands on ``n`` random observations (seed 0) agree exactly.
+    A rig stage that kept its start kept the zero-shot policy itself; its second deployment measures the rig's
+    spread, not the stage (``no_harm`` counts it as no harm, ``no_harm_measured`` by its deployment)."""
+    (ma, fa), (mb, fb) = load_policy(a), load_policy(b)
+    if ma["input"]["shape"] != mb["input"]["shape"]:
+        return False
+    x = np.random.default_rng(0).normal(0.0, 0.5, (n, int(ma["input"]["shape"][1]))).astype(np.float32)
+    return bool(np.array_equal(np.asarray(fa(x)), np.asarray(fb(x))))
 
 
 def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target: float | None = None,
@@ -456,8 +476,9 @@ def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float | d
     """Per rig and variant: the seeds that reached the target and the median rig episodes (unreached count as
     their budget), the seeds at the target zero-shot, and the seeds at it either way (``at_target``: a policy that
     deploys at the target before any rig episode needs none); the seeds whose kept policy deploys at the target
-    after the stage (``kept_at_target``) and those whose kept policy deploys no worse than zero-shot within NO_HARM
-    (``no_harm``, of ``pretrained`` seeds); and whether identified (and tuned) pre-training reached it on every seed
+    after the stage (``kept_at_target``) and those whose kept policy is the zero-shot one (``kept_zero_shot``,
+    :func:`same_policy`) or deploys no worse than it within NO_HARM (``no_harm``, of ``pretrained`` seeds; by the
+    deployments alone ``no_harm_measured``); and whether identified (and tuned) pre-training reached it on every seed
     within ``episodes`` (``identified_within_budget``) and in a median of fewer rig episodes than nominal
     pre-training (``identified_beats_nominal``; ``tuned_...`` likewise). ``target``: one for every rig, or each
     rig's ({rig: target})."""
@@ -479,9 +500,12 @@ def _summary(rows: list[dict], rigs: list[str], episodes: int, target: float | d
                 per[v]["kept_at_target"] = sum(at_target(r["deployed_delta_u"], r["deployed_delta_d"], task, t)
                                                for r in after)
             if shot:
-                per[v] |= {"pretrained": len(shot), "no_harm": sum(
-                    deploy_score(r["deployed_delta_u"], r["deployed_delta_d"], task)
-                    >= deploy_score(r["zero_shot_delta_u"], r["zero_shot_delta_d"], task) - NO_HARM for r in shot)}
+                measured = [deploy_score(r["deployed_delta_u"], r["deployed_delta_d"], task)
+                            >= deploy_score(r["zero_shot_delta_u"], r["zero_shot_delta_d"], task) - NO_HARM
+                            for r in shot]
+                same = [bool(r.get("kept_is_zero_shot")) for r in shot]
+                per[v] |= {"pretrained": len(shot), "no_harm": sum(m or k for m, k in zip(measured, same)),
+                           "no_harm_measured": sum(measured), "kept_zero_shot": sum(same)}
         for v in [v for v in FITTED if v in per and "nominal" in per]:
             ide, nom = per[v], per["nominal"]
             per[f"{v}_within_budget"] = ide["reached"] == ide["seeds"] and ide["median_rig_episodes"] <= episodes

@@ -93,10 +93,11 @@ def keep_better(tr, cfg, run, plant, snap: Path) -> dict:
     """The no-harm rule of a warm-started rig stage: deploy the fine-tuned policy and the policy the stage started
     from (``snap``) on the rig ``cfg.train.judge_deployments`` times each, each from the developed flow
     (:func:`rig_score`), interleaved ABBA (fine-tuned, start, start, fine-tuned, ...) so that a drift of the rig
-    weighs on both alike; when the start's mean score is higher, load it back into ``tr`` (actor, critic,
-    optimizer; the counters stay). One deployment is not enough: on a chaotic rig one policy's deployments spread by
+    weighs on both alike; when the start is kept, load it back into ``tr`` (actor, critic, optimizer; the counters
+    stay). One deployment is not enough: on a chaotic rig one policy's deployments spread by
     several points, more than what fine-tuning changes. Returns each policy's mean (``score``, ``delta_u``,
-    ``delta_d``) with its deployments' ``scores``, and ``kept`` ("fine-tuned" or "start")."""
+    ``delta_d``) with its deployments' ``scores``, ``kept`` ("fine-tuned" when its mean beats the start's by more
+    than ``standard_error``, :func:`_standard_error`; else "start") and ``standard_error``."""
     import copy
 
     steps, k = cfg.train.eval_steps, cfg.train.judge_deployments
@@ -114,13 +115,27 @@ def keep_better(tr, cfg, run, plant, snap: Path) -> dict:
         if hasattr(first, "close"):
             first.close()
     begin, final = (_mean_score(runs[n]) for n in ("start", "fine_tuned"))
-    kept = "start" if begin["score"] > final["score"] else "fine-tuned"
+    se = _standard_error(begin["scores"], final["scores"])
+    kept = "fine-tuned" if final["score"] - begin["score"] > se else "start"
     if kept == "start":
         tr.load(snap)
     each = lambda n: ", ".join(f"{r['score']:.1f}" for r in runs[n])  # noqa: E731
     print(f"no-harm rule: the stage's start deployed {begin['score']:.1f} ({each('start')}), the fine-tuned policy "
-          f"{final['score']:.1f} ({each('fine_tuned')}) on the rig: kept the {kept} policy", flush=True)
-    return {"start": begin, "fine_tuned": final, "kept": kept}
+          f"{final['score']:.1f} ({each('fine_tuned')}) on the rig, standard error of the difference {se:.1f}: kept "
+          f"the {kept} policy", flush=True)
+    return {"start": begin, "fine_tuned": final, "kept": kept, "standard_error": round(se, 2)}
+
+
+def _standard_error(start: list[float], fine: list[float]) -> float:
+    """The standard error of the difference of two deployments' mean scores (0 with one deployment each). The
+    fine-tuned policy is kept only when it beats the start by more than this: where the deployments cannot tell the
+    two apart the start stays, the policy the stage was given, so that keeping it does no harm by construction (a
+    plain comparison of means keeps a policy that only drew kinder deployments half the time)."""
+    import statistics
+
+    if min(len(start), len(fine)) < 2:
+        return 0.0
+    return (statistics.variance(start) / len(start) + statistics.variance(fine) / len(fine)) ** 0.5
 
 
 def _mean_score(runs: list[dict]) -> dict:
