@@ -221,14 +221,15 @@ def test_the_no_harm_rule_keeps_the_starting_policy_when_the_fine_tuned_one_depl
     # ABBA: a drift of the rig weighs on both policies alike
     assert order == ["fine-tuned", "start", "start", "fine-tuned", "fine-tuned", "start"]
     # the means decide, not one deployment: the start's best deployment (97) is above every fine-tuned one
-    scores.update({"start": [97.0, 70.0, 72.0], "fine-tuned": [90.0, 91.0, 89.0]})
+    scores.update({"start": [97.0, 70.0, 72.0], "fine-tuned": [100.0, 101.0, 99.0]})
     got = train_rig.keep_better(Trainer(), cfg, tmp_path, None, tmp_path / "snap.pt")
     assert got["kept"] == "fine-tuned" and len(loaded) == 1
     assert got["standard_error"] == pytest.approx((226.333 / 3 + 1.0 / 3) ** 0.5, abs=0.01)     # 8.70
-    # a gain within the deployments' standard error keeps the start: 80 against 79.7 +- 8.7
-    scores.update({"start": [97.0, 70.0, 72.0], "fine-tuned": [80.0, 81.0, 79.0]})
-    assert train_rig.keep_better(Trainer(), cfg, tmp_path, None, tmp_path / "snap.pt")["kept"] == "start"
-    assert len(loaded) == 2
+    # a gain of less than JUDGE_SE (2) standard errors keeps the start: 90 (1.2 SE) and 80 against 79.7 +- 8.7
+    for fine in ([90.0, 91.0, 89.0], [80.0, 81.0, 79.0]):
+        scores.update({"start": [97.0, 70.0, 72.0], "fine-tuned": fine})
+        assert train_rig.keep_better(Trainer(), cfg, tmp_path, None, tmp_path / "snap.pt")["kept"] == "start"
+    assert len(loaded) == 3
     cfg.train.judge_deployments = 1          # one deployment each: as before
     scores.update({"start": [97.0], "fine-tuned": [80.0]})
     assert train_rig.keep_better(Trainer(), cfg, tmp_path, None, tmp_path / "snap.pt")["kept"] == "start"
@@ -247,7 +248,7 @@ def test_the_no_harm_rule_keeps_the_starting_policy_when_the_fine_tuned_one_depl
 def test_a_warm_started_rig_stage_judges_both_policies_on_the_rig(tmp_path):
     """End to end on the emulator: the stage's start is kept on disk, both policies are deployed on the rig after
     the stage, the verdict is in the summary's stage end and the last checkpoint, and it keeps the fine-tuned policy
-    only where it gained more than the standard error."""
+    only where it gained more than two standard errors."""
     run = tmp_path / "run"
     cur = small(tmp_path).read_text().replace("    keep_better: false\n", "").replace(
         "advance: {episodes: 3}", "advance: {episodes: 1}").replace(
@@ -261,7 +262,7 @@ def test_a_warm_started_rig_stage_judges_both_policies_on_the_rig(tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     verdict = summary["stage_ends"][-1]["keep_better"]
     gain = verdict["fine_tuned"]["score"] - verdict["start"]["score"]
-    better = "fine-tuned" if gain > verdict["standard_error"] else "start"
+    better = "fine-tuned" if gain > verdict["judge_se"] * verdict["standard_error"] else "start"
     for p in ("start", "fine_tuned"):       # two deployments each, their mean the policy's score
         assert len(verdict[p]["scores"]) == 2
         assert verdict[p]["score"] == pytest.approx(sum(verdict[p]["scores"]) / 2, abs=0.01)

@@ -97,7 +97,7 @@ def keep_better(tr, cfg, run, plant, snap: Path) -> dict:
     stay). One deployment is not enough: on a chaotic rig one policy's deployments spread by
     several points, more than what fine-tuning changes. Returns each policy's mean (``score``, ``delta_u``,
     ``delta_d``) with its deployments' ``scores``, ``kept`` ("fine-tuned" when its mean beats the start's by more
-    than ``standard_error``, :func:`_standard_error`; else "start") and ``standard_error``."""
+    than JUDGE_SE ``standard_error`` (:func:`_standard_error`); else "start"), ``standard_error`` and ``judge_se``."""
     import copy
 
     steps, k = cfg.train.eval_steps, cfg.train.judge_deployments
@@ -116,19 +116,25 @@ def keep_better(tr, cfg, run, plant, snap: Path) -> dict:
             first.close()
     begin, final = (_mean_score(runs[n]) for n in ("start", "fine_tuned"))
     se = _standard_error(begin["scores"], final["scores"])
-    kept = "fine-tuned" if final["score"] - begin["score"] > se else "start"
+    kept = "fine-tuned" if final["score"] - begin["score"] > JUDGE_SE * se else "start"
     if kept == "start":
         tr.load(snap)
     each = lambda n: ", ".join(f"{r['score']:.1f}" for r in runs[n])  # noqa: E731
     print(f"no-harm rule: the stage's start deployed {begin['score']:.1f} ({each('start')}), the fine-tuned policy "
-          f"{final['score']:.1f} ({each('fine_tuned')}) on the rig, standard error of the difference {se:.1f}: kept "
-          f"the {kept} policy", flush=True)
-    return {"start": begin, "fine_tuned": final, "kept": kept, "standard_error": round(se, 2)}
+          f"{final['score']:.1f} ({each('fine_tuned')}) on the rig, the fine-tuned one kept only above {JUDGE_SE:g} "
+          f"standard errors of the difference ({JUDGE_SE * se:.1f}): kept the {kept} policy", flush=True)
+    return {"start": begin, "fine_tuned": final, "kept": kept, "standard_error": round(se, 2), "judge_se": JUDGE_SE}
+
+
+# The fine-tuned policy must beat the start by this many standard errors of the difference of the mean scores: a
+# one-sided test (about 2.5 % with normal deployments) that keeps the start, which does no harm, when in doubt. One
+# standard error kept a fine-tuned policy that then deployed 1.3 points below its start (random twin 1, seed 2).
+JUDGE_SE = 2.0
 
 
 def _standard_error(start: list[float], fine: list[float]) -> float:
     """The standard error of the difference of two deployments' mean scores (0 with one deployment each). The
-    fine-tuned policy is kept only when it beats the start by more than this: where the deployments cannot tell the
+    fine-tuned policy is kept only when it beats the start by more than JUDGE_SE of it: where the deployments cannot tell the
     two apart the start stays, the policy the stage was given, so that keeping it does no harm by construction (a
     plain comparison of means keeps a policy that only drew kinder deployments half the time)."""
     import statistics
