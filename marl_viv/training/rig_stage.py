@@ -134,9 +134,9 @@ JUDGE_SE = 2.0
 
 def _standard_error(start: list[float], fine: list[float]) -> float:
     """The standard error of the difference of two deployments' mean scores (0 with one deployment each). The
-    fine-tuned policy is kept only when it beats the start by more than JUDGE_SE of it: where the deployments cannot tell the
-    two apart the start stays, the policy the stage was given, so that keeping it does no harm by construction (a
-    plain comparison of means keeps a policy that only drew kinder deployments half the time)."""
+    fine-tuned policy is kept only when it beats the start by more than JUDGE_SE of it: where the deployments cannot
+    tell the two apart the start stays, the policy the stage was given, so that keeping it does no harm by
+    construction (a plain comparison of means keeps a policy that only drew kinder deployments half the time)."""
     import statistics
 
     if min(len(start), len(fine)) < 2:
