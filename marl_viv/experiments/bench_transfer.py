@@ -301,7 +301,7 @@ def on_rig(out: Path, rig: str, seed: int, variant: str, init: str | None, scale
     end = s["stage_ends"][-1]
     rig_sum = json.loads((run / "run_summary.json").read_text())
     reached = end["reason"].startswith(TASKS[task]["metric"])
-    judged = end.get("keep_better")          # the no-harm rule's two rig deployments (a warm-started stage)
+    judged = end.get("keep_better")          # the no-harm rule's rig deployments (a warm-started stage)
     kept = {} if judged is None else {"kept": judged["kept"], "judged_start_score": judged["start"]["score"],
                                       "judged_fine_tuned_score": judged["fine_tuned"]["score"],
                                       "judged_start_scores": judged["start"].get("scores"),

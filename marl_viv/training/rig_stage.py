@@ -94,8 +94,8 @@ def keep_better(tr, cfg, run, plant, snap: Path) -> dict:
     from (``snap``) on the rig ``cfg.train.judge_deployments`` times each, each from the developed flow
     (:func:`rig_score`), interleaved ABBA (fine-tuned, start, start, fine-tuned, ...) so that a drift of the rig
     weighs on both alike; when the start is kept, load it back into ``tr`` (actor, critic, optimizer; the counters
-    stay). One deployment is not enough: on a chaotic rig one policy's deployments spread by
-    several points, more than what fine-tuning changes. Returns each policy's mean (``score``, ``delta_u``,
+    stay). One deployment is not enough: on a chaotic rig one policy's deployments spread by several points, more
+    than what fine-tuning changes. Returns each policy's mean (``score``, ``delta_u``,
     ``delta_d``) with its deployments' ``scores``, ``kept`` ("fine-tuned" when its mean beats the start's by more
     than JUDGE_SE ``standard_error`` (:func:`_standard_error`); else "start"), ``standard_error`` and ``judge_se``."""
     import copy
