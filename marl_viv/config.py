@@ -372,7 +372,8 @@ class TrainCfg:
     """Deterministic deployment length of evaluate (the paper: 1000 steps = 100 s)."""
     judge_deployments: int = knob(3, 1, 20)
     """A warm-started rig stage's no-harm rule: rig deployments of each of its two policies (start, fine-tuned),
-    interleaved; the higher mean score is kept. One deployment of a chaotic rig spreads by several points."""
+    interleaved; the fine-tuned one is kept only if its mean score beats the start's by two standard errors of the
+    difference. One deployment of a chaotic rig spreads by several points."""
 
 
 # Per-algorithm defaults, applied under the YAML files and the CLI overrides.
