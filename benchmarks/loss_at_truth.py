@@ -4,7 +4,8 @@ Takes a fit of an emulator probe (``python -m marl_viv.identify PROBE --out FIT`
 twin's truth), replaces its CMA-ES best by the true values of the fitted parameters and judges that with
 ``identify PROBE --from-fit`` (same probe, seed, held overrides: pass the fit's, e.g. ``plant.u_reduced=7.3``), so
 the loss, residuals and verdict printed are the true plant's against the log. A true plant called poor means the
-loss or its threshold fails on that rig, not the search (issue 27: ``twin_flow``'s fit 8.41, its truth 8.74).
+loss or its threshold fails on that rig, not the search (issue 27: ``twin_flow``'s fit 8.41, its truth 8.74, until
+the model ran on the device's clock: then 2.84 and 3.10).
 Writes ``FIT-at-truth.yaml`` and its ``.json`` beside FIT.
 """
 

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from marl_viv.config import PlantCfg, load_config
+from marl_viv.plant.surrogate import SurrogatePlant
 from marl_viv.sysid.identify import PARAMS, ProbeLog, fit, peak_frequency, simulate
 from marl_viv.rig.probe import command, schedule
 
@@ -67,29 +68,81 @@ def test_zero_crossings_are_timed_by_the_devices_clock():
     assert all(abs(float(v) / f - 1) > 1e-4 for v, f in zip(ticks, (1.35, 1.31))), ticks
 
 
-def test_an_aborts_recovery_runs_on_the_plant_with_the_motors_off():
-    # the device clock shows two more control periods passing over an abort's ticks (reconnect, settle, ARM); a
-    # stale sample (20 ms early) is its own tick. The model runs the missing periods with the motors DISARMed.
-    from marl_viv.sysid.identify import recovery_gaps
-
+def _two_sines(times=None) -> ProbeLog:
     segs = [{"kind": "sine", "motor": 0, "amp": 0.5, "freq_hz": 1.35, "seconds": 3.0, "start": 0, "stop": 30},
             {"kind": "sine", "motor": 1, "amp": 0.5, "freq_hz": 1.35, "seconds": 3.0, "start": 30, "stop": 60}]
     acts = torch.stack([command(sg, k * 0.1)[0] for sg in segs for k in range(30)]).double()
+    return ProbeLog(acts, None, None, segs, 0.1, None, times)
+
+
+def test_an_aborts_recovery_runs_on_the_plant_with_the_motors_held_then_off():
+    # the device clock shows 0.36 s over an abort's recovery (reconnect, settle, ARM) where a tick takes 0.1 s; a
+    # stale sample (20 ms early) is its own tick. The command in force holds for the watchdog's HOLD_S (0.25 s), then
+    # the motors are off; the measurement after the recovery is read 0.36 s on
+    from marl_viv.sysid.identify import HOLD_S, device_schedule
+
     t = torch.arange(60, dtype=torch.float64) * 0.1
     t[10] -= 0.02                                  # a stale telemetry frame: no gap
     t[20] -= 0.06                                  # the abort's tick read a stale frame ...
     t[21:] += 0.2                                  # ... and its recovery let 0.2 s more pass
     t[30:] += 5.0                                  # between segments (an operator's pause): not simulated
-    log = ProbeLog(acts, None, None, segs, 0.1, None, t)
-    gaps = recovery_gaps(log)
-    assert gaps[21] == 2 and sum(gaps) == 2, [(k, g) for k, g in enumerate(gaps) if g]
+    log = _two_sines(t)
+    grid, pick, times = device_schedule(log)
+    assert HOLD_S == 0.25
+    # tick 20 (0.04 s) holds no period's midpoint; tick 21 (0.36 s) runs 0.25 s, then the motors are off
+    assert grid[:20] == list(range(20)) and grid[20:24] == [21, 21, 21, -1] and grid[24:] == list(range(22, 60))
+    assert pick[:20] == list(range(20)) and pick[20] == 19 and pick[21] == 23 and pick[22:] == list(range(24, 62))
+    assert len(grid) == 62 and times.tolist() == pytest.approx([(p + 1) * 0.1 for p in pick])
     true = np.array([[getattr(PlantCfg(), k) for k in PARAMS]])
     y_gap, _ = simulate(true, log, PlantCfg(), seed=1)
     log.times = None                               # no device clock: one control period per tick
-    assert recovery_gaps(log) == [0] * 60
+    assert device_schedule(log)[:2] == (list(range(60)), list(range(60)))
     y, _ = simulate(true, log, PlantCfg(), seed=1)
     assert y_gap.shape == y.shape == (1, 60, 2)
-    assert torch.equal(y_gap[:, :21], y[:, :21]) and not torch.allclose(y_gap[:, 21:], y[:, 21:])
+    assert torch.equal(y_gap[:, :20], y[:, :20]) and not torch.allclose(y_gap[:, 21:], y[:, 21:])
+
+
+def test_a_device_slower_or_faster_than_its_host_is_simulated_on_its_own_clock():
+    # a starved emulator: 100 ticks over 9 s of the device's clock (0.09 s each), or over 11.5 s; the simulation runs
+    # the device's periods (the command in force at each period's midpoint) and reads each tick where it was taken
+    from marl_viv.sysid.identify import device_schedule
+
+    seg = [{"kind": "sine", "motor": 0, "amp": 0.5, "freq_hz": 0.5, "seconds": 10.0, "start": 0, "stop": 100}]
+    acts = torch.zeros(100, 2, dtype=torch.float64)
+    for period, periods in ((0.09, 90), (0.115, 115)):        # the 9.01 s and 11.49 s the device ran
+        t = 0.1 + period * torch.arange(100, dtype=torch.float64)   # the first tick takes the control period
+        grid, pick, times = device_schedule(ProbeLog(acts, None, None, seg, 0.1, None, t))
+        assert len(grid) == periods and grid == sorted(grid) and set(grid) <= set(range(100))
+        end = 0.1 + period * np.arange(100)
+        assert pick == sorted(pick) and all(grid[p] <= k for k, p in enumerate(pick))   # no read ahead of its tick
+        assert np.abs(times.numpy() - end).max() <= 0.05 + 1e-9          # each read within half a period of its tick
+        # a still-water decay sends no commands: one period a tick whatever the clock, read on the model's periods
+        decay = [{**seg[0], "kind": "decay"}]
+        grid, pick, times = device_schedule(ProbeLog(acts, None, None, decay, 0.1, None, t))
+        assert grid == pick == list(range(100)) and times.tolist() == pytest.approx([0.1 * (k + 1) for k in range(100)])
+
+
+def test_a_log_taken_on_a_slow_device_clock_is_reproduced_exactly_where_one_tick_a_period_is_not():
+    # the truth: a device whose host ticks every 0.2 s (two control periods, under the watchdog), holding each
+    # command for both and sampling after the second (a segment's first tick: one period, as the model takes it).
+    # The model on the device's clock reproduces that log exactly; one period a tick does not
+    true = np.array([[getattr(PlantCfg(), k) for k in PARAMS]])
+    log = _two_sines()
+    plant = SurrogatePlant(PlantCfg(), num_envs=1, per_env={k: torch.as_tensor(true[:, i]) for i, k in
+                                                            enumerate(PARAMS)}, seed=3)
+    plant.reset(seed=torch.tensor([3]))
+    ys = []
+    for k, a in enumerate(log.actions.to(plant.dtype)):
+        if k % 30:
+            plant.step(a[None])
+        ys.append(plant.step(a[None]).y_over_d)
+    truth = torch.stack(ys, 1).double()
+    log.times = 0.2 * torch.arange(60, dtype=torch.float64)
+    y, _ = simulate(true, log, PlantCfg(), seed=3)
+    assert torch.equal(y, truth)
+    log.times = None
+    y_ticks, _ = simulate(true, log, PlantCfg(), seed=3)
+    assert torch.equal(y_ticks[:, 0], truth[:, 0]) and (y_ticks[:, 1:] - truth[:, 1:]).abs().max() > 0.1
 
 
 def test_the_step_response_is_moved_to_the_logs_sample_times():

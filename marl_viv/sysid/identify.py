@@ -4,10 +4,11 @@ Thousands of candidate parameter sets run in one batch on the plant, each throug
 sequence from developed uncontrolled starts, and are compared with the log on statistics that survive phase drift:
 per segment each cylinder's Y/D RMS, each motor's rpm RMS and the dominant frequencies; the steps' offsets and the
 driven motor's rpm 0.1-0.3 s after the step (its lag); the spins' Magnus offsets; and from the still-water decay
-each cylinder's natural frequency (zero crossings) and damping ratio (the slope of log RMS). The model replays the
-log's latency and any abort's motors-off recovery. Each statistic is scaled by its own chaotic spread over 16
-developed starts (the loss: a mean squared z-score). CMA-ES (``cma``) fits over ``RANGES`` in two stages, f_n and
-zeta on the decay alone, then the motor, rotation forcing and Magnus slope; ``plant.KEY=VALUE`` holds what is known.
+each cylinder's natural frequency (zero crossings) and damping ratio (the slope of log RMS). The model runs on the
+device's clock (:func:`device_schedule`) and replays the log's latency and any abort's recovery. Each statistic is
+scaled by its own chaotic spread over 16 developed starts (the loss: a mean squared z-score). CMA-ES (``cma``) fits
+over ``RANGES`` in two stages, f_n and zeta on the decay alone, then the motor, rotation forcing and Magnus slope;
+``plant.KEY=VALUE`` holds what is known.
 
 The output FILE is a plant override (``plant: {...}``, and the verdict as ``fit:``) for ``train --plant FILE``;
 FILE.json holds the residual of each statistic group, how well each parameter is determined, the verdict and its
@@ -335,8 +336,9 @@ def statistic_groups(segments: list) -> list[str]:
 def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0,
              starts: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
     """Run the probe's commands on ``starts`` plants per row of ``values`` (M, len(PARAMS)), from developed
-    uncontrolled starts (start r draws with seed ``seed + r``). Returns y, rpm: Shape (M * starts, S, 2), the starts
-    of a row next to each other."""
+    uncontrolled starts (start r draws with seed ``seed + r``), on the device's clock (:func:`device_schedule`), and
+    read each tick's measurement where the log's was taken. Returns y, rpm: Shape (M * starts, S, 2), the starts of a
+    row next to each other."""
     values = np.repeat(values, starts, axis=0)
     m = values.shape[0]
     per_env = {k: torch.as_tensor(values[:, i]) for i, k in enumerate(PARAMS)}
@@ -344,45 +346,61 @@ def simulate(values: np.ndarray, log: ProbeLog, base: PlantCfg, seed: int = 0,
     # every candidate gets the same noise streams and start draws: its loss is a function of its parameters alone,
     # not of its place in the batch (the default stream seed + k would let CMA-ES select lucky noise)
     plant.reset(seed=(seed + torch.arange(starts, dtype=torch.int64)).repeat(m // starts))
-    ys, rpms = [], []
-    still = {seg["start"] for seg in log.segments if seg["kind"] == "decay"}   # the pump stops: still water
-    gaps, off = recovery_gaps(log), torch.zeros(m, 2, dtype=plant.dtype)
-    for k, a in enumerate(log.actions.to(plant.dtype)):
-        if k in still:
+    grid, pick, _ = device_schedule(log)
+    still = min((seg["start"] for seg in log.segments if seg["kind"] == "decay"), default=None)   # the pump stops
+    acts, off = log.actions.to(plant.dtype), torch.zeros(2, dtype=plant.dtype)
+    ys, rpms, flowing = [], [], True
+    for k in grid:
+        if flowing and still is not None and k >= still:
             plant.set_params(flow_on=0.0)
-        for _ in range(gaps[k]):              # the rig recovering from an abort: time passed, the motors DISARMed
-            plant.step(off)
-        out = plant.step(a[None].expand(m, 2))
+            flowing = False
+        out = plant.step((acts[k] if k >= 0 else off)[None].expand(m, 2))
         ys.append(out.y_over_d)
         rpms.append(out.rpm)
-    return torch.stack(ys, 1).double(), torch.stack(rpms, 1).double()
+    idx = torch.as_tensor(pick)
+    return torch.stack(ys, 1).double()[:, idx], torch.stack(rpms, 1).double()[:, idx]
 
 
 MAX_GAP_S = 10.0        # a longer pause inside a segment is not simulated beyond this
+HOLD_S = 0.25           # the device holds a command this long without a newer one (the protocol's watchdog, wdt_ms)
 
 
-def recovery_gaps(log: ProbeLog) -> list[int]:
-    """Control periods that passed on the device before each tick beyond the one the tick itself takes: where an
-    abort's recovery (reconnect, settle, ARM) paused the loop, the device clock moved on with the motors DISARMed.
-    From the device clock within each segment (its first tick: none); all 0 without one. Shape (S,).
+def device_schedule(log: ProbeLog) -> tuple[list[int], list[int], torch.Tensor | None]:
+    """The probe on the device's clock: which tick's command each control period of the simulation runs, and which
+    simulated period's end state stands for each tick's measurement. Returns (grid, pick, times): ``grid`` (G,) the
+    tick whose command a simulated period runs (-1: motors off), ``pick`` (S,) the period whose end state is tick
+    k's measurement, ``times`` (S,) [s] when the simulation took it ((pick + 1) * dt; None without a device clock).
 
-    Left out, a recovery of 0.36 s inside a sine put the rig's later segments into another branch of the downstream
-    response than every simulated start (a 0.6 D amplitude where the model said 0.39), and the fit's loss was 3.3
-    where a probe without an abort ends at 0.2 to 0.3."""
-    gaps = [0] * len(log.actions)
+    Tick k's command holds from the measurement it answered to the next (``times[k-1]`` to ``times[k]``, the
+    device clock), on the motors for HOLD_S at most (then the watchdog stops them; an aborted tick sent none, the
+    device DISARMed); a simulated period runs the command in force at its midpoint. Without a device clock, or where
+    the ticks keep the control period, this is one period per tick (a sample one telemetry frame stale rounds to its
+    own tick). Each segment starts on its own first tick: a pause between segments is not simulated, and one inside a
+    segment at most MAX_GAP_S. The still-water decay runs one period a tick (no commands: the clock only times its
+    samples, which :func:`statistics` reads from ``times``).
+
+    Left out, an abort's recovery of 0.36 s inside a sine put the rig's later segments into another branch of the
+    downstream response than every simulated start (a 0.6 D amplitude where the model said 0.39; the loss 3.3 where a
+    probe without an abort ends at 0.2 to 0.3). And one period per tick had been assumed between aborts: on an
+    emulator at x5 whose process the host starved, the device ran 9.1 s of flow over one segment's 100 ticks and
+    11.6 s over another, and the spectral frequencies of those segments read 9 to 28 % off the model's (twin_flow:
+    RMS z-score 4.9 at the twin's true parameters, a good fit called poor).
+    """
+    s, dt = len(log.actions), log.dt
     if log.times is None:
-        return gaps
-    t = log.times.tolist()
-    cap = int(round(MAX_GAP_S / log.dt))
-    for seg in log.segments:
-        prev = 0
-        for k in range(seg["start"] + 1, seg["stop"]):
-            # the control period of tick k since the segment's first, by the device clock; a sample one telemetry
-            # frame stale reads 20 ms early and rounds to its own tick
-            idx = max(prev + 1, int(round((t[k] - t[seg["start"]]) / log.dt)))
-            gaps[k] = min(idx - prev - 1, cap)
-            prev = idx
-    return gaps
+        return list(range(s)), list(range(s)), None
+    t, firsts = log.times.tolist(), {seg["start"] for seg in log.segments}
+    # the still-water decay sends no commands: its ticks are one period each, and its statistics are timed by each
+    # side's own clock (the log's samples by the device's, the model's by its periods)
+    still = {k for seg in log.segments if seg["kind"] == "decay" for k in range(seg["start"], seg["stop"])}
+    grid, pick, now = [], [], 0.0
+    for k in range(s):
+        end = now + (dt if k == 0 or k in firsts or k in still else min(max(t[k] - t[k - 1], 0.0), MAX_GAP_S))
+        while (len(grid) + 0.5) * dt < end:
+            grid.append(k if (len(grid) + 0.5) * dt < now + HOLD_S else -1)
+        pick.append(min(max(int(round(end / dt)) - 1, 0), max(len(grid) - 1, 0)))
+        now = end
+    return grid, pick, torch.tensor([(p + 1) * dt for p in pick], dtype=torch.float64)
 
 
 def start_statistics(values: np.ndarray, log: ProbeLog, base: PlantCfg, starts: int, seed: int) -> torch.Tensor:
@@ -390,7 +408,8 @@ def start_statistics(values: np.ndarray, log: ProbeLog, base: PlantCfg, starts: 
     developed starts of ``base``. Shape (M, starts, F)."""
     y, rpm = simulate(values, log, base, seed, starts)
     tau = torch.as_tensor(np.repeat(values[:, PARAMS.index("motor_tau_s")], starts))
-    return statistics(y, rpm, log.segments, log.dt, tau).reshape(values.shape[0], starts, -1)
+    times = device_schedule(log)[2]         # when the simulation took each measurement (the decay's clock)
+    return statistics(y, rpm, log.segments, log.dt, tau, times).reshape(values.shape[0], starts, -1)
 
 
 class Fit:
