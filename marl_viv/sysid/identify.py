@@ -7,8 +7,7 @@ driven motor's rpm 0.1-0.3 s after the step (its lag); the spins' Magnus offsets
 each cylinder's natural frequency (zero crossings) and damping ratio (the slope of log RMS). The model runs on the
 device's clock (:func:`device_schedule`) and replays the log's latency and any abort's recovery. Each statistic is
 scaled by its own chaotic spread over 16 developed starts (the loss: a mean squared z-score). CMA-ES (``cma``) fits
-over ``RANGES`` in two stages, f_n and zeta on the decay alone, then the motor, rotation forcing and Magnus slope;
-``plant.KEY=VALUE`` holds what is known.
+``RANGES`` in two stages (the decay's f_n and zeta, then the motor, c_r, Magnus); ``plant.KEY=VALUE`` holds the known.
 
 The output FILE is a plant override (``plant: {...}``, and the verdict as ``fit:``) for ``train --plant FILE``;
 FILE.json holds the residual of each statistic group, how well each parameter is determined, the verdict and its
