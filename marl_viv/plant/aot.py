@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import torch
+import torch.utils._pytree as pytree
 
 from marl_viv.errors import MarlVivError
 from marl_viv.progress import announce
@@ -172,10 +173,16 @@ def load(name: str, fn: Callable, example: Sequence[torch.Tensor], batch_dims: S
                            f"eager (slower).") from None
     EVENTS.append((key, time.perf_counter() - t0, how))
 
+    # torch's AOTICompiledModel.__call__ parses the package's call spec (two JSON treespecs) and walks pytrees on
+    # every call: 0.67 of the 1.9 ms a 64-env control step took here (cProfile). The spec is fixed per package, so
+    # it is parsed once and the loader runs the flat inputs itself (what __call__ does after its parsing).
+    loader = runner.loader
+    out_spec = pytree.treespec_loads(loader.get_call_spec()[1])
+
     def call(*tensors):
         # the generated code assumes the row-major strides of the example: a strided view would be read wrongly
         # and silently (a test caught it), so every input is made contiguous (free when it already is)
-        return runner(*(t.contiguous() for t in tensors))
+        return pytree.tree_unflatten(loader.boxed_run([t.contiguous() for t in tensors]), out_spec)
 
     _LOADED[key] = call
     return call
