@@ -173,9 +173,15 @@ def load(name: str, fn: Callable, example: Sequence[torch.Tensor], batch_dims: S
                            f"eager (slower).") from None
     EVENTS.append((key, time.perf_counter() - t0, how))
 
-    # torch's AOTICompiledModel.__call__ parses the package's call spec (two JSON treespecs) and walks pytrees on
-    # every call: 0.67 of the 1.9 ms a 64-env control step took here (cProfile). The spec is fixed per package, so
-    # it is parsed once and the loader runs the flat inputs itself (what __call__ does after its parsing).
+    _LOADED[key] = _flat_call(runner)
+    return _LOADED[key]
+
+
+def _flat_call(runner) -> Callable:
+    """A loaded package as a function of its tensors. torch's AOTICompiledModel.__call__ parses the package's call
+    spec (two JSON treespecs) and walks pytrees on every call: 0.67 of the 1.9 ms a 64-env control step took on an
+    AMD VM (cProfile). The spec is fixed per package, so it is parsed once here and the loader runs the flat inputs
+    itself (what __call__ does after its parsing)."""
     loader = runner.loader
     out_spec = pytree.treespec_loads(loader.get_call_spec()[1])
 
@@ -183,6 +189,4 @@ def load(name: str, fn: Callable, example: Sequence[torch.Tensor], batch_dims: S
         # the generated code assumes the row-major strides of the example: a strided view would be read wrongly
         # and silently (a test caught it), so every input is made contiguous (free when it already is)
         return pytree.tree_unflatten(loader.boxed_run([t.contiguous() for t in tensors]), out_spec)
-
-    _LOADED[key] = call
     return call
