@@ -334,6 +334,8 @@ def test_the_verdict_names_a_bound_a_misfit_and_an_aborted_segment_and_train_ref
     assert got["verdict"] == "poor fit" and len(got["reasons"]) == 2
     assert "does not reproduce uncontrolled (RMS z-score 0.9)" in got["reasons"][0]
     assert got["reasons"][1].startswith("zeta_up = 0.005 at the high end of its search range")
+    assert got["reasons"][1].endswith("the rig lies outside the prior, or the model trades it for a statistic it "
+                                      "cannot reproduce")
     # the ranges lie around the fit's search centre (its closed-form estimate): there the same value is inside
     centred = verdict({**bad, "centre": {"zeta_up": 2 * base.zeta_up}}, log, base)
     assert len(centred["reasons"]) == 1

@@ -513,7 +513,8 @@ def judge(f: Fit, best: np.ndarray, est: dict) -> dict:
 
     ``beyond_bound``: {name: the change of the chi-square sum when a fitted parameter at a bound of its range
     (within AT_BOUND) is moved BEYOND past it}: negative by INFO_CHI2 or more, the data push it out of the range
-    (the rig lies outside the prior); otherwise the bound does not bind (:func:`verdict`).
+    (the rig lies outside the prior, or the model trades it for a statistic it cannot reproduce: random twin 11's
+    c_r, fitted 41 % low at its bound, truth 0.23 inside the range); otherwise the bound does not bind.
     """
     det = determination(f, best)
     n_stats = int(f.target.numel())
@@ -754,7 +755,8 @@ def verdict(res: dict, log: ProbeLog, base: PlantCfg, held: set = frozenset()) -
             else:
                 pushed = f": {100 * BEYOND:.0f} % past the bound lowers the loss's chi-square sum by " \
                          f"{-beyond[k]:.3g}" if k in beyond else ""
-                reasons.append(f"{where}{pushed}: the rig lies outside the prior")
+                reasons.append(f"{where}{pushed}: the rig lies outside the prior, or the model trades it for a "
+                               f"statistic it cannot reproduce")
     aborted = [f"{seg['kind']} {i}" for i, seg in enumerate(log.segments) if seg.get("aborts")]
     if aborted:
         reasons.append(f"segments that aborted: {', '.join(aborted[:5])}{' ...' if len(aborted) > 5 else ''}")
