@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from marl_viv.config import PlantCfg, load_config
 from marl_viv.plant.surrogate import SurrogatePlant
@@ -237,6 +238,8 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
     assert report["priors"]["fn_up_hz"]["value"] == pytest.approx(1.40, rel=0.1)
     assert report["sensor_noise_std"] == pytest.approx(report["true_sensor_noise_std"], rel=0.5)
     assert "sensor_noise_std:" in out.read_text()
+    # the held flow speed is part of the plant the fit describes: a training on the file runs at it
+    assert yaml.safe_load(out.read_text())["plant"]["u_reduced"] == 7.0
     # --from-fit: the earlier fit's best judged again, no search: the same judgement, the same file
     again = tmp_path / "again.yaml"
     from marl_viv.sysid import identify
@@ -287,6 +290,7 @@ def test_the_cli_on_an_emulator_probe_writes_a_plant_file_that_train_takes(tmp_p
     args = parse(["--plant", str(out), *accept, "plant.zeta_up=0.003"])          # a later override wins
     cfg = load_config(files=["underactuated_staggered"], overrides=args.overrides)
     assert cfg.plant.fn_up_hz == pytest.approx(report["values"]["fn_up_hz"], rel=1e-5) and cfg.plant.zeta_up == 0.003
+    assert "plant.u_reduced=7.0" in args.overrides
     bad = tmp_path / "bad.yaml"
     bad.write_text("env: {num_envs: 4}\n")
     res = subprocess.run([sys.executable, "-m", "marl_viv.train", "--plant", str(bad)], capture_output=True,

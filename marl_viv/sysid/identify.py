@@ -851,9 +851,11 @@ def main(argv: list[str] | None = None) -> int:
                    judged_again_from=str(args.from_fit))
     out = Path(args.out) if args.out else Path(args.run) / "identified.yaml"
     judged = verdict(res, log, base, held)
-    written = {**res["values"], **({} if res["sensor_noise_std"] is None else
-                                   {"sensor_noise_std": res["sensor_noise_std"]})}
-    out.write_text(yaml.safe_dump({"plant": {k: round(v, 6) for k, v in written.items()},
+    # the held values (the measured flow speed) belong to the plant the fit describes: left out, a training on the
+    # file ran at the nominal flow speed (random twin 2: its fit's best law scored 83.4 there, 36.8 at the held one)
+    written = {**{k: getattr(base, k) for k in sorted(held)}, **res["values"],
+               **({} if res["sensor_noise_std"] is None else {"sensor_noise_std": res["sensor_noise_std"]})}
+    out.write_text(yaml.safe_dump({"plant": {k: round(v, 6) if isinstance(v, float) else v for k, v in written.items()},
                                    "fit": {"verdict": judged["verdict"], "reasons": judged["reasons"],
                                            "notes": judged["notes"], "loss": round(res["loss"], 6),
                                            "probe": str(args.run)}},

@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.138
   fn_up_hz: 1.427015
   fn_down_hz: 1.144884
   zeta_up: 0.0018

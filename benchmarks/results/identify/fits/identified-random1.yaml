@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 6.715
   fn_up_hz: 1.186026
   fn_down_hz: 1.438962
   zeta_up: 0.000824

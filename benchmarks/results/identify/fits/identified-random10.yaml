@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 6.677
   fn_up_hz: 1.369994
   fn_down_hz: 1.259039
   zeta_up: 0.000471

@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.305
   fn_up_hz: 1.336964
   fn_down_hz: 1.449985
   zeta_up: 0.000861

@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 6.818
   fn_up_hz: 1.199019
   fn_down_hz: 1.334039
   zeta_up: 0.000655

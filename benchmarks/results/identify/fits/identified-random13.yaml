@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.223
   fn_up_hz: 1.315974
   fn_down_hz: 1.277026
   zeta_up: 0.001363

@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.318
   fn_up_hz: 1.351957
   fn_down_hz: 1.490158
   zeta_up: 0.000508

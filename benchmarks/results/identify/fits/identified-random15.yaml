@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.008
   fn_up_hz: 1.438914
   fn_down_hz: 1.185932
   zeta_up: 0.000429

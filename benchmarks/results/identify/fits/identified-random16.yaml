@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.205
   fn_up_hz: 1.504969
   fn_down_hz: 1.433931
   zeta_up: 0.000369

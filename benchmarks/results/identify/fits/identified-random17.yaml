@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.305
   fn_up_hz: 1.283963
   fn_down_hz: 1.310134
   zeta_up: 0.000533

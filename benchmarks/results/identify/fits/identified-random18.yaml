@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 6.988
   fn_up_hz: 1.269973
   fn_down_hz: 1.146089
   zeta_up: 0.000697

@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 6.985
   fn_up_hz: 1.531067
   fn_down_hz: 1.285006
   zeta_up: 0.000395

@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 6.657
   fn_up_hz: 1.369937
   fn_down_hz: 1.403052
   zeta_up: 0.00245

@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.016
   fn_up_hz: 1.214069
   fn_down_hz: 1.131215
   zeta_up: 0.000515

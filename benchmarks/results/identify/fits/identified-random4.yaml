@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.03
   fn_up_hz: 1.23099
   fn_down_hz: 1.228936
   zeta_up: 0.000615

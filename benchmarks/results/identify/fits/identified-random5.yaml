@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 6.839
   fn_up_hz: 1.227917
   fn_down_hz: 1.489813
   zeta_up: 0.000325

@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.029
   fn_up_hz: 1.155918
   fn_down_hz: 1.312107
   zeta_up: 0.000433

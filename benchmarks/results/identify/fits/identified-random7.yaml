@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 6.85
   fn_up_hz: 1.150022
   fn_down_hz: 1.133885
   zeta_up: 0.0009

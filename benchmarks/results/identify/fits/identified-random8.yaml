@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 6.907
   fn_up_hz: 1.437025
   fn_down_hz: 1.214019
   zeta_up: 0.001723

@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 6.692
   fn_up_hz: 1.337502
   fn_down_hz: 1.257474
   zeta_up: 0.001718

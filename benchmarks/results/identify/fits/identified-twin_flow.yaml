@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.3
   fn_up_hz: 1.349969
   fn_down_hz: 1.310018
   zeta_up: 0.000993

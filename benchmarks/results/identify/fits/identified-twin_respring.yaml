@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.0
   fn_up_hz: 1.349962
   fn_down_hz: 1.570104
   zeta_up: 0.000995

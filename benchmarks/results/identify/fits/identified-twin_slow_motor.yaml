@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.0
   fn_up_hz: 1.349996
   fn_down_hz: 1.310061
   zeta_up: 0.000994

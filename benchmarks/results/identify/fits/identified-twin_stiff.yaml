@@ -1,4 +1,5 @@
 plant:
+  u_reduced: 7.0
   fn_up_hz: 1.400036
   fn_down_hz: 1.270014
   zeta_up: 0.001499
