@@ -346,7 +346,7 @@ def _transfer_parser(sub) -> None:
     xp.add_argument("--accept-poor-fit", action="store_true",
                     help="pre-train identified/tuned on a fit that identify marked poor (refused otherwise)")
     xp.add_argument("--truth-target", action="store_true", help="underactuated: each rig's target is 0.95 of the "
-                    "best classical law's score on its true plant (baseline --budget quick on the twin), not of the "
+                    "best classical law's score on its true plant (baseline --budget full on the twin), not of the "
                     "nominal plant's (a twin can lie where no law reaches the nominal target)")
     xp.add_argument("--fits", default=None, help="bench identify --out folders, comma-separated: the fitted "
                     "variants take each rig's fit from the first that has it instead of probing and fitting again")
