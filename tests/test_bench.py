@@ -412,7 +412,7 @@ def test_bench_transfer_truth_target_is_a_share_of_the_best_law_on_the_rigs_true
     assert ref == {"best_law": "a sine", "best_score": 53.2, "target": round(0.95 * 0.532, 4)}
     (args,) = calls
     assert f"plant.zeta_up={random_twin(2)['zeta_up']}" in args and "--robust" not in args
-    assert args[args.index("--budget") + 1] == "full"       # the quick budget missed random twin 2's best law by 39
+    assert args[args.index("--budget") + 1] == "full"       # quick missed random twin 2's best law by 39
     assert bt.truth_target(tmp_path, "random:2", "underactuated") == ref and len(calls) == 1      # reused
     rows = [{"rig": r, "seed": 0, "variant": "nominal", "rig_episodes": 10, "reached": False,
              "zero_shot_delta_u": 0.2, "zero_shot_delta_d": 0.6} for r in ("a", "b")]           # score 0.52

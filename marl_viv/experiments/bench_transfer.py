@@ -174,16 +174,14 @@ def _baseline(path: Path, args: list[str]) -> dict:
 
 def law_on_fit(out: Path, rig: str, plant_file: Path, task: str) -> tuple[Path, dict]:
     """The ``identified_law`` variant's law (searched once per rig): ``python -m marl_viv.baseline --robust`` for the
-    pre-training's task on the fit ``plant_file`` (its plants drawn within the fit's spread), saved as
-    ``law-RIG.json``; the file and the pre-training's overrides that clone it (``train.imitate_law``;
-    ``obs.clock_hz`` at an open-loop law's frequency, off for a feedback law). A rig as far from the nominal plant as
-    a random twin needs its own law: on random twin 2's true plant the shipped robust law (searched around the
-    nominal plant) scores 30.5."""
+    pre-training's task on the fit ``plant_file`` (its plants drawn around the fit), saved as ``law-RIG.json``; the
+    file and the pre-training's overrides that clone it (``train.imitate_law``, ``obs.clock_hz`` at its frequency).
+    A rig as far from the nominal plant as a random twin needs its own law: on random twin 2's true plant the shipped
+    robust law (searched around the nominal plant) scores 30.5, a robust law searched there (--budget quick) 39.0."""
     path = out / f"law-{tag(rig)}.json"
     found = _baseline(path, ["--config", TASKS[task]["pretrain"], "--robust", "--budget", LAW_BUDGET, "--plant",
                              str(plant_file), *ACCEPT])
-    best = found["best"]
-    hz = float(best["params"]["freq_hz_0"]) if best["family"] == "open_loop" else 0.0
+    hz = float(found["best"]["params"]["freq_hz_0"])        # --robust ranks open-loop laws only
     return path, {"train.imitate_law": str(path.resolve()), "obs.clock_hz": hz}
 
 
@@ -340,8 +338,8 @@ def truth_target(out: Path, rig: str, task: str) -> dict:
     """``--truth-target``: the best classical law on the emulated rig's true plant (``python -m marl_viv.baseline
     --budget full`` on the twin's parameters, once per rig; ``truth-law-RIG.json``) and the rig's target, TRUTH_SHARE
     of its score: the nominal target (0.95 of the best law on the nominal plant) carried to this rig. The quick
-    budget is no yardstick: on random twin 2 it found a feedback law at 52.7, the full one at 91.6 (a law searched
-    on the twin's fit scored 87.8 there)."""
+    budget is no yardstick: on random twins 0, 1, 2 it found 91.1, 92.5 and 52.7, the full one 95.6, 92.9 and 91.6
+    (twin 2's a delayed feedback law, the quick search's grid missed its basin)."""
     truth = [f"plant.{k}={v}" for k, v in load_rig_config(rig).plant.items()]
     best = _baseline(out / f"truth-law-{tag(rig)}.json", ["--config", TASKS[task]["pretrain"], "--budget", "full",
                                                           *truth])["best"]
