@@ -339,7 +339,7 @@ def truth_target(out: Path, rig: str, task: str) -> dict:
     --budget full`` on the twin's parameters, once per rig; ``truth-law-RIG.json``) and the rig's target, TRUTH_SHARE
     of its score: the nominal target (0.95 of the best law on the nominal plant) carried to this rig. The quick
     budget is no yardstick: on random twins 0, 1, 2 it found 91.1, 92.5 and 52.7, the full one 95.6, 92.9 and 91.6
-    (twin 2's a delayed feedback law, the quick search's grid missed its basin)."""
+    (twin 2's best: a delayed feedback law)."""
     truth = [f"plant.{k}={v}" for k, v in load_rig_config(rig).plant.items()]
     best = _baseline(out / f"truth-law-{tag(rig)}.json", ["--config", TASKS[task]["pretrain"], "--budget", "full",
                                                           *truth])["best"]
