@@ -157,3 +157,40 @@ def test_a_short_training_with_the_clock_exports_and_deploys_like_the_run(tmp_pa
     with pytest.raises(ConfigError, match="obs.clock_hz=0.6017: its observations hold a clock"):
         write_dataset(tmp_path / "p.onnx.eval", tmp_path / "ds")
     assert not (tmp_path / "ds").exists()
+
+
+# a searched square law whose clone failed before the data rollouts kept their first steps (actor -24 against 85)
+SQUARE = {"family": "open_loop", "wave": "square", "params": {"bias_0": -0.7559, "amp_0": 0.6602, "freq_hz_0": 0.645,
+          "phase_deg_0": 3.2403, "amp2_0": 0.0226, "freq2_hz_0": 1.7518, "phase2_deg_0": 64.8856}}
+
+
+@pytest.mark.parametrize("law,hz", [("square", 0.6452), ("staggered_2stage_robust", 0.5046)])
+def test_a_cloned_law_deploys_like_the_law_from_the_start_and_under_command_noise(tmp_path, law, hz):
+    """The clone scores like the law from developed uncontrolled starts (the deployment's first action history is
+    the uncontrolled one), and with noise on its commands it loses no more than the law itself does (the data's
+    noisy envs teach it the law away from its own past commands)."""
+    from marl_viv.classical import laws
+    from marl_viv.envs.rollout import validate
+    from marl_viv.training.runner import make_trainer
+
+    if law == "square":
+        (tmp_path / "square.json").write_text(json.dumps({"best": SQUARE}))
+        law = str(tmp_path / "square.json")
+    cfg = load_config(files=["underactuated_staggered"], overrides=[
+        "env.num_envs=4", "train.squash_mean=true", "reward.w_u=0.2", "reward.w_d=0.8", f"train.imitate_law={law}",
+        "train.imitate_steps=2000", f"obs.clock_hz={hz}"])
+    tr = make_trainer(cfg)
+    out = laws.imitate_into(tr, cfg, log=lambda *a: None)
+    assert out["actor_score"] == pytest.approx(out["law_score"], abs=2.0) and out["law_score"] > 80, out
+
+    def noisy(act):
+        gen = torch.Generator().manual_seed(5)
+
+        def run(core):
+            a = act(core)
+            return (a + 0.15 * torch.randn(a.shape, generator=gen, dtype=a.dtype)).clamp(-1.0, 1.0)
+        return run
+    fam, theta = laws.law_of(laws.resolve_law(cfg, law, log=lambda *a: None))
+    law_noisy = validate(cfg, noisy(laws.law_policy(fam, theta)), 600)["score"]
+    actor_noisy = validate(cfg, noisy(tr.core_policy()), 600)["score"]
+    assert actor_noisy > law_noisy - 2.5, (actor_noisy, law_noisy)

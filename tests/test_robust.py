@@ -246,7 +246,7 @@ def test_behaviour_cloning_of_the_shipped_law_deploys_like_the_law():
     before = torch.get_rng_state()
     out = laws.imitate_into(tr, cfg, log=lambda *a: None)
     assert torch.equal(torch.get_rng_state(), before)            # the run's own random stream is untouched
-    assert out["samples"] == 2 * 256 * (600 - cfg.obs.history) and out["loss"] < 0.05
+    assert out["samples"] == 2 * 256 * 600 and out["loss"] < 0.05
     assert out["actor_score"] == pytest.approx(out["law_score"], abs=4.0) and out["law_score"] > 90
 
 

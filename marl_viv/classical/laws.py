@@ -221,6 +221,7 @@ def deploy_law(cfg: Cfg, family, theta: np.ndarray, seed: int = 12345) -> dict:
 
 # ------------------------------------------------------------------------------------------------------- imitation
 IMITATION_ENVS, IMITATION_STEPS, IMITATION_ROLLOUTS = 256, 600, 2
+IMITATION_NOISE = 0.3      # std of the noise added to the commands run in every other env of the data rollouts
 
 
 def resolve_law(cfg: Cfg, spec: str, log=print) -> dict:
@@ -255,26 +256,33 @@ def check_law(cfg: Cfg, found: dict, where: str) -> None:
 def imitation_data(cfg: Cfg, law: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """Observations and the law's commands from IMITATION_ROLLOUTS batched rollouts of the law, each from developed
     uncontrolled starts (the law's clock shifted by 7 steps per rollout; with ``obs.clock_hz`` it is the core's
-    clock), on randomised plants when the config trains across plants. Returns (obs (M, obs_dim) float32,
-    commands (M, actuated motors) float32)."""
+    clock), on randomised plants when the config trains across plants. Every step is kept from the first, whose
+    action history is the uncontrolled one a deployment starts from. Every other env runs the law's command plus
+    Gaussian noise (std IMITATION_NOISE) and is labelled with the clean command (DART: Laskey et al. 2017, CoRL),
+    so the actor learns the law away from the law's own action history. Without both, an actor fitted to a loss of
+    ~0 can copy the next command from its past ones, and then deploys far below an open-loop law (a square law at
+    85 cloned to -24). Returns (obs (M, obs_dim) float32, commands (M, actuated motors) float32)."""
+    # Written here, not with the imitation library's DAgger/BC: those roll out SB3 policies on Gymnasium envs one
+    # by one; this is one batched core, and an open-loop law's label needs only its own clock.
     fam, theta = law_of(law)
     ecfg = copy.deepcopy(cfg)
     ecfg.env.num_envs, ecfg.env.episode_steps, ecfg.env.device = IMITATION_ENVS, IMITATION_STEPS + 1, "cpu"
     ecfg.env.reset_plant = "randomised" if cfg.env.randomise.redraw == "episode" else "never"
     ecfg.env.randomise.redraw, ecfg.env.uncontrolled_fraction = "never", 0.0
     core = TandemCore(ecfg)
+    gen = torch.Generator().manual_seed(int(cfg.seed) + 31337)      # its own stream: the run's is untouched
+    noisy = IMITATION_NOISE * (torch.arange(core.num_envs) % 2 == 1).to(core.dtype)[:, None]     # (N, 1)
     xs, ys = [], []
     for r in range(IMITATION_ROLLOUTS):
         core.reset(seed=int(cfg.seed) + 7919 * (r + 1))
         act = law_policy(fam, theta)
         for _ in range(0 if cfg.obs.clock_hz > 0 else 7 * r):     # with the clock, the law runs on the core's
             act(core)
-        for k in range(IMITATION_STEPS):
+        for _ in range(IMITATION_STEPS):
             a = act(core).clamp(-1.0, 1.0)
-            if k >= core.history:          # the history is the law's own by now
-                xs.append(core.observation().float().clone())
-                ys.append(a.float().clone())
-            core.step(a)
+            xs.append(core.observation().float().clone())
+            ys.append(a.float().clone())
+            core.step((a + noisy * torch.randn(a.shape, generator=gen, dtype=a.dtype)).clamp(-1.0, 1.0))
     return torch.cat(xs), torch.cat(ys)
 
 
