@@ -259,9 +259,10 @@ def imitation_data(cfg: Cfg, law: dict) -> tuple[torch.Tensor, torch.Tensor]:
     clock), on randomised plants when the config trains across plants. Every step is kept from the first, whose
     action history is the uncontrolled one a deployment starts from. Every other env runs the law's command plus
     Gaussian noise (std IMITATION_NOISE) and is labelled with the clean command (DART: Laskey et al. 2017, CoRL),
-    so the actor learns the law away from the law's own action history. Without both, an actor fitted to a loss of
-    ~0 can copy the next command from its past ones, and then deploys far below an open-loop law (a square law at
-    85 cloned to -24). Returns (obs (M, obs_dim) float32, commands (M, actuated motors) float32)."""
+    so the actor learns the law away from the law's own action history. Without the first steps, an actor fitted to
+    a loss of ~0 copied the next command from its past ones and deployed far below an open-loop law (a square law
+    at 85 cloned to -24); without the noise, the shipped law's clone lost 7.6 points under noise on its commands
+    (the law 1.2, this clone 1.3). Returns (obs (M, obs_dim) float32, commands (M, actuated motors) float32)."""
     # Written here, not with the imitation library's DAgger/BC: those roll out SB3 policies on Gymnasium envs one
     # by one; this is one batched core, and an open-loop law's label needs only its own clock.
     fam, theta = law_of(law)
