@@ -191,6 +191,7 @@ def test_a_cloned_law_deploys_like_the_law_from_the_start_and_under_command_nois
             return (a + 0.15 * torch.randn(a.shape, generator=gen, dtype=a.dtype)).clamp(-1.0, 1.0)
         return run
     fam, theta = laws.law_of(laws.resolve_law(cfg, law, log=lambda *a: None))
-    law_noisy = validate(cfg, noisy(laws.law_policy(fam, theta)), 600)["score"]
-    actor_noisy = validate(cfg, noisy(tr.core_policy()), 600)["score"]
+    steps = cfg.train.eval_steps                 # a deployment's length: a slow law's score at 60 s misleads
+    law_noisy = validate(cfg, noisy(laws.law_policy(fam, theta)), steps)["score"]
+    actor_noisy = validate(cfg, noisy(tr.core_policy()), steps)["score"]
     assert actor_noisy > law_noisy - 2.5, (actor_noisy, law_noisy)
