@@ -2,9 +2,10 @@
 stage (:mod:`marl_viv.classical.laws`: an open-loop family and a delayed-feedback family, grid then CMA-ES) and
 print each family's best with Delta_u, Delta_d and the score ``w_u Delta_u + w_d Delta_d``, deployed from the same
 start as every trained policy, and its worst and mean score over the robustness set R. ``--robust`` then refines
-each open-loop winner for the plants a policy trains across (the mean of its worst quarter over 32 plant sets drawn
+each family's winner for the plants a policy trains across (the mean of its worst quarter over 32 plant sets drawn
 from ``env.randomise``'s ranges) and ranks by that: a law that survives a channel's departures. ``--plant FILE``
-searches on a rig's identified surrogate (python -m marl_viv.identify), the robust search's plants drawn around it.
+searches on a rig's identified surrogate (python -m marl_viv.identify), the robust search's plants drawn around it
+within the fit's spread (marl_viv.config.FIT_SPREAD), where a feedback law can win.
 """
 
 from __future__ import annotations
@@ -28,10 +29,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="full: 25 CMA-ES generations of 24 from the 2 best grid laws per family; quick: 6 x 12 from 1")
     ap.add_argument("--seed", type=int, default=0, help="seed of the search (the deployment start is fixed)")
     ap.add_argument("--robust", action="store_true",
-                    help="refine each open-loop winner for the worst quarter of 32 randomised plants; rank by it")
+                    help="refine each family's winner for the worst quarter of 32 randomised plants; rank by it")
     ap.add_argument("--plant", default=None, metavar="FILE",
                     help="search on a plant file (python -m marl_viv.identify's fit of a rig), as train --plant does: "
-                         "the robust search's plants are drawn around it")
+                         "the robust search's plants are drawn around it, within the fit's spread")
     ap.add_argument("--accept-poor-fit", action="store_true",
                     help="with --plant: search on a plant file that python -m marl_viv.identify marked a poor fit")
     ap.add_argument("--json", action="store_true", help="print one JSON object")

@@ -171,6 +171,17 @@ RANDOMISED_FIELDS = ("fn_up_hz", "fn_down_hz", "zeta_up", "zeta_down", "u_reduce
                      "motor_max_rpm_up", "motor_max_rpm_down", "magnus_k", "rotation_forcing_cr", "sensor_noise_std")
 
 
+# The plants around an identified fit (a plant file of python -m marl_viv.identify): env.randomise's ranges that
+# ``train --plant`` and ``baseline --plant`` take for it, as factors of the fitted values. Each covers the largest
+# error of the good fits over 20 random twins (benchmarks/results/identify/random-today.json: f_n 0.12 %, damping
+# 5.6 %, motor lag 9.8 %, top speeds 1.8 %, Magnus slope 14.3 %, c_r 19.1 %, noise 4.7 %) and the flow speed a
+# meter holds (3 %). The defaults below are for a rig nobody identified; a fit is known far better than that.
+FIT_SPREAD = {"fn_up_hz": (0.99, 1.01), "fn_down_hz": (0.99, 1.01), "zeta_up": (0.8, 1.25), "zeta_down": (0.8, 1.25),
+              "u_reduced": (0.97, 1.03), "motor_tau_s": (0.85, 1.15), "motor_max_rpm_up": (0.97, 1.03),
+              "motor_max_rpm_down": (0.97, 1.03), "magnus_k": (0.85, 1.15), "rotation_forcing_cr": (0.8, 1.2),
+              "sensor_noise_std": (0.8, 1.25)}
+
+
 @dataclass
 class RandomiseCfg:
     """Ranges of the per-env plant parameters, as factors [low, high] of the task's own plant value (uniform draws).

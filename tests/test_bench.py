@@ -389,7 +389,46 @@ def test_bench_transfer_identified_law_clones_a_robust_law_searched_on_the_fit(t
     assert stage["overrides"]["obs.clock_hz"] == 0.6123 and stage["overrides"]["obs.critic_params"] is True
     with pytest.raises(ConfigError, match="--variants identified_law with --task fully_actuated"):
         bt.run(["twin_stiff"], [0], tmp_path / "fa", variants=("identified_law",))
+    with pytest.raises(ConfigError, match="--variants chosen with --task fully_actuated"):
+        bt.run(["twin_stiff"], [0], tmp_path / "fa", variants=("chosen",))
     assert not (tmp_path / "fa").exists()
+
+
+def test_bench_transfer_chosen_starts_from_the_policy_the_rig_ranks_first(tmp_path, monkeypatch):
+    """chosen: both pre-trainings deployed from the choice's own starts (never the measured ones), the fit's law
+    taken only when it beats the nominal policy by more than CHOICE_MARGIN; its zero-shot deployment, rig stage
+    warm start and clock are the chosen policy's."""
+    from marl_viv.experiments import bench_transfer as bt
+
+    runs = {"nominal": tmp_path / "pretrain-nominal-s0", "identified_law": tmp_path / "pretrain-law-s0"}
+    monkeypatch.setattr(bt, "pretrain", lambda out, variant, *a, **k: {
+        "run": str(runs["nominal"]), "checkpoint": "nominal.pt", "env_steps": 7})
+    monkeypatch.setattr(bt, "identified_law", lambda *a: (
+        {"run": str(runs["identified_law"]), "checkpoint": "law.pt", "env_steps": 9}, {"obs.clock_hz": 0.0}))
+    monkeypatch.setattr(bt, "same_policy", lambda a, b: False)
+    stages, deployed = [], []
+
+    def on_rig(out, rig, seed, label, init, *a, space=None, **k):
+        stages.append((label, init, space))
+        return {"rig_episodes": 3, "reached": True, "deployed_delta_u": 0.9, "deployed_delta_d": 0.9}
+    monkeypatch.setattr(bt, "on_rig", on_rig)
+    for law_score, pick in ((0.92, "identified_law"), (0.905, "nominal")):      # nominal 0.895 on the rig
+        def deploy(out, run, rig, scale, name, starts=None, law_score=law_score):
+            deployed.append((name, starts))
+            s = law_score if Path(run) == runs["identified_law"] else 0.895
+            return {"delta_u": s, "delta_d": s, "starts": [{"delta_u": s, "delta_d": s}] * len(starts or bt.STARTS)}
+        monkeypatch.setattr(bt, "deploy", deploy)
+        deployed.clear()
+        row = bt._variant_row(tmp_path, "random:2", 0, "chosen", tmp_path / "fit.yaml", 5.0, 0.87, 10,
+                              "underactuated", 1)
+        assert row["chosen"] == pick and row["choice_deployments"] == 2 * len(bt.CHOICE_STARTS)
+        assert row["choice_scores"]["nominal"] == [89.5] * len(bt.CHOICE_STARTS)
+        assert [d for d in deployed if d[1] is not None] == [
+            (f"choice-random2-s0-{n}", bt.CHOICE_STARTS) for n in ("nominal", "identified_law")]
+        assert not set(bt.CHOICE_STARTS) & set(bt.STARTS)
+        assert deployed[-1] == (f"zeroshot-random2-s0-{pick}", None)        # the chosen one's, from STARTS
+        assert stages[-1] == ("chosen", *{"identified_law": ("law.pt", {"obs.clock_hz": 0.0}),
+                                          "nominal": ("nominal.pt", None)}[pick])
 
 
 def test_bench_transfer_truth_target_is_a_share_of_the_best_law_on_the_rigs_true_plant(tmp_path, monkeypatch):

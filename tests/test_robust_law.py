@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from marl_viv.classical import laws
-from marl_viv.config import RANDOMISED_FIELDS, load_config
+from marl_viv.config import FIT_SPREAD, RANDOMISED_FIELDS, RandomiseCfg, load_config
 from marl_viv.envs.rollout import validate_batch
 
 
@@ -48,9 +48,10 @@ def test_laws_on_plant_sets_in_one_batch_score_as_each_alone():
 
 
 def test_a_small_robust_search_through_the_cli(tmp_path, monkeypatch):
-    """``baseline --robust``: open-loop laws only, each with its worst and mean over R; the winner is the one with
-    the best re-scored robust objective, and its R figures are those of a direct validation. On a plant file (an
-    identified rig, ``--plant``): R lies around that plant; a fit marked poor is refused."""
+    """``baseline --robust``: each family's law (two open-loop waves and the feedback law), each with its worst and
+    mean over R; the winner is the one with the best re-scored robust objective, and its R figures are those of a
+    direct validation. On a plant file (an identified rig, ``--plant``): R lies around that plant; a fit marked poor
+    is refused."""
     plant = tmp_path / "identified.yaml"
     plant.write_text("plant: {fn_up_hz: 1.25, zeta_up: 0.004}\nfit: {verdict: good fit, reasons: []}\n")
     cmd = [sys.executable, "-m", "marl_viv.baseline", "--config", "underactuated_staggered", "--budget", "quick",
@@ -59,7 +60,7 @@ def test_a_small_robust_search_through_the_cli(tmp_path, monkeypatch):
     assert res.returncode == 0, res.stderr[-2000:]
     out = json.loads(res.stdout)
     assert out["plant"] == str(plant)
-    assert out["objective"] == "robust" and [r["family"] for r in out["laws"]] == ["open_loop"] * 2
+    assert out["objective"] == "robust" and sorted(r["family"] for r in out["laws"]) == ["feedback"] + ["open_loop"] * 2
     scores = [r["search_score"] for r in out["laws"]]
     assert scores == sorted(scores, reverse=True) and out["best"] == out["laws"][0]
     from marl_viv.envs.rollout import validate_robust
@@ -76,3 +77,26 @@ def test_a_small_robust_search_through_the_cli(tmp_path, monkeypatch):
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert res.returncode == 2 and "marked this fit poor (fn_up_hz at a bound)" in res.stderr, res.stderr[-2000:]
     assert "--accept-poor-fit" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_fits_plant_file_draws_the_plants_a_policy_trains_across_within_the_fits_spread(tmp_path):
+    """``--plant FILE`` of an identified fit sets env.randomise to FIT_SPREAD (the robust search's plant sets and a
+    training's plants lie that close to the fit); the user's own range wins; a hand-written file (no ``fit:``)
+    keeps the wide defaults."""
+    from marl_viv.training.command import parse
+
+    fit = tmp_path / "identified.yaml"
+    fit.write_text("plant: {u_reduced: 6.657, fn_up_hz: 1.25}\nfit: {verdict: good fit, reasons: []}\n")
+    cfg = load_config(files=["underactuated_staggered"], overrides=parse(["--plant", str(fit)]).overrides)
+    assert cfg.plant.u_reduced == 6.657
+    assert {k: tuple(getattr(cfg.env.randomise, k)) for k in FIT_SPREAD} == FIT_SPREAD
+    sets = laws.plant_sets(cfg, seed=3)
+    for k, (lo, hi) in FIT_SPREAD.items():
+        v = float(getattr(cfg.plant, k))
+        assert lo * v - 1e-9 <= float(sets[k].min()) and float(sets[k].max()) <= hi * v + 1e-9, k
+    assert float(sets["u_reduced"].max() - sets["u_reduced"].min()) > 0.03 * 6.657      # drawn, not held
+    mine = parse(["--plant", str(fit), "env.randomise.u_reduced=[0.9,1.1]"]).overrides
+    assert load_config(files=["underactuated_staggered"], overrides=mine).env.randomise.u_reduced == [0.9, 1.1]
+    fit.write_text("plant: {fn_up_hz: 1.25}\n")
+    plain = load_config(files=["underactuated_staggered"], overrides=parse(["--plant", str(fit)]).overrides)
+    assert plain.env.randomise.u_reduced == RandomiseCfg().u_reduced and plain.plant.fn_up_hz == 1.25

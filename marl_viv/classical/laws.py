@@ -439,20 +439,21 @@ def robust_search(cfg: Cfg, family, theta: np.ndarray, generations: int, popsize
 
 def best_laws(cfg: Cfg, budget: str = "full", seed: int = 0, log=print, robust: bool = False) -> list[dict]:
     """Search both families; every best law re-run by the deployment protocol and scored over the robustness set
-    R. Sorted by deployed score; with ``robust``, each open-loop family's winner is then refined by
-    :func:`robust_search` and the laws are sorted by the robust objective (``search_score``)."""
+    R. Sorted by deployed score; with ``robust``, each family's winner is then refined by :func:`robust_search`
+    and the laws are sorted by the robust objective (``search_score``). Over the wide default ranges a delayed
+    feedback law, tuned to one plant's phase, loses that ranking; over a fit's spread (``--plant``, FIT_SPREAD) it
+    can win: on random twin 2's fit it scored 68.2 there and 87.8 on the twin's true plant, the open-loop law 39.7
+    and 38.5, and a feedback law searched on the fit without refinement 80.9."""
     motors = 2 if cfg.env.actuation == "fully_actuated" else 1
     gens, pop, starts = {"full": (25, 24, 2), "quick": (6, 12, 1)}[budget]
     found = []
     for fam in [OpenLoopFamily(motors, w) for w in WAVES] + [FeedbackFamily(motors)]:
         f = search(cfg, fam, gens, pop, starts, seed=seed, log=log)
-        if robust and fam.name == "open_loop":
+        if robust:
             r = robust_search(cfg, fam, f["theta"], gens, pop, seed=seed, log=log)
             r["env_steps"] += f["env_steps"]
             r["wall_s"] += f["wall_s"]
             f = r
-        elif robust:
-            continue                    # a feedback law's gains are tuned to one plant's phase: no robust refinement
         found.append(f)
     out = []
     for f in found:

@@ -332,7 +332,8 @@ def _transfer_parser(sub) -> None:
     xp.add_argument("--variants", default="scratch,nominal,randomised,identified",
                     help="comma-separated ways into the rig: scratch, nominal, randomised, identified (the default) "
                          "and identified_law (underactuated: cloning a robust law searched on the fit), tuned (the "
-                         "nominal pre-training's last stage again on the identified surrogate), "
+                         "nominal pre-training's last stage again on the identified surrogate), chosen "
+                         "(underactuated: the better of nominal and identified_law by rig deployments of their own), "
                          "offline (a fresh policy cloned on the nominal policy's logged rig deployment)")
     xp.add_argument("--episodes", type=int, default=10, help="rig episodes allowed after pre-training")
     xp.add_argument("--scratch-episodes", type=int, default=30, help="rig episodes allowed from scratch")

@@ -46,7 +46,8 @@ COLUMNS = {
                                            if r.get("robust_worst") is not None else "not measured")),
         ("env-steps", lambda r: f"{r['env_steps']:,}"), ("passed", lambda r: _num(r.get("passed")))],
     "transfer": [
-        ("rig", lambda r: f"`{r['rig']}`"), ("seed", lambda r: str(r["seed"])), ("variant", lambda r: r["variant"]),
+        ("rig", lambda r: f"`{r['rig']}`"), ("seed", lambda r: str(r["seed"])),
+        ("variant", lambda r: r["variant"] + (f" ({r['chosen']})" if r.get("chosen") else "")),
         ("zero-shot Δ_u / Δ_d %", lambda r: _pair(r, "zero_shot_delta_u", "zero_shot_delta_d")),
         ("rig episodes", lambda r: str(r["rig_episodes"])), ("reached", lambda r: _num(r.get("reached"))),
         ("deployed after Δ_u / Δ_d %", lambda r: _pair(r, "deployed_delta_u", "deployed_delta_d")),

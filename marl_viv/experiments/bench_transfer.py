@@ -1,17 +1,17 @@
 """``python -m marl_viv.bench transfer --rig NAME``: what pre-training on a model saves in rig episodes.
 
-On emulated rigs (twins, ``random:SEED``) and per seed, ways into the same rig stage (one env, one PPO update per
-256-step episode inside the rig's hold), which ends at the first training episode at ``--target`` or after
-``--episodes``: ``scratch``, ``nominal``, ``randomised``, ``identified`` (pre-trained on the surrogate identified
-from a probe, flow speed held), ``identified_law`` (underactuated: that, cloning a robust law searched on the fit),
-``tuned`` (the nominal pre-training's last stage again on the fit) and ``offline`` (a fresh policy cloned on a
-Minari dataset of the nominal policy's zero-shot rig deployment). ``--task underactuated``
-pre-trains by ``--curriculum staggered_2stage``; the rig stage takes the pre-training's spaces
-(``curriculum.SPACE_KEYS``: clock, plant-aware critic). A warm-started rig stage caps its exploration at std 0.1
-(underactuated: learning rate 1e-4, the main job's) and keeps the better of its start and its fine-tuned policy
-(``kept``). Each pre-trained policy is deployed on the rig zero-shot and after its rig stage. An identified or
-tuned variant refuses a fit marked poor unless ``--accept-poor-fit``; ``--fits A,B`` takes the rigs' fits from
-bench identify folders instead of probing again. A finished run in ``--out`` is reused.
+On emulated rigs (twins, ``random:SEED``) and per seed, ways into the same rig stage (one env, a PPO update per
+256-step episode), which ends at the first training episode at ``--target`` or after ``--episodes``: ``scratch``,
+``nominal``, ``randomised``, ``identified`` (pre-trained on the surrogate identified from a probe, flow speed held),
+``identified_law`` (underactuated: that, cloning a robust law searched on the fit), ``tuned`` (the nominal
+pre-training's last stage again on the fit), ``chosen`` (underactuated: the better of the nominal and identified_law
+policies by rig deployments of their own, :func:`choose`) and ``offline`` (a fresh policy cloned on a Minari dataset
+of the nominal policy's zero-shot rig deployment). ``--task underactuated`` pre-trains by ``--curriculum
+staggered_2stage``; the rig stage takes the pre-training's spaces (``curriculum.SPACE_KEYS``: clock, plant-aware
+critic). A warm-started rig stage caps its exploration at std 0.1 (underactuated: learning rate 1e-4, the main job's)
+and keeps the better of its start and its fine-tuned policy (``kept``); each pre-trained policy is deployed zero-shot
+and after it. A fitted variant refuses a fit marked poor unless ``--accept-poor-fit``; ``--fits A,B`` takes the rigs'
+fits from bench identify folders. A finished run in ``--out`` is reused.
 """
 
 from __future__ import annotations
@@ -30,8 +30,9 @@ from marl_viv.errors import ConfigError
 from marl_viv.run_dir import latest_checkpoint, read_json
 from marl_viv.training import curriculum
 
-VARIANTS = ("scratch", "nominal", "randomised", "identified", "identified_law", "tuned", "offline")
-FITTED = ("identified", "identified_law", "tuned")      # the variants that pre-train on the rig's fit
+VARIANTS = ("scratch", "nominal", "randomised", "identified", "identified_law", "tuned", "chosen", "offline")
+FITTED = ("identified", "identified_law", "tuned", "chosen")      # the variants that pre-train on the rig's fit
+LAWS = ("identified_law", "chosen")       # the variants that clone a law searched on the fit (underactuated)
 LAW_BUDGET = "quick"      # identified_law's search of the robust law on the fit (python -m marl_viv.baseline)
 DEFAULT_VARIANTS = ("scratch", "nominal", "randomised", "identified")
 ACCEPT: list = []       # ["--accept-poor-fit"] when run() was told to pre-train on fits marked poor
@@ -174,14 +175,16 @@ def _baseline(path: Path, args: list[str]) -> dict:
 
 def law_on_fit(out: Path, rig: str, plant_file: Path, task: str) -> tuple[Path, dict]:
     """The ``identified_law`` variant's law (searched once per rig): ``python -m marl_viv.baseline --robust`` for the
-    pre-training's task on the fit ``plant_file`` (its plants drawn around the fit), saved as ``law-RIG.json``; the
-    file and the pre-training's overrides that clone it (``train.imitate_law``, ``obs.clock_hz`` at its frequency).
-    A rig as far from the nominal plant as a random twin needs its own law: on random twin 2's true plant the shipped
-    robust law (searched around the nominal plant) scores 30.5, a robust law searched there (--budget quick) 39.0."""
+    pre-training's task on the fit ``plant_file`` (its plants drawn within the fit's spread), saved as
+    ``law-RIG.json``; the file and the pre-training's overrides that clone it (``train.imitate_law``;
+    ``obs.clock_hz`` at an open-loop law's frequency, off for a feedback law). A rig as far from the nominal plant as
+    a random twin needs its own law: on random twin 2's true plant the shipped robust law (searched around the
+    nominal plant) scores 30.5."""
     path = out / f"law-{tag(rig)}.json"
     found = _baseline(path, ["--config", TASKS[task]["pretrain"], "--robust", "--budget", LAW_BUDGET, "--plant",
                              str(plant_file), *ACCEPT])
-    hz = float(found["best"]["params"]["freq_hz_0"])        # --robust ranks open-loop laws only
+    best = found["best"]
+    hz = float(best["params"]["freq_hz_0"]) if best["family"] == "open_loop" else 0.0
     return path, {"train.imitate_law": str(path.resolve()), "obs.clock_hz": hz}
 
 
@@ -257,13 +260,13 @@ FIRST_START = 12345      # evaluate --seed of a policy's first deployment: the e
 STARTS = [FIRST_START + k for k in range(3)]      # run(starts=K): the starts every policy is deployed from
 
 
-def deploy(out: Path, run: Path, rig: str, scale: float, name: str) -> dict:
+def deploy(out: Path, run: Path, rig: str, scale: float, name: str, starts: list[int] | None = None) -> dict:
     """Export ``run``'s policy (once) and deploy it deterministically on ``rig`` for 100 s from each start of
     STARTS (the emulator's developed state of ``evaluate --seed``; a chaotic rig's deployments of one policy spread
     by several points, so one is no measurement): the first in ``OUT/NAME``, the k-th in ``OUT/NAME.start-k``. The
-    mean ``delta_u`` / ``delta_d`` over the starts, and each start's (``starts``)."""
+    mean ``delta_u`` / ``delta_d`` over the starts, and each start's (``starts``; other starts than STARTS: given)."""
     evs = []
-    for k, seed in enumerate(STARTS):
+    for k, seed in enumerate(STARTS if starts is None else starts):
         dest = out / (name if k == 0 else f"{name}.start-{k + 1}")
         if not (dest / "eval.json").exists():
             shutil.rmtree(dest, ignore_errors=True)       # a deployment cut short (the bench stopped): its own folder
@@ -357,19 +360,21 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
         return {"rig": rig, "seed": seed, "variant": variant, "dataset_steps": ds["steps"],
                 **on_rig(out, rig, seed, f"offline{_pop(population)}", None, scale, target, episodes, task,
                          imitate=ds["path"]), "pretrain_env_steps": 0}
-    space = None
+    space, shot = None, variant
     if variant != "scratch":
         label = f"{variant}{_pop(population)}"
         name = f"{variant.replace('_', '-')}-{tag(rig)}" if variant in ("identified", "identified_law") else variant
         if variant == "identified_law":
-            _, law = law_on_fit(out, rig, fit, task)
-            space = {"obs.clock_hz": law["obs.clock_hz"]}
-            pre = pretrain(out, variant, seed, fit, name, task, population, tuple(f"{k}={v}" for k, v in law.items()))
+            pre, space = identified_law(out, rig, seed, fit, task, population)
+        elif variant == "chosen":
+            pre, space, choice = choose(out, rig, seed, fit, scale, task, population)
+            zero, shot = choice, choice["chosen"]
         else:
             pre = (tune(out, seed, fit, rig, task, population) if variant == "tuned"
                    else pretrain(out, variant, seed, fit, name, task, population))
-        ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{tag(rig)}-s{seed}-{label}")
-        zero = {"zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"],
+        # the chosen policy's zero-shot deployment is its variant's own (one folder when both variants run)
+        ev = deploy(out, Path(pre["run"]), rig, scale, f"zeroshot-{tag(rig)}-s{seed}-{shot}{_pop(population)}")
+        zero = {**zero, "zero_shot_delta_u": ev["delta_u"], "zero_shot_delta_d": ev["delta_d"],
                 "zero_shot_scores": _scores(ev, task)}
     row = {"rig": rig, "seed": seed, "variant": variant, **zero,
            **on_rig(out, rig, seed, label, pre and pre["checkpoint"], scale, target, episodes, task, space=space),
@@ -378,6 +383,38 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
         row["kept_is_zero_shot"] = same_policy(Path(pre["run"]) / "policy.onnx",
                                                out / f"{tag(rig)}-s{seed}-{label}" / "policy.onnx")
     return row
+
+
+def identified_law(out: Path, rig: str, seed: int, fit: Path, task: str, population: int) -> tuple[dict, dict]:
+    """The ``identified_law`` pre-training (reused when finished): the main job's curriculum on the fit ``fit``,
+    cloning the law :func:`law_on_fit` searched there; the run and the rig stage's space (the law's clock)."""
+    _, law = law_on_fit(out, rig, fit, task)
+    pre = pretrain(out, "identified_law", seed, fit, f"identified-law-{tag(rig)}", task, population,
+                   tuple(f"{k}={v}" for k, v in law.items()))
+    return pre, {"obs.clock_hz": law["obs.clock_hz"]}
+
+
+CHOICE_STARTS = [FIRST_START + 100 + k for k in range(2)]    # the choice's own developed starts (not STARTS)
+CHOICE_MARGIN = 1.0      # points of deploy_score x 100 by which the fit's law must beat the nominal policy
+
+
+def choose(out: Path, rig: str, seed: int, fit: Path, scale: float, task: str, population: int) -> tuple:
+    """The ``chosen`` variant's start: the nominal and the identified_law pre-trainings of ``seed``, each deployed
+    on the rig from the CHOICE_STARTS (2 x 100 s each, starts of their own, so that the zero-shot figure, taken from
+    STARTS, is no maximum of draws), and the identified_law policy taken only when its mean beats the nominal one's
+    by more than CHOICE_MARGIN (the nominal policy is the default; a deployment spreads by a point or two). Neither
+    wins on every rig (underactuated-judged-chosen.json, means on the rig): on random twin 2 the nominal policy
+    deploys 29 and the fit's law's clone 87.4; on twin 0 the clone 89.3, the nominal policy 91.0. Returns (the
+    chosen pre-training, its rig stage's space, {``chosen``, ``choice_scores``: each candidate's scores,
+    ``choice_deployments``})."""
+    cands = {"nominal": (pretrain(out, "nominal", seed, None, "nominal", task, population), None)}
+    cands["identified_law"] = identified_law(out, rig, seed, fit, task, population)
+    scores = {n: _scores(deploy(out, Path(pre["run"]), rig, scale, f"choice-{tag(rig)}-s{seed}-{n}{_pop(population)}",
+                                CHOICE_STARTS), task) for n, (pre, _) in cands.items()}
+    mean = {n: sum(v) / len(v) for n, v in scores.items()}
+    pick = "identified_law" if mean["identified_law"] > mean["nominal"] + CHOICE_MARGIN else "nominal"
+    return (*cands[pick], {"chosen": pick, "choice_scores": scores,
+                           "choice_deployments": len(CHOICE_STARTS) * len(cands)})
 
 
 def same_policy(a: Path, b: Path, n: int = 256) -> bool:
@@ -404,8 +441,9 @@ def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target
     target = TASKS[task]["target"] if target is None else target
     population = TASKS[task]["population"] if population is None else population
     check_population(task, population)
-    if "identified_law" in variants and TASKS[task]["pretrain"] is None:
-        raise ConfigError(f"--variants identified_law with --task {task}: that variant re-searches the classical law "
+    laws = [v for v in LAWS if v in variants]
+    if laws and TASKS[task]["pretrain"] is None:
+        raise ConfigError(f"--variants {','.join(laws)} with --task {task}: that variant re-searches the classical law "
                           f"that the underactuated pre-training clones, and the {task} pre-training clones none. Use "
                           f"--task underactuated, or the identified variant.")
     if truth and TASKS[task]["metric"] != "score":
@@ -437,6 +475,7 @@ def run(rigs: list[str], seeds: list[int], out: Path, scale: float = 5.0, target
                 (out / "partial.json").write_text(json.dumps(rows, indent=1))     # what an interrupted bench has
                 shot = "" if "zero_shot_delta_u" not in row else (f"zero-shot {100 * row['zero_shot_delta_u']:.1f}"
                                                                   f" / {100 * row['zero_shot_delta_d']:.1f} %; ")
+                shot += "" if "chosen" not in row else f"chose {row['chosen']}; "
                 log(f"{rig} seed {seed} {variant:10s}: {shot}{row['rig_episodes']:3d} rig episodes "
                     f"({'reached' if row['reached'] else 'not reached'}); deployed after them "
                     f"{100 * row['deployed_delta_u']:.1f} / {100 * row['deployed_delta_d']:.1f} %")

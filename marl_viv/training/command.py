@@ -14,7 +14,7 @@ from typing import Callable
 
 import yaml
 
-from marl_viv.config import ALGO_PRESETS, Cfg, RigCfg, field_docs, iter_fields
+from marl_viv.config import ALGO_PRESETS, FIT_SPREAD, Cfg, RigCfg, field_docs, iter_fields
 from marl_viv.errors import ConfigError
 from marl_viv.progress import set_quiet
 from marl_viv.training import jobs
@@ -57,7 +57,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                     help="warm-start the first trained stage from this checkpoint (with --stage)")
     ap.add_argument("--plant", default=None, metavar="FILE",
                     help="a plant-override file ({plant: {KEY: VALUE}}, e.g. from python -m marl_viv.identify): its "
-                         "keys apply as plant.KEY=VALUE overrides to the run or to every stage of a curriculum")
+                         "keys apply as plant.KEY=VALUE overrides to the run or to every stage of a curriculum; an "
+                         "identified fit's also set env.randomise to the fit's spread (marl_viv.config.FIT_SPREAD)")
     ap.add_argument("--accept-poor-fit", action="store_true",
                     help="with --plant: train on a plant file that python -m marl_viv.identify marked a poor fit")
     ap.add_argument("--device", default=None, help="torch device of learner and plant: cpu, cuda or cuda:N "
@@ -76,7 +77,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 
 def plant_overrides(path: str, accept_poor_fit: bool = False) -> list[str]:
     """The ``plant.KEY=VALUE`` overrides of a plant-override file (``{plant: {KEY: VALUE}}``, and the ``fit:``
-    verdict that python -m marl_viv.identify adds: a poor fit is refused unless ``accept_poor_fit``)."""
+    verdict that python -m marl_viv.identify adds: a poor fit is refused unless ``accept_poor_fit``). A fit's file
+    also sets env.randomise's ranges to FIT_SPREAD (the user's own overrides, which come later, win)."""
     p = Path(path)
     try:
         data = yaml.safe_load(p.read_text())
@@ -95,7 +97,9 @@ def plant_overrides(path: str, accept_poor_fit: bool = False) -> list[str]:
                           f"fitted that badly trains a policy for another plant than the rig's. Probe the rig again "
                           f"(python -m marl_viv.rig probe) and refit, or pass --accept-poor-fit to train on it "
                           f"anyway.")
-    return [f"plant.{k}={v}" for k, v in data["plant"].items()]
+    # a fit's plant is known to within FIT_SPREAD: training across plants (env.randomise) draws around it there
+    spread = [f"env.randomise.{k}=[{lo},{hi}]" for k, (lo, hi) in FIT_SPREAD.items()] if "fit" in data else []
+    return [f"plant.{k}={v}" for k, v in data["plant"].items()] + spread
 
 
 def run_job(args: argparse.Namespace, argv: list[str] | None, evaluate: Callable[[Path], dict] | None) -> int:
