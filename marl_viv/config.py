@@ -13,6 +13,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import difflib
+import functools
 import inspect
 import textwrap
 from dataclasses import dataclass, field
@@ -508,8 +509,11 @@ class RigCfg:
 # docs, validation, loading
 # ----------------------------------------------------------------------------------------------------------------
 
+@functools.lru_cache(maxsize=None)
 def field_docs(cls: type) -> dict[str, str]:
-    """The attribute docstrings of a dataclass: ``{field_name: docstring}`` (read from its source, as tyro does)."""
+    """The attribute docstrings of a dataclass: ``{field_name: docstring}`` (read from its source, as tyro does).
+    Cached per class: ``inspect.getsource`` parses the whole module to find a class, and ``train --help``'s text,
+    built on every ``train`` start, asks for an owner class once per field (151 calls, 3.1 s on the AMD VM)."""
     try:
         tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
     except (OSError, TypeError):
