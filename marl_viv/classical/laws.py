@@ -441,9 +441,9 @@ def best_laws(cfg: Cfg, budget: str = "full", seed: int = 0, log=print, robust: 
     """Search both families; every best law re-run by the deployment protocol and scored over the robustness set
     R. Sorted by deployed score; with ``robust``, each family's winner is then refined by :func:`robust_search`
     and the laws are sorted by the robust objective (``search_score``). Over the wide default ranges a delayed
-    feedback law, tuned to one plant's phase, loses that ranking; over a fit's spread (``--plant``, FIT_SPREAD) it
-    can win: on random twin 2's fit it scored 68.2 there and 87.8 on the twin's true plant, the open-loop law 39.7
-    and 38.5, and a feedback law searched on the fit without refinement 80.9."""
+    feedback law, tuned to one plant's phase, loses that ranking (staggered_2stage: 15.7 against the sine law's
+    83.4); over a fit's spread (``--plant``, FIT_SPREAD) it can win: on random twin 2's fit it scored 68.2 there,
+    the sine law 39.9, and 87.9 on the twin's true plant (python benchmarks/law_on_twins.py 2 --law FILE)."""
     motors = 2 if cfg.env.actuation == "fully_actuated" else 1
     gens, pop, starts = {"full": (25, 24, 2), "quick": (6, 12, 1)}[budget]
     found = []

@@ -363,7 +363,7 @@ def _variant_row(out: Path, rig: str, seed: int, variant: str, fit: Path | None,
     space, shot = None, variant
     if variant != "scratch":
         label = f"{variant}{_pop(population)}"
-        name = f"{variant.replace('_', '-')}-{tag(rig)}" if variant in ("identified", "identified_law") else variant
+        name = f"identified-{tag(rig)}" if variant == "identified" else variant
         if variant == "identified_law":
             pre, space = identified_law(out, rig, seed, fit, task, population)
         elif variant == "chosen":
